@@ -1,0 +1,5 @@
+import sys
+
+from absynth.cli import main
+
+sys.exit(main())

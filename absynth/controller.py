@@ -1,0 +1,168 @@
+"""The constraint-field controller of the seed paper (section II), as pure JAX.
+
+A viscous field that resists only the part of the joint velocity that violates a
+chosen coordination ``F(qdot) = 0`` (linear: ``C qdot = 0``) and, with the share
+``eps``, feeds energy back along the part that satisfies it. It imposes no
+trajectory: at rest, or when the subject already moves along the coordination,
+the torque is zero.
+
+Sign erratum. The seed's eqs. (14) and (18)-(19), as printed, do not satisfy its
+own power condition (13) together with (15)/(20). The consistent law, used here:
+
+    v     = J^+ F(qdot)          (linear: v = P qdot, P = C^+ C)
+    a     = qdot . v             (linear: |P qdot|^2 >= 0)
+    b     = |qdot|^2 - a         (linear: |(I - P) qdot|^2 >= 0)
+    alpha = a / b
+    tau_c = -k [v - eps * alpha * (qdot - v)]
+
+whose mechanical power is exactly ``tau_c . qdot = -(1 - eps) k a``: purely
+dissipative at ``eps = 0``, power-neutral at ``eps = 1`` (eq. 13).
+
+Regularisation. ``alpha`` grows without bound as ``qdot`` approaches the row space
+of C (``b -> 0``: all of the motion violates the constraint), and the seed warns
+that large alpha is a large positive feedback. absynth caps it explicitly:
+``alpha = min(a / b, alpha_max)``. Where ``a < alpha_max * b`` the law (and the
+power identity) is exact; where the cap is active the field dissipates more,
+``power = -k (a - eps * alpha_max * b)``. At ``qdot = 0`` and at ``b = 0`` the
+values and the gradients are finite (double-where division).
+
+Units: qdot [rad/s], k [N m s/rad], torque [N m], power [W].
+"""
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+# Default cap on alpha. The identity is exact while the velocity is within
+# atan(sqrt(10)) = 72.5 deg of the constraint-satisfying subspace.
+ALPHA_MAX = 10.0
+
+
+class FieldParams(NamedTuple):
+    """Controller parameters of one rollout (every leaf may carry a batch axis).
+
+    Attributes:
+      k: viscous gain [N m s/rad], >= 0; 0 is the transparent mode.
+      eps: non-dissipative share [-] in [0, 1].
+      C: (l, n) constraint matrix of full row rank, 1 <= l < n.
+      alpha_max: cap on the modulation alpha [-], > 0.
+    """
+
+    k: jax.Array
+    eps: jax.Array
+    C: jax.Array
+    alpha_max: jax.Array
+
+
+def projector(C: jax.Array) -> jax.Array:
+    """Orthogonal projector onto the row space of C: ``P = C^T (C C^T)^-1 C``.
+
+    Args:
+      C: (l, n) constraint matrix of full row rank.
+
+    Returns:
+      (n, n) symmetric projector; ``P qdot`` is the part of ``qdot`` that violates
+      ``C qdot = 0``. Computed once per rollout, not per control step.
+    """
+    _check_constraint_shape(C)
+    return C.T @ jnp.linalg.solve(C @ C.T, C)
+
+
+def field_alpha(a, b, alpha_max):
+    """The modulation ``alpha = a / b``, capped at ``alpha_max``.
+
+    Returns ``alpha_max`` where ``a >= alpha_max * b`` (which covers ``b = 0``);
+    there the value is irrelevant when ``qdot`` lies in the constraint's row space,
+    since it multiplies ``qdot - v = 0``.
+    """
+    exact = a < alpha_max * b  # implies b > 0, for any sign of a
+    return jnp.where(exact, a / jnp.where(exact, b, 1.0), alpha_max)
+
+
+def _field_from_violation(qdot, violation, k, eps, alpha_max):
+    a = jnp.dot(qdot, violation)
+    b = jnp.dot(qdot, qdot) - a
+    alpha = field_alpha(a, b, alpha_max)
+    torque = -k * (violation - eps * alpha * (qdot - violation))
+    capped = (b > 0) & (a > alpha_max * b)  # the cap changed the torque
+    return torque, capped
+
+
+def projected_field_torque(qdot, P, k, eps, alpha_max=ALPHA_MAX):
+    """Linear law (seed eqs. 16-20, erratum resolved) from a precomputed projector.
+
+    This is the per-step form used inside rollouts.
+
+    Args:
+      qdot: (n,) joint velocity [rad/s].
+      P: (n, n) projector from ``projector(C)``.
+      k: gain [N m s/rad].
+      eps: non-dissipative share [-].
+      alpha_max: cap on alpha.
+
+    Returns:
+      ``(torque, capped)``: (n,) joint torque [N m] and whether the cap changed it
+      (``a > alpha_max * b`` with ``b > 0``; at ``b = 0`` the capped term vanishes).
+    """
+    return _field_from_violation(qdot, P @ qdot, k, eps, alpha_max)
+
+
+def field_torque(qdot, C, k, eps, alpha_max=ALPHA_MAX):
+    """Linear constraint-field torque ``tau_c`` for ``C qdot = 0``.
+
+    Args:
+      qdot: (n,) joint velocity [rad/s].
+      C: (l, n) constraint matrix, full row rank, 1 <= l < n.
+      k: gain [N m s/rad].
+      eps: non-dissipative share [-] in [0, 1].
+      alpha_max: cap on alpha (see module docstring).
+
+    Returns:
+      (n,) joint torque [N m]. Its power ``tau . qdot`` is exactly
+      ``-(1 - eps) * k * qdot^T P qdot`` wherever the cap is inactive.
+    """
+    _check_velocity_shape(qdot, C.shape[-1])
+    torque, _ = projected_field_torque(qdot, projector(C), k, eps, alpha_max)
+    return torque
+
+
+def nonlinear_field_torque(F: Callable[[jax.Array], jax.Array], qdot, k, eps, alpha_max=ALPHA_MAX):
+    """General constraint-field torque for ``F(qdot) = 0`` (seed eqs. 5-15).
+
+    ``J = dF/dqdot`` by forward-mode autodiff; ``J^+ F = J^T (J J^T)^-1 F`` by an
+    l x l solve (no SVD). For a linear ``F(qdot) = C qdot`` this equals
+    ``field_torque(qdot, C, k, eps)``.
+
+    Args:
+      F: constraint function from (n,) joint velocity to (l,) residuals; its
+        Jacobian must have full row rank at ``qdot``.
+      qdot: (n,) joint velocity [rad/s].
+      k: gain [N m s/rad].
+      eps: non-dissipative share [-].
+      alpha_max: cap on alpha.
+
+    Returns:
+      (n,) joint torque [N m]; power ``-(1 - eps) k qdot . J^+ F`` (uncapped).
+    """
+    residual = F(qdot)
+    J = jax.jacfwd(F)(qdot)
+    violation = J.T @ jnp.linalg.solve(J @ J.T, residual)
+    torque, _ = _field_from_violation(qdot, violation, k, eps, alpha_max)
+    return torque
+
+
+def field_power(torque, qdot):
+    """Mechanical power of the controller on the joints, ``tau . qdot`` [W]."""
+    return jnp.dot(torque, qdot)
+
+
+def _check_constraint_shape(C):
+    if C.ndim != 2 or not 1 <= C.shape[0] < C.shape[1]:
+        raise ValueError(f"C must be an (l, n) matrix with 1 <= l < n, got shape {tuple(C.shape)}")
+
+
+def _check_velocity_shape(qdot, n):
+    if qdot.shape != (n,):
+        raise ValueError(f"qdot must have shape ({n},) to match C, got {tuple(qdot.shape)}")

@@ -1,0 +1,140 @@
+"""Per-rollout metrics (DESIGN section 6): names, units, and how each is computed.
+
+All metrics are pure functions of a rollout's ``Outcome`` (and, for the
+hand-path deviation, the transparent-mode reach of the same subject, target and
+seed), so they jit, vmap and differentiate with the rollout.
+
+The reaching phase is the planned duration of the trial plus
+``SimConfig.reach_margin``: the seed analyses "only the reaching movement".
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from absynth.numerics import safe_div, safe_norm
+from absynth.rollout import Outcome, SimConfig
+
+
+class Metric(NamedTuple):
+    unit: str
+    description: str
+
+
+METRICS = {
+    "hand_path_dev_rms": Metric(
+        "m",
+        "RMS distance of the hand from the transparent-mode reach of the same subject, "
+        "target and seed, at the same instants (100 Hz, reaching phase)",
+    ),
+    "hand_path_dev_max": Metric("m", "largest such distance"),
+    "plan_dev_rms": Metric(
+        "m",
+        "RMS distance of the hand from the subject's planned "
+        "minimum-jerk path (1 kHz, reaching phase)",
+    ),
+    "endpoint_error": Metric(
+        "m",
+        "distance from the hand to the target where the hand stops "
+        "(last instant above the speed threshold)",
+    ),
+    "peak_hand_speed": Metric("m/s", "largest hand (pointer tip) speed"),
+    "movement_time": Metric(
+        "s", "from the first to the last instant the hand speed exceeds the speed threshold"
+    ),
+    "mean_power": Metric(
+        "W",
+        "mean controller power tau_c . qdot on the true joint velocity "
+        "over the reaching phase (negative: the field dissipates)",
+    ),
+    "mean_power_measured": Metric(
+        "W",
+        "the same on the controller's velocity estimate, as the "
+        "robot would log it (exactly -(1-eps) k mean a when uncapped)",
+    ),
+    "energy": Metric("J", "integral of tau_c . qdot over the reaching phase"),
+    "constraint_residual": Metric(
+        "-",
+        "RMS |P qdot| / RMS |qdot| over the reaching phase "
+        "(P the projector of C: invariant to C's row scaling)",
+    ),
+    "coupling_slope": Metric(
+        "-",
+        "slope of the regression of the coupling pair's velocities "
+        "(default qdot4 on qdot2; -0.75 for C = [0 0.75 0 1])",
+    ),
+    "coupling_r2": Metric("-", "coefficient of determination of that regression"),
+    "cuff_force_upper": Metric("N", "mean norm of the upper-arm cuff force (reaching phase)"),
+    "cuff_force_wrist": Metric("N", "mean norm of the wrist cuff force (reaching phase)"),
+    "subject_effort": Metric("N^2 m^2 s", "integral of |tau_h|^2 over the reaching phase"),
+    "field_cap_fraction": Metric(
+        "-",
+        "share of reaching-phase steps where alpha was capped "
+        "(the power identity is exact elsewhere)",
+    ),
+    "diverged": Metric("bool", "the rollout left the finite / plausible range and was frozen"),
+    "diverged_step": Metric("step", "first diverged control step, -1 if none"),
+}
+METRIC_NAMES = tuple(METRICS)
+
+
+def reach_metrics(out: Outcome, reference_hand, cfg: SimConfig, dt: float) -> dict:
+    """All metrics of one rollout.
+
+    Args:
+      out: the rollout's outcome.
+      reference_hand: (S, 3) hand path of the transparent-mode reach of the same
+        subject, target and seed (the rollout's own ``out.hand`` in transparent mode).
+      cfg: the rollout's static config.
+      dt: control period [s].
+
+    Returns:
+      ``{name: scalar array}`` for every name in ``METRIC_NAMES``.
+    """
+    s = out.sums
+    n = jnp.maximum(s.steps, 1.0)
+    duration = n * dt
+
+    sample_t = jnp.arange(out.hand.shape[0]) * cfg.decimation * dt
+    in_reach = (sample_t < out.reach_window).astype(out.hand.dtype)
+    dev = safe_norm(out.hand - reference_hand, axis=-1)
+    hand_rms = jnp.sqrt(safe_div(jnp.sum(in_reach * dev**2), jnp.sum(in_reach)))
+
+    i, j = (p - 1 for p in cfg.coupling_pair)
+    mean = s.qdot_sum / n
+    cov = s.qdot_outer / n - jnp.outer(mean, mean)
+    slope = safe_div(cov[i, j], cov[i, i])
+    r2 = safe_div(cov[i, j] ** 2, cov[i, i] * cov[j, j])
+
+    moved = s.onset_time >= 0
+    return {
+        "hand_path_dev_rms": hand_rms,
+        "hand_path_dev_max": jnp.max(in_reach * dev),
+        "plan_dev_rms": jnp.sqrt(s.plan_dev_sq / n),
+        "endpoint_error": safe_norm(s.end_position - out.target),
+        "peak_hand_speed": s.peak_speed,
+        "movement_time": jnp.where(moved, s.last_moving_time - s.onset_time, 0.0),
+        "mean_power": s.energy / duration,
+        "mean_power_measured": s.energy_measured / duration,
+        "energy": s.energy,
+        "constraint_residual": jnp.sqrt(safe_div(s.violation_sq, s.speed_sq)),
+        "coupling_slope": slope,
+        "coupling_r2": r2,
+        "cuff_force_upper": s.cuff_upper / n,
+        "cuff_force_wrist": s.cuff_wrist / n,
+        "subject_effort": s.effort,
+        "field_cap_fraction": s.capped_steps / n,
+        "diverged": s.diverged,
+        "diverged_step": s.diverged_step,
+    }
+
+
+def joint_velocity_covariance(out: Outcome):
+    """(4, 4) covariance of the exo joint velocities over the reaching phase.
+
+    The sufficient statistic for identifying a coupling from a transparent-mode
+    reach: pairwise regressions and PCA (seed section III-B).
+    """
+    n = jnp.maximum(out.sums.steps, 1.0)
+    mean = out.sums.qdot_sum / n
+    return out.sums.qdot_outer / n - jnp.outer(mean, mean)

@@ -1,0 +1,404 @@
+"""The plant: ABLE and a human arm, composed per subject, stepped by MJX.
+
+``models/able.xml`` (the exoskeleton) and ``models/arm.xml`` (the arm template)
+are composed with ``mujoco.MjSpec``: the arm is attached at ABLE's shoulder
+centre plus the subject's misalignment, scaled by de Leva's tables, and ABLE's
+tubes and cuffs are adjusted to the subject's segment lengths, as ABLE's are.
+Two kinematic trees result, coupled only by the cuffs: 3-D translational
+spring-dampers between an exo site and an arm site (rotations passive, as ABLE's
+passive fixation DOFs make them). The cuff force is the simulated F/T reading.
+
+Sweeping a subject does not recompile: ``subject_model`` writes the same
+per-subject numbers into the fields of the template ``mjx.Model`` inside the
+traced rollout, so a vmapped batch of subjects is a batch of model fields.
+
+Everything indexed by joint here is in the seed's order (q1 abduction, q2
+internal rotation, q3 flexion, q4 elbow), whatever MuJoCo's tree order is.
+"""
+
+import contextlib
+import io
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp is absent
+    from mujoco import mjx
+    from mujoco.mjx._src import forward as mjx_forward
+
+from absynth import anthropometry
+
+SEED_JOINTS = ("abduction", "rotation", "flexion", "elbow")
+EXO_PREFIX, ARM_PREFIX = "exo_", "arm_"
+GRAVITY = np.array([0.0, 0.0, -9.81])
+
+# Where the cuffs sit, as fractions of the subject's segment lengths from the
+# proximal joint: upper-arm cuff above the elbow, wrist cuff at the wrist.
+CUFF_UPPER_FRACTION = 0.75
+CUFF_WRIST_FRACTION = 0.95
+# Centres of mass of ABLE's adjustable tubes, as fractions of the tube length.
+EXO_UPPER_COM_FRACTION = 0.5
+EXO_FOREARM_COM_FRACTION = 0.4
+
+
+def model_path(name: str):
+    """Path of a shipped MJCF file (``able.xml`` or ``arm.xml``)."""
+    try:
+        return resources.files("absynth.models") / name
+    except ModuleNotFoundError:  # a source checkout on the path, not installed
+        return Path(__file__).resolve().parents[1] / "models" / name
+
+
+class PlantParams(NamedTuple):
+    """Exoskeleton, low-level loop and coupling parameters of one rollout.
+
+    Attributes:
+      gravity_id_error: relative error of the identified exo gravity model [-];
+        the compensation applies ``(1 + e)`` times the true gravity torque.
+      friction_id_error: relative error of the identified viscous friction [-].
+      exo_damping: (4,) true viscous joint friction [N m s/rad].
+      dry_friction: (4,) Coulomb friction, never compensated [N m].
+      dry_friction_speed: speed over which dry friction is smoothed [rad/s].
+      torque_limit: (4,) motor torque saturation [N m].
+      cuff_stiffness: translational stiffness of each cuff [N/m].
+      cuff_damping: translational damping of each cuff [N s/m].
+      misalignment: (3,) human shoulder centre minus exo shoulder centre [m].
+      encoder_resolution: joint encoder quantum [rad].
+      velocity_filter_hz: cut-off of the first-order filter on the
+        differentiated encoder signal [Hz].
+      limit_stiffness: stiffness of the smooth joint-limit penalties [N m/rad].
+      limit_width: width of the penalties' smooth onset [rad].
+    """
+
+    gravity_id_error: jax.Array
+    friction_id_error: jax.Array
+    exo_damping: jax.Array
+    dry_friction: jax.Array
+    dry_friction_speed: jax.Array
+    torque_limit: jax.Array
+    cuff_stiffness: jax.Array
+    cuff_damping: jax.Array
+    misalignment: jax.Array
+    encoder_resolution: jax.Array
+    velocity_filter_hz: jax.Array
+    limit_stiffness: jax.Array
+    limit_width: jax.Array
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Static indices into the composed model (numpy, never traced)."""
+
+    exo_qpos: np.ndarray  # (4,) qpos address of each exo joint, seed order
+    exo_dof: np.ndarray
+    arm_qpos: np.ndarray
+    arm_dof: np.ndarray
+    exo_jnt: np.ndarray  # (4,) joint ids, seed order
+    arm_jnt: np.ndarray
+    body: dict  # name -> id
+    site: dict  # name -> id
+    site_joints: dict  # site name -> (4,) bool: which seed-order joints of its tree move it
+    exo_gravity_mask: np.ndarray  # (4, nbody): bodies moved by each exo joint
+    nv: int
+
+    @staticmethod
+    def of(m: mujoco.MjModel) -> "Layout":
+        def jid(name):
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+        exo_jnt = np.array([jid(EXO_PREFIX + j) for j in SEED_JOINTS])
+        arm_jnt = np.array([jid(ARM_PREFIX + j) for j in SEED_JOINTS])
+        if (exo_jnt < 0).any() or (arm_jnt < 0).any():
+            raise ValueError("composed model lacks one of the joints " + ", ".join(SEED_JOINTS))
+        body = {m.body(i).name: i for i in range(m.nbody)}
+        site = {m.site(i).name: i for i in range(m.nsite)}
+
+        def ancestors(b):
+            out = set()
+            while b > 0:
+                out.add(b)
+                b = m.body_parentid[b]
+            return out
+
+        site_joints = {}
+        for name, sid in site.items():
+            up = ancestors(m.site_bodyid[sid])
+            tree = exo_jnt if name.startswith(EXO_PREFIX) else arm_jnt
+            site_joints[name] = np.array([m.jnt_bodyid[j] in up for j in tree])
+        gravity_mask = np.array(
+            [[m.jnt_bodyid[j] in ancestors(b) for b in range(m.nbody)] for j in exo_jnt]
+        )
+        return Layout(
+            exo_qpos=m.jnt_qposadr[exo_jnt],
+            exo_dof=m.jnt_dofadr[exo_jnt],
+            arm_qpos=m.jnt_qposadr[arm_jnt],
+            arm_dof=m.jnt_dofadr[arm_jnt],
+            exo_jnt=exo_jnt,
+            arm_jnt=arm_jnt,
+            body=body,
+            site=site,
+            site_joints=site_joints,
+            exo_gravity_mask=gravity_mask,
+            nv=m.nv,
+        )
+
+
+def compose(
+    height=1.75, mass=75.0, female=0.0, misalignment=(0.0, 0.0, 0.0), pointer_length=0.15
+) -> mujoco.MjModel:
+    """Compose ABLE and a subject's arm with MjSpec and compile them.
+
+    Args:
+      height: subject stature [m].
+      mass: subject body mass [kg].
+      female: 0 male table, 1 female table (de Leva), blends in between.
+      misalignment: (3,) human shoulder centre minus ABLE's [m].
+      pointer_length: rod tip beyond the wrist, along the forearm [m].
+
+    Returns:
+      The compiled ``mujoco.MjModel`` (exo joints first, arm joints prefixed ``arm_``).
+    """
+    length, seg_mass, com, inertia = anthropometry.segments(
+        float(height), float(mass), float(female), xp=np
+    )
+    upper, fore = length[0], length[1]
+
+    arm = mujoco.MjSpec.from_file(str(model_path("arm.xml")))
+    for i, name in enumerate(anthropometry.SEGMENTS):
+        b = arm.body(name)
+        b.mass, b.ipos, b.inertia = seg_mass[i], [0.0, 0.0, -com[i]], inertia[i]
+    arm.body("forearm").pos = [0.0, 0.0, -upper]
+    arm.body("hand").pos = [0.0, 0.0, -fore]
+    arm.site("cuff_upper").pos = [0.0, 0.0, -CUFF_UPPER_FRACTION * upper]
+    arm.site("cuff_wrist").pos = [0.0, 0.0, -CUFF_WRIST_FRACTION * fore]
+    arm.site("wrist").pos = [0.0, 0.0, -fore]
+    arm.site("pointer").pos = [0.0, 0.0, -pointer_length]
+    _scale_capsule(arm.body("upper_arm").first_geom(), upper)
+    _scale_capsule(arm.body("forearm").first_geom(), fore)
+    hand_geoms = arm.body("hand").geoms
+    _scale_capsule(hand_geoms[0], length[2])
+    hand_geoms[1].fromto = [0.0, 0.0, -length[2], 0.0, 0.0, -max(pointer_length, length[2])]
+
+    exo = mujoco.MjSpec.from_file(str(model_path("able.xml")))
+    upper_tube, fore_tube = exo.body("exo_upper_arm"), exo.body("exo_forearm")
+    upper_tube.ipos = [upper_tube.ipos[0], upper_tube.ipos[1], -EXO_UPPER_COM_FRACTION * upper]
+    fore_tube.ipos = [fore_tube.ipos[0], fore_tube.ipos[1], -EXO_FOREARM_COM_FRACTION * fore]
+    fore_tube.pos = [0.0, 0.0, -upper]
+    exo.site("exo_cuff_upper").pos = [0.0, 0.0, -CUFF_UPPER_FRACTION * upper]
+    exo.site("exo_cuff_wrist").pos = [0.0, 0.0, -CUFF_WRIST_FRACTION * fore]
+    _scale_capsule(upper_tube.first_geom(), upper)
+    _scale_capsule(fore_tube.first_geom(), fore)
+
+    shoulder = exo.worldbody.add_frame(pos=list(np.asarray(misalignment, dtype=float)))
+    exo.attach(arm, frame=shoulder, prefix=ARM_PREFIX)
+    return exo.compile()
+
+
+def _scale_capsule(geom, length):
+    x0, y0, z0 = geom.fromto[:3]
+    geom.fromto = [x0, y0, z0, geom.fromto[3], geom.fromto[4], z0 - length]
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A composed template model, its MJX copy, indices and default parameters."""
+
+    mj_model: mujoco.MjModel
+    model: mjx.Model
+    layout: Layout
+    exo_range: np.ndarray  # (4, 2) mechanical stops, seed order [rad]
+    arm_range: np.ndarray  # (4, 2) anatomical range, seed order [rad]
+    defaults: PlantParams
+
+    @property
+    def dt(self) -> float:
+        return float(self.mj_model.opt.timestep)
+
+
+def build_plant(dt: float = 0.001) -> Plant:
+    """Compose the nominal subject's model, put it on the device, read defaults."""
+    mj_model = compose()
+    if mj_model.nu or mj_model.neq or mj_model.ntendon:
+        raise ValueError("absynth's plant must have no actuators, equalities or tendons")
+    mj_model.opt.timestep = dt
+    layout = Layout.of(mj_model)
+    defaults = PlantParams(
+        gravity_id_error=0.05,
+        friction_id_error=-0.2,
+        exo_damping=mj_model.dof_damping[layout.exo_dof].copy(),
+        dry_friction=np.array(mj_model.numeric("dry_friction").data),
+        dry_friction_speed=0.02,
+        torque_limit=np.array(mj_model.numeric("torque_limit").data),
+        cuff_stiffness=2000.0,
+        cuff_damping=20.0,
+        misalignment=np.zeros(3),
+        encoder_resolution=1e-5,
+        velocity_filter_hz=50.0,
+        limit_stiffness=20.0,
+        limit_width=0.05,
+    )
+    return Plant(
+        mj_model=mj_model,
+        model=mjx.put_model(mj_model, impl="jax"),
+        layout=layout,
+        exo_range=mj_model.jnt_range[layout.exo_jnt].copy(),
+        arm_range=mj_model.jnt_range[layout.arm_jnt].copy(),
+        defaults=defaults,
+    )
+
+
+def subject_model(
+    plant: Plant,
+    seg: anthropometry.Segments,
+    misalignment,
+    pointer_length,
+    exo_damping,
+    arm_damping,
+) -> mjx.Model:
+    """The template ``mjx.Model`` with one subject's numbers in its fields.
+
+    The same numbers ``compose`` writes through MjSpec, written here into the
+    traced fields (body_pos, body_ipos, body_mass, body_inertia, site_pos,
+    dof_damping, body_subtreemass), so that vmapping over subjects batches the
+    model instead of recompiling it.
+    """
+    m, lay = plant.model, plant.layout
+    b, s = lay.body, lay.site
+    upper, fore = seg.length[0], seg.length[1]
+    zero = jnp.zeros_like(upper)
+
+    def down(z):  # a point on a segment axis, below its proximal joint
+        return jnp.stack([zero, zero, -z])
+
+    arm_bodies = [b[ARM_PREFIX + name] for name in anthropometry.SEGMENTS]
+    body_pos = m.body_pos.at[b["exo_forearm"]].set(down(upper))
+    body_pos = body_pos.at[arm_bodies[0]].set(jnp.asarray(misalignment, body_pos.dtype))
+    body_pos = body_pos.at[arm_bodies[1]].set(down(upper))
+    body_pos = body_pos.at[arm_bodies[2]].set(down(fore))
+
+    body_ipos = m.body_ipos.at[b["exo_upper_arm"], 2].set(-EXO_UPPER_COM_FRACTION * upper)
+    body_ipos = body_ipos.at[b["exo_forearm"], 2].set(-EXO_FOREARM_COM_FRACTION * fore)
+    body_ipos = body_ipos.at[np.array(arm_bodies)].set(
+        jnp.stack([jnp.zeros(3), jnp.zeros(3), -seg.com], axis=1)
+    )
+    body_mass = m.body_mass.at[np.array(arm_bodies)].set(seg.mass)
+    body_inertia = m.body_inertia.at[np.array(arm_bodies)].set(seg.inertia)
+
+    site_pos = m.site_pos
+    for name, z in (
+        ("exo_cuff_upper", CUFF_UPPER_FRACTION * upper),
+        ("exo_cuff_wrist", CUFF_WRIST_FRACTION * fore),
+        ("arm_cuff_upper", CUFF_UPPER_FRACTION * upper),
+        ("arm_cuff_wrist", CUFF_WRIST_FRACTION * fore),
+        ("arm_wrist", fore),
+        ("arm_pointer", pointer_length),
+    ):
+        site_pos = site_pos.at[s[name]].set(down(z))
+
+    dof_damping = m.dof_damping.at[lay.exo_dof].set(exo_damping)
+    dof_damping = dof_damping.at[lay.arm_dof].set(arm_damping)
+    return m.replace(
+        body_pos=body_pos,
+        body_ipos=body_ipos,
+        body_mass=body_mass,
+        body_inertia=body_inertia,
+        body_subtreemass=_subtree_mass(m, body_mass),
+        site_pos=site_pos,
+        dof_damping=dof_damping,
+    )
+
+
+def _subtree_mass(m: mjx.Model, body_mass):
+    parent = np.asarray(m.body_parentid)
+    total = body_mass
+    for child in range(m.nbody - 1, 0, -1):  # children have larger ids than parents
+        total = total.at[parent[child]].add(total[child])
+    return total
+
+
+# --- stepping ---------------------------------------------------------------
+
+
+def evaluate(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """Position and velocity stages at the current state (kinematics, M, bias)."""
+    d = mjx_forward.fwd_position(m, d)
+    return mjx_forward.fwd_velocity(m, d)
+
+
+def advance(m: mjx.Model, d: mjx.Data, qfrc_applied) -> mjx.Data:
+    """Finish the step from an evaluated ``d`` under the given joint forces.
+
+    Equivalent to ``mjx.step`` with ``qfrc_applied`` set, for a model with no
+    actuators and no constraint rows (which ``build_plant`` checks), but without
+    repeating the position and velocity stages the controller already used.
+    """
+    d = d.replace(qfrc_applied=qfrc_applied)
+    d = mjx_forward.fwd_acceleration(m, d)
+    d = d.replace(qacc=d.qacc_smooth)
+    return mjx_forward.euler(m, d)
+
+
+def initial_data(plant: Plant, q_exo, q_arm) -> mjx.Data:
+    """Data at rest with the exo at ``q_exo`` and the arm at ``q_arm`` (seed order)."""
+    d = mjx.make_data(plant.model, impl="jax")
+    lay = plant.layout
+    qpos = d.qpos.at[lay.exo_qpos].set(q_exo).at[lay.arm_qpos].set(q_arm)
+    return d.replace(qpos=qpos)
+
+
+# --- kinematic quantities ---------------------------------------------------
+
+
+def hinge_jacobian(d: mjx.Data, joints: np.ndarray, moves: np.ndarray, point) -> jax.Array:
+    """(3, 4) translational Jacobian of a world point w.r.t. four hinges.
+
+    Args:
+      d: evaluated data (joint axes and anchors current).
+      joints: (4,) joint ids, seed order.
+      moves: (4,) static bool, whether each joint moves the point's body.
+      point: (3,) world point [m].
+    """
+    axes, anchors = d.xaxis[joints], d.xanchor[joints]
+    columns = jnp.cross(axes, point - anchors) * jnp.asarray(moves, axes.dtype)[:, None]
+    return columns.T
+
+
+def site_jacobian(plant: Plant, d: mjx.Data, site: str, point=None) -> jax.Array:
+    """(3, 4) Jacobian of a site (or of ``point`` fixed to the site's body)."""
+    lay = plant.layout
+    joints = lay.exo_jnt if site.startswith(EXO_PREFIX) else lay.arm_jnt
+    p = d.site_xpos[lay.site[site]] if point is None else point
+    return hinge_jacobian(d, joints, lay.site_joints[site], p)
+
+
+def exo_gravity_torque(m: mjx.Model, d: mjx.Data, layout: Layout) -> jax.Array:
+    """(4,) generalised gravity force on the exo joints, seed order [N m].
+
+    The torque gravity exerts; a compensation applies its negative.
+    """
+    axes, anchors = d.xaxis[layout.exo_jnt], d.xanchor[layout.exo_jnt]
+    weight = m.body_mass[:, None] * jnp.asarray(GRAVITY, d.xipos.dtype)  # (nbody, 3)
+    lever = d.xipos[None, :, :] - anchors[:, None, :]  # (4, nbody, 3)
+    moment = jnp.cross(lever, weight[None]) * jnp.asarray(layout.exo_gravity_mask)[..., None]
+    return jnp.einsum("jk,jk->j", axes, moment.sum(axis=1))
+
+
+def mass_matrix(m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """(nv, nv) joint-space inertia of an evaluated ``d`` (armature included)."""
+    return mjx.full_m(m, d)
+
+
+def dry_friction_torque(qdot, dry_friction, speed):
+    """Smoothed Coulomb friction ``-F tanh(qdot / speed)`` [N m]."""
+    return -dry_friction * jnp.tanh(qdot / speed)
+
+
+def cuff_force(p_arm, v_arm, p_exo, v_exo, stiffness, damping):
+    """Force the exo exerts on the arm at one cuff [N] (the F/T sensor reading)."""
+    return -stiffness * (p_arm - p_exo) - damping * (v_arm - v_exo)

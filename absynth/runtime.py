@@ -1,0 +1,26 @@
+"""Process-level JAX settings shared by the CLI, the benchmarks and the tests."""
+
+import os
+from pathlib import Path
+
+import jax
+
+
+def enable_compilation_cache(path=None) -> Path:
+    """Turn on JAX's persistent compilation cache (rollouts compile in tens of seconds).
+
+    The directory is ``path``, else ``$ABSYNTH_JAX_CACHE``, else
+    ``~/.cache/absynth/jax``.
+    """
+    cache = Path(path or os.environ.get("ABSYNTH_JAX_CACHE") or Path.home() / ".cache/absynth/jax")
+    cache.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return cache
+
+
+def device_summary() -> str:
+    """E.g. ``'cpu x2'`` or ``'NVIDIA H100 80GB HBM3 x1'``."""
+    devices = jax.devices()
+    return f"{devices[0].device_kind} x{len(devices)}"

@@ -1,0 +1,303 @@
+"""The parametric reaching subject: plans a pointing, holds a synergy, is noisy.
+
+A simulated person points with a rod from a start posture beside the torso to a
+target and stops. Only its muscle torques (and the exo's) move the arm.
+
+Plan. A minimum-jerk hand path (Flash & Hogan 1985) from the start point to the
+aimed target in ``movement_time`` seconds, then hold. Trial-to-trial variability:
+the duration is drawn log-normally (``duration_cv``), the aim point scatters
+around the target (``aim_sd``); both from the rollout's seed.
+
+Execution, at the arm's joints (seed order q1..q4):
+
+    tau_h = tau_ff + J^T F_hand + tau_null + noise
+
+* ``tau_ff``: feedforward from the subject's internal model of its own arm,
+  ``(1 + internal_model_error) ((M + a M_exo) qdd_plan + bias)``, where
+  ``qdd_plan`` is the joint acceleration that realises the planned hand
+  acceleration while keeping the natural synergy. ``a = exo_adaptation`` is
+  how much of the exo's inertia (joint-aligned, as felt through the cuffs) the
+  subject has learnt to expect: a practised subject (the seed's did eight
+  pointings per mode after familiarisation) has adapted, ``a = 1``; a naive
+  one, ``a = 0``, is pushed off its synergy by the exo's inertia alone. The
+  exo's weight and viscous friction are compensated by the robot, not the
+  subject.
+* ``F_hand = K_h (x_plan - x) + D_h (v_plan - v)``: task-space impedance.
+* ``tau_null``: null-space impedance toward the natural synergy. The arm has
+  one redundant direction ``n`` (J n = 0). The synergy is a preferred linear
+  joint-velocity coupling ``c . qdot = 0`` (unit row ``c``), integrated from
+  the start posture as ``c . (q - q0) = 0``. The displacement along ``n`` that
+  would restore it is ``beta = -c.(q - q0) / (c . n)``, and the subject pulls
+  toward it with ``K_n beta + D_n dbeta/dt`` along ``n``. People hold such
+  task-irrelevant directions loosely (uncontrolled manifold; Scholz & Schoener
+  1999), so ``K_n, D_n`` are small next to the hand impedance: this is what lets
+  a viscous field of k ~ 1 N m s/rad reshape the coordination.
+* ``noise``: signal-dependent motor noise, ``(floor + sd |tau|) * eta`` with
+  ``eta`` an Ornstein-Uhlenbeck process of unit variance per joint (seeded).
+
+Feedback (the impedance terms) can be delayed by ``feedback_delay``; the
+internal model and the intrinsic muscle terms are not.
+
+The default subject is healthy, with the q2-q4 coupling the seed measured on its
+subject (0.75 qdot2 + qdot4 = 0). ``patient()`` holds a pathological synergy,
+shoulder abduction coupled to elbow flexion, and holds it hard.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from absynth.numerics import safe_norm
+
+# Below this |c . n| (unit synergy row against the unit null direction) the synergy
+# can no longer be held by null-space motion; the correction fades out smoothly.
+SYNERGY_REGULARISATION = 0.05
+# Damping of the synergy-consistent acceleration solve [-].
+PLAN_REGULARISATION = 0.02
+
+
+class SubjectParams(NamedTuple):
+    """One simulated subject (every leaf may carry a batch axis).
+
+    Attributes:
+      height: stature [m].
+      mass: body mass [kg].
+      female: 0 male, 1 female (de Leva tables), blends in between [-].
+      pointer_length: rod tip beyond the wrist [m].
+      start_posture: (4,) joint angles at the start point, seed order [rad].
+      movement_time: planned reach duration [s].
+      duration_cv: trial-to-trial coefficient of variation of the duration [-].
+      aim_sd: trial-to-trial scatter of the aimed point, per axis [m].
+      synergy: (4,) natural joint-velocity coupling row c (c . qdot = 0) [-].
+      synergy_stiffness: null-space stiffness toward the synergy [N m/rad].
+      synergy_damping: null-space damping toward the synergy [N m s/rad].
+      hand_stiffness: task-space stiffness toward the plan [N/m].
+      hand_damping: task-space damping toward the plan [N s/m].
+      internal_model_error: relative error of the internal arm model [-].
+      exo_adaptation: share of the exo's inertia in the internal model [-].
+      noise_sd: signal-dependent motor noise, share of |torque| [-].
+      noise_floor: constant motor noise [N m].
+      noise_time_constant: correlation time of the motor noise [s].
+      feedback_delay: delay of the impedance feedback [s].
+      joint_damping: passive joint viscosity of the arm [N m s/rad].
+    """
+
+    height: jax.Array
+    mass: jax.Array
+    female: jax.Array
+    pointer_length: jax.Array
+    start_posture: jax.Array
+    movement_time: jax.Array
+    duration_cv: jax.Array
+    aim_sd: jax.Array
+    synergy: jax.Array
+    synergy_stiffness: jax.Array
+    synergy_damping: jax.Array
+    hand_stiffness: jax.Array
+    hand_damping: jax.Array
+    internal_model_error: jax.Array
+    exo_adaptation: jax.Array
+    noise_sd: jax.Array
+    noise_floor: jax.Array
+    noise_time_constant: jax.Array
+    feedback_delay: jax.Array
+    joint_damping: jax.Array
+
+
+# The seed's start point: beside the torso, elbow flexed, forearm forward.
+SEED_START_POSTURE = np.array([0.4, -0.4, -0.2, 1.6])
+# The seed's target, relative to the start point: ~20 cm under, 30 cm to the
+# left, in front of the subject (x forward, y left, z up) [m].
+SEED_TARGET = np.array([0.10, 0.30, -0.20])
+# The seed's identified natural coupling, C = [0 0.75 0 1].
+SEED_NATURAL_SYNERGY = np.array([0.0, 0.75, 0.0, 1.0])
+
+
+def healthy() -> SubjectParams:
+    """The default subject: the seed's healthy, right-handed adult male."""
+    return SubjectParams(
+        height=1.75,
+        mass=75.0,
+        female=0.0,
+        pointer_length=0.15,
+        start_posture=SEED_START_POSTURE.copy(),
+        movement_time=1.0,
+        duration_cv=0.05,
+        aim_sd=0.005,
+        synergy=SEED_NATURAL_SYNERGY.copy(),
+        synergy_stiffness=1.5,
+        synergy_damping=0.3,
+        hand_stiffness=300.0,
+        hand_damping=20.0,
+        internal_model_error=0.0,
+        exo_adaptation=1.0,
+        noise_sd=0.05,
+        noise_floor=0.03,
+        noise_time_constant=0.05,
+        feedback_delay=0.0,
+        joint_damping=0.1,
+    )
+
+
+def patient() -> SubjectParams:
+    """A hemiparetic-like subject: pathological flexor synergy held hard.
+
+    Shoulder abduction is coupled to elbow flexion (qdot1 = 0.8 qdot4), the
+    synergy is held four times as stiffly, the hand impedance is lower, the reach
+    slower and noisier.
+    """
+    return healthy()._replace(
+        synergy=np.array([1.0, 0.0, 0.0, -0.8]),
+        synergy_stiffness=6.0,
+        synergy_damping=1.2,
+        hand_stiffness=200.0,
+        hand_damping=15.0,
+        movement_time=1.4,
+        duration_cv=0.10,
+        aim_sd=0.01,
+        noise_sd=0.10,
+    )
+
+
+PRESETS = {"healthy": healthy, "patient": patient}
+
+
+class Plan(NamedTuple):
+    """One trial's plan: min-jerk from ``start`` to ``aim`` in ``duration``."""
+
+    start: jax.Array  # (3,) [m]
+    aim: jax.Array  # (3,) [m]
+    duration: jax.Array  # [s]
+
+
+def draw_plan(subject: SubjectParams, start, target, key) -> Plan:
+    """The trial's plan, with duration and aim drawn from ``key``."""
+    k_duration, k_aim = jax.random.split(key)
+    z = jax.random.normal(k_duration, dtype=start.dtype)
+    duration = subject.movement_time * jnp.exp(subject.duration_cv * z)
+    aim = target + subject.aim_sd * jax.random.normal(k_aim, (3,), dtype=start.dtype)
+    return Plan(start=start, aim=aim, duration=duration)
+
+
+def min_jerk(plan: Plan, t):
+    """Planned hand position [m], velocity [m/s], acceleration [m/s^2] at time t [s]."""
+    s = jnp.clip(t / plan.duration, 0.0, 1.0)
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    rate = (30 * s**2 - 60 * s**3 + 30 * s**4) / plan.duration
+    accel = (60 * s - 180 * s**2 + 120 * s**3) / plan.duration**2
+    moving = (t > 0) & (t < plan.duration)
+    delta = plan.aim - plan.start
+    return (
+        plan.start + shape * delta,
+        jnp.where(moving, rate, 0.0) * delta,
+        jnp.where(moving, accel, 0.0) * delta,
+    )
+
+
+class ArmState(NamedTuple):
+    """What the subject's body knows of its arm at one step (seed order)."""
+
+    q: jax.Array  # (4,) [rad]
+    qdot: jax.Array  # (4,) [rad/s]
+    hand: jax.Array  # (3,) pointer tip [m]
+    jacobian: jax.Array  # (3, 4) [m/rad]
+    inertia: jax.Array  # (4, 4) joint-space inertia of the arm [kg m^2]
+    exo_inertia: jax.Array  # (4, 4) joint-space inertia of the exo, joint-aligned [kg m^2]
+    bias: jax.Array  # (4,) gravity + Coriolis torques of the arm [N m]
+
+
+class SubjectState(NamedTuple):
+    noise: jax.Array  # (4,) unit-variance OU state
+    jacobian_prev: jax.Array  # (3, 4), for the Jdot qdot term
+    feedback: jax.Array  # (L, 8) ring buffer of hand pos/vel, synergy error/rate
+
+
+def initial_state(jacobian, delay_buffer: int) -> SubjectState:
+    return SubjectState(
+        noise=jnp.zeros(4, jacobian.dtype),
+        jacobian_prev=jacobian,
+        feedback=jnp.zeros((delay_buffer, 8), jacobian.dtype),
+    )
+
+
+def null_direction(J):
+    """Unit vector spanning the null space of a (3, 4) Jacobian.
+
+    The generalised cross product of J's rows: smooth in J, no SVD, sign fixed.
+    """
+    minors = [jnp.linalg.det(J[:, [j for j in range(4) if j != i]]) for i in range(4)]
+    n = jnp.stack([m if i % 2 == 0 else -m for i, m in enumerate(minors)])
+    return n / jnp.maximum(safe_norm(n), 1e-12)
+
+
+def synergy_error(subject: SubjectParams, q, qdot):
+    """Violation of the natural synergy: ``c.(q - q0)`` [rad] and ``c.qdot`` [rad/s]."""
+    c = subject.synergy / safe_norm(subject.synergy)
+    return jnp.dot(c, q - subject.start_posture), jnp.dot(c, qdot)
+
+
+def muscle_torque(
+    subject: SubjectParams,
+    plan: Plan,
+    state: SubjectState,
+    arm: ArmState,
+    t,
+    step,
+    noise_key,
+    dt: float,
+):
+    """The subject's joint torques at one control step.
+
+    Args:
+      subject: the subject's parameters.
+      plan: this trial's plan.
+      state: the subject's internal state (noise, delay line).
+      arm: the arm's current state.
+      t: time since the start of the trial [s].
+      step: integer control step (indexes the delay line and the noise draws).
+      noise_key: this trial's motor-noise key.
+      dt: control period [s].
+
+    Returns:
+      ``(torque, next_state)``: (4,) muscle torques [N m], seed order.
+    """
+    x_plan, v_plan, a_plan = min_jerk(plan, t)
+    J = arm.jacobian
+    hand_vel = J @ arm.qdot
+    err, err_rate = synergy_error(subject, arm.q, arm.qdot)
+
+    # Delay line of what the feedback sees; delay 0 reads what was just written.
+    size = state.feedback.shape[0]
+    now = jnp.concatenate([arm.hand, hand_vel, err[None], err_rate[None]])
+    feedback = state.feedback.at[step % size].set(now)
+    lag = jnp.clip(jnp.round(subject.feedback_delay / dt), 0, size - 1).astype(step.dtype)
+    seen = feedback[(step - jnp.minimum(lag, step)) % size]
+    seen_hand, seen_vel, seen_err, seen_rate = seen[:3], seen[3:6], seen[6], seen[7]
+
+    f_hand = subject.hand_stiffness * (x_plan - seen_hand) + subject.hand_damping * (
+        v_plan - seen_vel
+    )
+    n = null_direction(J)
+    c = subject.synergy / safe_norm(subject.synergy)
+    cn = jnp.dot(c, n)
+    gain = cn / (cn**2 + SYNERGY_REGULARISATION**2)  # ~1 / (c . n), bounded
+    restoring = -(subject.synergy_stiffness * seen_err + subject.synergy_damping * seen_rate)
+    tau_null = restoring * gain * n
+
+    # Internal model: the joint acceleration that realises the planned hand
+    # acceleration with the synergy held (c . qdd = 0), then inverse dynamics.
+    jdot_qdot = (J - state.jacobian_prev) @ arm.qdot / dt
+    A = jnp.concatenate([J, c[None]], axis=0)
+    rhs = jnp.concatenate([a_plan - jdot_qdot, jnp.zeros(1, J.dtype)])
+    qdd_plan = jnp.linalg.solve(A.T @ A + PLAN_REGULARISATION**2 * jnp.eye(4), A.T @ rhs)
+    inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
+    tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias)
+
+    torque = tau_ff + J.T @ f_hand + tau_null
+    decay = dt / subject.noise_time_constant
+    w = jax.random.normal(jax.random.fold_in(noise_key, step), (4,), dtype=J.dtype)
+    eta = state.noise * (1.0 - decay) + jnp.sqrt(2.0 * decay) * w
+    torque = torque + (subject.noise_floor + subject.noise_sd * jnp.abs(torque)) * eta
+    return torque, SubjectState(noise=eta, jacobian_prev=J, feedback=feedback)

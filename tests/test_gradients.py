@@ -1,0 +1,62 @@
+"""Autodiff through the closed-loop rollout against central finite differences (float64)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from absynth import metrics, rollout
+from absynth import plant as plant_lib
+
+# A short reach keeps the compile of the reverse pass small; float64 makes the
+# finite differences trustworthy. The encoder quantum is made negligible: a
+# quantiser is piecewise constant, and straight-through gradients are exact only
+# for the unquantised signal.
+DURATION = 0.3
+FD_STEP = 1e-5
+GRAD_RTOL = 2e-4
+
+
+@pytest.fixture(scope="module")
+def problem():
+    with jax.enable_x64(True):
+        p = plant_lib.build_plant()
+        cfg = rollout.SimConfig(duration=DURATION, reach_margin=0.0)
+        fine = p.defaults._replace(encoder_resolution=1e-12)
+        base = rollout.make_scenario(
+            p, k=1.0, eps=0.5, C=jnp.array([[0.0, 1.0, 0.0, 3.0]]), plant_params=fine, seed=5
+        )
+        transparent = base._replace(field=base.field._replace(k=0.0 * base.field.k))
+        ref = rollout.rollout(p, cfg, transparent)
+
+        def loss(k, eps, C):
+            sc = base._replace(field=base.field._replace(k=k, eps=eps, C=C))
+            out = rollout.rollout(p, cfg, sc)
+            m = metrics.reach_metrics(out, ref.hand, cfg, p.dt)
+            return 1e4 * m["hand_path_dev_rms"] ** 2 - 10.0 * m["mean_power"]
+
+        yield jax.jit(loss), base.field
+
+
+def _central(f, x, h=FD_STEP):
+    return (f(x + h) - f(x - h)) / (2 * h)
+
+
+def test_reverse_and_forward_gradients_match_finite_differences(problem):
+    loss, field = problem
+    with jax.enable_x64(True):
+        k, eps, C = field.k, field.eps, field.C
+        value = loss(k, eps, C)
+        assert np.isfinite(value) and float(value) > 0
+        g_k, g_eps, g_C = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(k, eps, C)
+        fd_k = _central(lambda x: loss(x, eps, C), k)
+        fd_eps = _central(lambda x: loss(k, x, C), eps)
+        fd_C = _central(lambda x: loss(k, eps, C.at[0, 3].set(x)), C[0, 3])
+        np.testing.assert_allclose(g_k, fd_k, rtol=GRAD_RTOL, err_msg="dL/dk reverse")
+        np.testing.assert_allclose(g_eps, fd_eps, rtol=GRAD_RTOL, err_msg="dL/deps reverse")
+        np.testing.assert_allclose(g_C[0, 3], fd_C, rtol=GRAD_RTOL, err_msg="dL/dC reverse")
+
+        _, jvp_k = jax.jvp(lambda x: loss(x, eps, C), (k,), (jnp.ones_like(k),))
+        _, jvp_eps = jax.jvp(lambda x: loss(k, x, C), (eps,), (jnp.ones_like(eps),))
+        np.testing.assert_allclose(jvp_k, fd_k, rtol=GRAD_RTOL, err_msg="dL/dk forward")
+        np.testing.assert_allclose(jvp_eps, fd_eps, rtol=GRAD_RTOL, err_msg="dL/deps forward")

@@ -1,0 +1,183 @@
+"""The plant: composition per subject, MJX against MuJoCo C, kinematic helpers."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from absynth import anthropometry
+from absynth import plant as plant_lib
+
+# MJX (float64) against MuJoCo C after a few hundred steps from the same state.
+MJX_VS_C_ATOL = 1e-8
+# Fields written by MjSpec and by subject_model are the same numbers.
+FIELD_ATOL = 1e-12
+
+SUBJECT = dict(
+    height=1.62, mass=58.0, female=1.0, misalignment=(0.01, -0.015, 0.02), pointer_length=0.12
+)
+
+
+@pytest.fixture(scope="module")
+def plant64():
+    with jax.enable_x64(True):
+        yield plant_lib.build_plant()
+
+
+@pytest.fixture(scope="module")
+def composed():
+    return plant_lib.compose(**SUBJECT)
+
+
+def _subject_model(p):
+    seg = anthropometry.segments(SUBJECT["height"], SUBJECT["mass"], SUBJECT["female"])
+    return plant_lib.subject_model(
+        p,
+        seg,
+        jnp.asarray(SUBJECT["misalignment"]),
+        SUBJECT["pointer_length"],
+        p.defaults.exo_damping,
+        0.1 * jnp.ones(4),
+    )
+
+
+def test_layout_names_the_seed_joint_order(plant):
+    m, lay = plant.mj_model, plant.layout
+    names = [m.joint(j).name for j in lay.exo_jnt] + [m.joint(j).name for j in lay.arm_jnt]
+    assert names == [
+        "exo_abduction",
+        "exo_rotation",
+        "exo_flexion",
+        "exo_elbow",
+        "arm_abduction",
+        "arm_rotation",
+        "arm_flexion",
+        "arm_elbow",
+    ]
+    assert m.nu == 0 and m.neq == 0
+
+
+def test_no_constraint_rows_anywhere(composed):
+    d = mujoco.MjData(composed)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        d.qpos[:] = rng.uniform(-2.5, 2.5, composed.nq)  # far outside any range
+        mujoco.mj_forward(composed, d)
+        assert d.nefc == 0 and d.ncon == 0
+
+
+def test_subject_fields_match_the_mjspec_composition(plant64, composed):
+    with jax.enable_x64(True):
+        m = _subject_model(plant64)
+    for field in (
+        "body_pos",
+        "body_ipos",
+        "body_mass",
+        "body_inertia",
+        "body_subtreemass",
+        "site_pos",
+    ):
+        np.testing.assert_allclose(
+            np.asarray(getattr(m, field)), getattr(composed, field), atol=FIELD_ATOL, err_msg=field
+        )
+
+
+def test_arm_template_holds_de_leva_for_the_nominal_subject():
+    spec = mujoco.MjSpec.from_file(str(plant_lib.model_path("arm.xml")))
+    seg = anthropometry.segments(1.75, 75.0, 0.0)
+    for i, name in enumerate(anthropometry.SEGMENTS):
+        body = spec.body(name)
+        np.testing.assert_allclose(body.mass, seg.mass[i], rtol=1e-3, err_msg=name)
+        np.testing.assert_allclose(-body.ipos[2], seg.com[i], rtol=1e-3, err_msg=name)
+        np.testing.assert_allclose(body.inertia, seg.inertia[i], rtol=2e-3, err_msg=name)
+    np.testing.assert_allclose(-spec.body("forearm").pos[2], seg.length[0], rtol=1e-3)
+    np.testing.assert_allclose(-spec.body("hand").pos[2], seg.length[1], rtol=1e-3)
+
+
+def test_de_leva_scaling():
+    male = anthropometry.segments(1.75, 70.0, 0.0)
+    np.testing.assert_allclose(male.mass, [0.0271 * 70, 0.0162 * 70, 0.0061 * 70])
+    np.testing.assert_allclose(male.length[:2], [0.1618 * 1.75, 0.1545 * 1.75])
+    np.testing.assert_allclose(male.com[0] / male.length[0], 0.5772)
+    half = anthropometry.segments(1.75, 70.0, 0.5)
+    female = anthropometry.segments(1.75, 70.0, 1.0)
+    np.testing.assert_allclose(half.mass, 0.5 * (male.mass + female.mass))
+
+
+def test_mjx_steps_like_mujoco_c(plant64, composed):
+    """Same state, same applied joint forces, 300 steps: MJX (absynth's split step) == C."""
+    rng = np.random.default_rng(1)
+    qpos = rng.uniform(-0.5, 0.5, composed.nq) + np.r_[0.4, -0.2, -0.4, 1.6, 0.4, -0.2, -0.4, 1.6]
+    qvel = rng.normal(scale=0.5, size=composed.nv)
+    qfrc = rng.normal(scale=1.0, size=composed.nv)
+    steps = 300
+
+    d = mujoco.MjData(composed)
+    d.qpos[:], d.qvel[:], d.qfrc_applied[:] = qpos, qvel, qfrc
+    for _ in range(steps):
+        mujoco.mj_step(composed, d)
+
+    with jax.enable_x64(True):
+        m = _subject_model(plant64)
+        dx = plant_lib.initial_data(plant64, np.zeros(4), np.zeros(4)).replace(
+            qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel)
+        )
+
+        def step(dx, _):
+            dx = plant_lib.evaluate(m, dx)
+            return plant_lib.advance(m, dx, jnp.asarray(qfrc)), None
+
+        dx, _ = jax.jit(lambda dx: jax.lax.scan(step, dx, None, length=steps))(dx)
+    np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=MJX_VS_C_ATOL, err_msg="qpos")
+    np.testing.assert_allclose(
+        np.asarray(dx.qvel), d.qvel, atol=MJX_VS_C_ATOL * 100, err_msg="qvel"
+    )
+
+
+def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
+    rng = np.random.default_rng(2)
+    qpos = rng.uniform(-1.0, 1.0, composed.nq)
+    d = mujoco.MjData(composed)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(composed, d)  # qvel = 0: qfrc_bias is gravity alone
+    lay = plant64.layout
+    with jax.enable_x64(True):
+        m = _subject_model(plant64)
+        dx = plant_lib.evaluate(
+            m,
+            plant_lib.initial_data(plant64, np.zeros(4), np.zeros(4)).replace(
+                qpos=jnp.asarray(qpos)
+            ),
+        )
+        gravity = plant_lib.exo_gravity_torque(m, dx, lay)
+        np.testing.assert_allclose(gravity, -d.qfrc_bias[lay.exo_dof], atol=1e-10)
+        for site in ("exo_cuff_upper", "exo_cuff_wrist", "arm_cuff_upper", "arm_pointer"):
+            jacp = np.zeros((3, composed.nv))
+            mujoco.mj_jacSite(composed, d, jacp, None, lay.site[site])
+            dofs = lay.exo_dof if site.startswith("exo_") else lay.arm_dof
+            np.testing.assert_allclose(
+                plant_lib.site_jacobian(plant64, dx, site), jacp[:, dofs], atol=1e-12, err_msg=site
+            )
+        # A point fixed to the body but off the site (a cuff's rest offset).
+        sid = lay.site["exo_cuff_wrist"]
+        point = d.site_xpos[sid] + d.site_xmat[sid].reshape(3, 3) @ np.array([0.01, -0.02, 0.005])
+        jacp = np.zeros((3, composed.nv))
+        mujoco.mj_jac(composed, d, jacp, None, point, composed.site_bodyid[sid])
+        np.testing.assert_allclose(
+            plant_lib.site_jacobian(plant64, dx, "exo_cuff_wrist", jnp.asarray(point)),
+            jacp[:, lay.exo_dof],
+            atol=1e-12,
+        )
+
+
+def test_cuff_force_is_a_spring_damper():
+    f = plant_lib.cuff_force(
+        jnp.array([0.01, 0.0, 0.0]),
+        jnp.zeros(3),
+        jnp.zeros(3),
+        jnp.array([0.0, 0.1, 0.0]),
+        2000.0,
+        20.0,
+    )
+    np.testing.assert_allclose(f, [-20.0, 2.0, 0.0], rtol=1e-6)

@@ -1,0 +1,174 @@
+"""Closed-loop rollouts: vmap against a loop, determinism, and the physics they must show.
+
+One compiled single-reach function and one compiled batch function serve every
+test here (module-scoped); the default 2 s reach costs milliseconds once compiled.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from absynth import metrics, rollout
+from absynth import subject as subj
+
+MODIFIED_C = jnp.array([[0.0, 1.0, 0.0, 3.0]])  # the seed's non-natural coupling
+# float32 rollouts, batched against unbatched: the same arithmetic, regrouped.
+VMAP_RTOL, VMAP_ATOL = 1e-4, 1e-6
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return rollout.SimConfig()
+
+
+@pytest.fixture(scope="module")
+def run_one(plant, cfg):
+    return jax.jit(lambda sc: rollout.rollout(plant, cfg, sc))
+
+
+@pytest.fixture(scope="module")
+def run_batch(plant, cfg):
+    return jax.jit(jax.vmap(lambda sc: rollout.rollout(plant, cfg, sc)))
+
+
+def _stack(scenarios):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *scenarios)
+
+
+@pytest.fixture(scope="module")
+def scenarios(plant):
+    small = subj.healthy()._replace(height=1.60, mass=55.0, female=1.0)
+    misaligned = plant.defaults._replace(misalignment=np.array([0.01, -0.01, 0.015]))
+    return [
+        rollout.make_scenario(plant, k=0.0, C=MODIFIED_C),
+        rollout.make_scenario(plant, k=1.0, eps=0.0, C=MODIFIED_C),
+        rollout.make_scenario(plant, k=1.0, eps=1.0, C=MODIFIED_C),
+        rollout.make_scenario(plant, k=1.0, eps=0.0, C=MODIFIED_C, seed=7),
+        rollout.make_scenario(
+            plant,
+            k=0.4,
+            eps=0.8,
+            C=MODIFIED_C,
+            subject=small,
+            plant_params=misaligned,
+            target=[0.15, 0.25, -0.15],
+            seed=3,
+        ),
+        rollout.make_scenario(plant, k=3.0, eps=0.0, C=MODIFIED_C),
+    ]
+
+
+@pytest.fixture(scope="module")
+def batch(run_batch, scenarios):
+    return jax.block_until_ready(run_batch(_stack(scenarios)))
+
+
+def _metrics(plant, cfg, out, ref):
+    return {k: float(v) for k, v in metrics.reach_metrics(out, ref.hand, cfg, plant.dt).items()}
+
+
+def _take(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def test_vmap_equals_a_python_loop(run_one, scenarios, batch):
+    for i, sc in enumerate(scenarios):
+        single = run_one(sc)
+        for name, a, b in zip(rollout.ReachSums._fields, single.sums, _take(batch.sums, i)):
+            np.testing.assert_allclose(
+                a, b, rtol=VMAP_RTOL, atol=VMAP_ATOL, err_msg=f"scenario {i}: {name}"
+            )
+        np.testing.assert_allclose(single.hand, batch.hand[i], rtol=VMAP_RTOL, atol=VMAP_ATOL)
+
+
+def test_same_seed_same_result_other_seed_other_result(run_one, scenarios):
+    a, b = run_one(scenarios[1]), run_one(scenarios[1])
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    other = run_one(scenarios[3])  # same gains, seed 7
+    assert float(jnp.max(jnp.abs(other.hand - a.hand))) > 1e-4
+
+
+def test_changing_any_swept_value_does_not_recompile(run_one, scenarios, plant):
+    run_one(scenarios[0])
+    compiled = run_one._cache_size()
+    for sc in scenarios[1:]:
+        run_one(sc)
+    heavy = rollout.make_scenario(
+        plant,
+        k=2.0,
+        subject=subj.patient(),
+        seed=11,
+        plant_params=plant.defaults._replace(cuff_stiffness=5000.0),
+    )
+    run_one(heavy)
+    assert run_one._cache_size() == compiled
+
+
+def test_transparent_mode_has_exactly_zero_controller_power(batch):
+    assert float(batch.sums.energy[0]) == 0.0
+    assert float(batch.sums.energy_measured[0]) == 0.0
+
+
+def test_eps_one_dissipates_far_less_than_eps_zero(plant, cfg, batch):
+    ref = _take(batch, 0)
+    dissipative = _metrics(plant, cfg, _take(batch, 1), ref)
+    neutral = _metrics(plant, cfg, _take(batch, 2), ref)
+    assert dissipative["mean_power"] < -0.02  # the field works
+    # On the controller's own estimate the law is power-neutral but for capped steps;
+    # on the true velocity the estimate's lag leaves a little.
+    assert abs(neutral["mean_power_measured"]) < 0.05 * abs(dissipative["mean_power_measured"])
+    assert abs(neutral["mean_power"]) < 0.2 * abs(dissipative["mean_power"])
+
+
+def test_transparent_subject_reaches_the_target(plant, cfg, batch):
+    ref = _take(batch, 0)
+    m = _metrics(plant, cfg, ref, ref)
+    assert m["endpoint_error"] < 0.02
+    assert m["hand_path_dev_rms"] == 0.0
+    assert 0.3 < m["peak_hand_speed"] < 1.5
+    assert not m["diverged"]
+
+
+def test_natural_transparent_coupling_is_the_seeds(plant, cfg, run_one):
+    out = run_one(rollout.make_scenario(plant))
+    m = _metrics(plant, cfg, out, out)
+    # Seed: regression of qdot4 on qdot2 gave C = [0 0.75 0 1], i.e. slope -0.75.
+    assert -0.9 < m["coupling_slope"] < -0.6
+    assert m["coupling_r2"] > 0.8
+
+
+def test_imposing_the_seeds_C_lowers_the_residual_and_leaves_the_hand(plant, cfg, batch):
+    ref = _take(batch, 0)
+    free = _metrics(plant, cfg, ref, ref)
+    imposed = _metrics(plant, cfg, _take(batch, 1), ref)
+    stronger = _metrics(plant, cfg, _take(batch, 5), ref)
+    # The field acts on the null space only through C's projection on it, against the
+    # subject's own feedforward: k = 1 moves the coordination, k = 3 moves it further.
+    assert imposed["constraint_residual"] < free["constraint_residual"] - 0.015
+    assert stronger["constraint_residual"] < imposed["constraint_residual"] - 0.015
+    assert imposed["hand_path_dev_rms"] < 0.02  # "not significantly modified"
+    assert imposed["cuff_force_wrist"] > free["cuff_force_wrist"]  # the exo pushes harder
+
+
+def test_batched_subject_and_misalignment_rollout_is_sane(plant, cfg, batch):
+    out = _take(batch, 4)
+    m = _metrics(plant, cfg, out, out)
+    assert not m["diverged"]
+    assert m["endpoint_error"] < 0.03
+    # The smaller subject's start point is closer to its shoulder than the nominal one's.
+    assert float(jnp.linalg.norm(out.start)) < float(jnp.linalg.norm(batch.start[0]))
+
+
+def test_recorded_traces_agree_with_the_sums(plant):
+    cfg = rollout.SimConfig(duration=0.5, record=True)
+    out = jax.jit(lambda sc: rollout.rollout(plant, cfg, sc))(
+        rollout.make_scenario(plant, k=1.0, C=MODIFIED_C)
+    )
+    tr = out.trace
+    assert tr.q.shape == (50, 4) and out.hand.shape == (50, 3)
+    np.testing.assert_allclose(tr.power, jnp.sum(tr.tau_c * tr.qdot, axis=1), rtol=1e-5, atol=1e-7)
+    # The exo and the arm move together through the cuffs.
+    np.testing.assert_allclose(tr.q, tr.arm_q, atol=0.02)
+    assert float(jnp.abs(tr.cuff_force_wrist).max()) > 0.0
