@@ -124,6 +124,59 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", action="store_true", help="print the metrics as one JSON object on the last line"
     )
     sim.set_defaults(run=cmd_simulate)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="run a parameter study from a TOML file into a labelled dataset",
+        description="Expand a sweep file (axes of k, eps, C, subject and plant parameters, "
+        "targets, repetitions) into rollouts, run them in compiled chunks sharded over all "
+        "devices, and write DIR/metrics.nc (xarray, netCDF): one dimension per axis plus "
+        "target and rep, one variable per metric with its units. Each finished chunk is "
+        "saved at once, so a killed sweep resumes where it stopped (--resume DIR).",
+        epilog="Examples:\n"
+        "  absynth sweep sweeps/quickstart.toml\n"
+        "  absynth sweep sweeps/quickstart.toml --set controller.k=[0.5,1.0] --dry-run\n"
+        "  absynth sweep sweeps/workspace_k_eps.toml --out results/ws\n"
+        "  absynth sweep --resume results/ws\n\n"
+        "Values: a scalar is fixed, a list is an axis, and so are { linspace = [a, b, n] },\n"
+        "{ logspace = [a, b, n] } and { random = { n = N, low = a, high = b } }. See\n"
+        "sweeps/README.md for every key, its unit and its range.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sw.add_argument("config", nargs="?", help="sweep TOML file (optional with --resume)")
+    sw.add_argument(
+        "--out",
+        help="run directory (default results/<run.name>-<timestamp>); must be missing or empty",
+    )
+    sw.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a key, value in TOML syntax (repeatable), e.g. "
+        "--set controller.k=[0.5,1.0] --set subject.preset=patient",
+    )
+    sw.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the expanded plan (axes, rollouts, chunks, memory) and exit",
+    )
+    sw.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="finish an interrupted run: only its missing chunks are simulated",
+    )
+    dist = sw.add_argument_group(
+        "several hosts (jax.distributed)",
+        "Run the same command on every host, each with its --process-id; the batch axis is "
+        "sharded over the devices of all hosts and process 0 writes DIR.",
+    )
+    dist.add_argument(
+        "--coordinator", metavar="HOST:PORT", help="address of process 0 (enables jax.distributed)"
+    )
+    dist.add_argument("--num-processes", type=int, metavar="N", help="number of processes")
+    dist.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
+    sw.set_defaults(run=cmd_sweep)
     return parser
 
 
@@ -192,6 +245,61 @@ def cmd_simulate(args) -> int:
     for name, meta in metrics.METRICS.items():
         print(f"{name:<22}{_fmt(ref_metrics[name]):>14}{_fmt(out_metrics[name]):>14}  {meta.unit}")
     return 0
+
+
+def cmd_sweep(args) -> int:
+    from pathlib import Path
+
+    from absynth import config as config_lib
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        stored = run_dir / "config.toml"
+        if not stored.is_file():
+            raise UsageError(f"--resume {run_dir}: not a run directory (no config.toml)")
+        if args.set:
+            raise UsageError(
+                "--set cannot be used with --resume: a run resumes with its own config"
+            )
+        spec = _load_spec(stored, ())
+        if args.config:
+            given = _load_spec(args.config, ())
+            if given.config_hash() != spec.config_hash():
+                raise UsageError(
+                    f"{args.config} differs from the config of {run_dir}; "
+                    "a run is resumed only with its own config"
+                )
+    else:
+        if not args.config:
+            raise UsageError("give a sweep CONFIG file, or --resume DIR")
+        spec = _load_spec(args.config, args.set)
+        run_dir = Path(args.out or f"results/{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+    from absynth import runtime, sweep
+
+    if args.coordinator:
+        if args.num_processes is None or args.process_id is None:
+            raise UsageError("--coordinator needs --num-processes and --process-id")
+        if not 0 <= args.process_id < args.num_processes:
+            raise UsageError(
+                f"--process-id {args.process_id}: must be in [0, {args.num_processes})"
+            )
+        runtime.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    runtime.enable_compilation_cache()
+    try:
+        sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run)
+    except (config_lib.ConfigError, FileExistsError, FileNotFoundError) as e:
+        raise UsageError(str(e)) from None
+    return 0
+
+
+def _load_spec(path, overrides):
+    from absynth import config as config_lib
+
+    try:
+        return config_lib.load(path, overrides)
+    except config_lib.ConfigError as e:
+        raise UsageError(str(e)) from None
 
 
 def _plain(x):

@@ -211,6 +211,7 @@ class Plant:
 
     mj_model: mujoco.MjModel
     model: mjx.Model
+    data: mjx.Data  # at rest at q = 0, the template every rollout starts from
     layout: Layout
     exo_range: np.ndarray  # (4, 2) mechanical stops, seed order [rad]
     arm_range: np.ndarray  # (4, 2) anatomical range, seed order [rad]
@@ -243,9 +244,12 @@ def build_plant(dt: float = 0.001) -> Plant:
         limit_stiffness=20.0,
         limit_width=0.05,
     )
+    # This process's own device: under jax.distributed, jax.devices()[0] may be another host's.
+    device = jax.local_devices()[0]
     return Plant(
         mj_model=mj_model,
-        model=mjx.put_model(mj_model, impl="jax"),
+        model=mjx.put_model(mj_model, device=device, impl="jax"),
+        data=mjx.make_data(mj_model, device=device, impl="jax"),
         layout=layout,
         exo_range=mj_model.jnt_range[layout.exo_jnt].copy(),
         arm_range=mj_model.jnt_range[layout.arm_jnt].copy(),
@@ -346,8 +350,7 @@ def advance(m: mjx.Model, d: mjx.Data, qfrc_applied) -> mjx.Data:
 
 def initial_data(plant: Plant, q_exo, q_arm) -> mjx.Data:
     """Data at rest with the exo at ``q_exo`` and the arm at ``q_arm`` (seed order)."""
-    d = mjx.make_data(plant.model, impl="jax")
-    lay = plant.layout
+    d, lay = plant.data, plant.layout
     qpos = d.qpos.at[lay.exo_qpos].set(q_exo).at[lay.arm_qpos].set(q_arm)
     return d.replace(qpos=qpos)
 

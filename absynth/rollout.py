@@ -167,7 +167,7 @@ def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
         sp.joint_damping * jnp.ones(4),
     )
     q0 = sp.start_posture
-    d0 = plant_lib.evaluate(m, plant_lib.initial_data(plant, q0, q0).replace())
+    d0 = plant_lib.evaluate(m, plant_lib.initial_data(plant, q0, q0))
     dtype = d0.qpos.dtype
 
     # Per-rollout constants: projector, cuff rest offsets (cuffs are strapped at

@@ -24,3 +24,14 @@ def device_summary() -> str:
     """E.g. ``'cpu x2'`` or ``'NVIDIA H100 80GB HBM3 x1'``."""
     devices = jax.devices()
     return f"{devices[0].device_kind} x{len(devices)}"
+
+
+def initialize_distributed(coordinator: str, num_processes: int, process_id: int):
+    """Join a multi-process JAX run (one process per host, or per GPU).
+
+    CPU hosts exchange through gloo; GPUs through NCCL, as JAX chooses.
+    """
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(
+        coordinator_address=coordinator, num_processes=num_processes, process_id=process_id
+    )

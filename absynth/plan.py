@@ -1,0 +1,263 @@
+"""Expand a ``SweepSpec`` into rollout points, references and chunks.
+
+The grid is the product of the sweep's axes, the ``target`` axis and ``rep``
+(noise seeds), in that order, flattened C-style: point ``i`` has the axis
+indices ``np.unravel_index(i, plan.shape)``.
+
+Each point's transparent-mode reference (``hand_path_dev_*`` compares against
+it) depends only on the non-controller axes, the target and the seed, so it is
+simulated once per reference point, not once per gain point.
+
+The noise seed depends on ``run.seed`` and ``rep`` only: rollouts that differ in
+gains, subject or plant see the same noise realisation (common random numbers),
+which keeps comparisons across any axis paired.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from absynth import controller
+from absynth import subject as subj
+from absynth.config import SweepSpec
+from absynth.plant import Plant, PlantParams
+from absynth.rollout import Scenario
+from absynth.subject import SubjectParams
+
+CONTROLLER_DEFAULTS = {
+    "controller.k": 0.0,
+    "controller.eps": 0.0,
+    "controller.C": subj.SEED_NATURAL_SYNERGY[None].tolist(),
+    "controller.alpha_max": controller.ALPHA_MAX,
+}
+
+
+@dataclass
+class Plan:
+    spec: SweepSpec
+    dims: tuple  # dimension names, rep last
+    shape: tuple
+    axes: list  # the sweep's own axes (config.Axis), in dims order
+    targets: np.ndarray  # (T, 3) reachable target offsets [m]
+    dropped: list  # (offset, reason) of unreachable targets
+    seeds: np.ndarray  # (reps,) noise seed per rep
+    ref_dims: tuple  # positions in dims of the reference grid (non-controller + target + rep)
+    chunk_size: int  # rollouts per device in one compiled batch (at most)
+    n_devices: int = 1
+
+    @property
+    def n_points(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def ref_shape(self) -> tuple:
+        return tuple(self.shape[i] for i in self.ref_dims)
+
+    @property
+    def n_refs(self) -> int:
+        return int(np.prod(self.ref_shape))
+
+    def chunk_len(self, n_items) -> int:
+        """Batch length of a pass over ``n_items``.
+
+        Each device gets ``min(chunk_size, n_items)`` lanes whatever the number
+        of devices, so every device runs the same program on 1 or N devices and
+        the results are identical (XLA's arithmetic may differ between batch
+        shapes, never between devices running one shape).
+        """
+        return min(self.chunk_size, n_items) * self.n_devices
+
+    def chunks(self, n_items):
+        """(start, stop) ranges of ``chunk_len(n_items)`` over ``n_items``."""
+        size = self.chunk_len(n_items)
+        return [(s, min(s + size, n_items)) for s in range(0, n_items, size)]
+
+    def ref_index(self, flat):
+        """Reference point of each of the given points."""
+        idx = np.unravel_index(flat, self.shape)
+        return np.ravel_multi_index([idx[i] for i in self.ref_dims], self.ref_shape)
+
+    def ref_representative(self, ref_flat):
+        """A point (controller axes at index 0) standing for each reference point."""
+        ref_idx = np.unravel_index(ref_flat, self.ref_shape)
+        full = [np.zeros_like(ref_flat) for _ in self.dims]
+        for pos, i in zip(self.ref_dims, ref_idx):
+            full[pos] = i
+        return np.ravel_multi_index(full, self.shape)
+
+    # --- parameter values per point -------------------------------------
+
+    def _source(self, key):
+        """('axis', position) or ('fixed', value) or ('default', None)."""
+        for pos, axis in enumerate(self.axes):
+            if key in axis.keys:
+                return "axis", pos
+        if key in self.spec.fixed:
+            return "fixed", self.spec.fixed[key]
+        return "default", None
+
+    def _values(self, key, idx, default):
+        kind, where = self._source(key)
+        if kind == "axis":
+            return np.asarray(self.axes[where].values[key], float)[idx[where]], True
+        if kind == "fixed":
+            return np.asarray(where, float), False
+        return np.asarray(default, float), False
+
+    def scenarios(self, flat, plant: Plant, transparent=False):
+        """Host arrays for the given points, and the vmap ``in_axes`` of each leaf.
+
+        Leaves that no axis varies stay unbatched (``in_axes`` None), so the
+        compiled batch carries, and batches into the ``mjx.Model``, only what the
+        sweep varies.
+
+        Returns:
+          ``(scenario, in_axes)``: two ``Scenario`` trees, numpy leaves and 0/None.
+        """
+        idx = np.unravel_index(np.asarray(flat), self.shape)
+        field, field_axes = {}, {}
+        for key, default in CONTROLLER_DEFAULTS.items():
+            name = key.split(".")[1]
+            field[name], batched = self._values(key, idx, default)
+            field_axes[name] = 0 if batched else None
+        if transparent:
+            field["k"], field_axes["k"] = np.asarray(0.0), None
+            for name in ("eps", "C", "alpha_max"):  # irrelevant at k = 0: never batched
+                if field_axes[name] == 0:
+                    field[name], field_axes[name] = field[name][0], None
+        sub, sub_axes = self._subject(idx)
+        plant_vals, plant_axes = {}, {}
+        for name in PlantParams._fields:
+            plant_vals[name], batched = self._values(
+                f"plant.{name}", idx, getattr(plant.defaults, name)
+            )
+            plant_axes[name] = 0 if batched else None
+        tdim = self.dims.index("target")
+        seed = self.seeds[idx[-1]].astype(np.uint32)
+        scenario = Scenario(
+            field=controller.FieldParams(**field),
+            subject=SubjectParams(**sub),
+            plant=PlantParams(**plant_vals),
+            target=self.targets[idx[tdim]],
+            seed=seed,
+        )
+        in_axes = Scenario(
+            field=controller.FieldParams(**field_axes),
+            subject=SubjectParams(**sub_axes),
+            plant=PlantParams(**plant_axes),
+            target=0,
+            seed=0,
+        )
+        return scenario, in_axes
+
+    def _subject(self, idx):
+        kind, where = self._source("subject.preset")
+        if kind == "axis":
+            names = self.axes[where].values["subject.preset"]
+            preset_idx = idx[where]
+        else:
+            names = [where if kind == "fixed" else "healthy"]
+            preset_idx = np.zeros_like(idx[-1])
+        presets = [subj.PRESETS[n]() for n in names]
+        values, axes = {}, {}
+        for name in SubjectParams._fields:
+            key = "subject.sex" if name == "female" else f"subject.{name}"
+            skind, swhere = self._source(key)
+            if skind == "default":  # from the preset(s)
+                stack = np.stack([np.asarray(getattr(p, name), float) for p in presets])
+                varies = len(presets) > 1 and not np.all(stack == stack[:1])
+                values[name] = stack[preset_idx] if varies else stack[0]
+                axes[name] = 0 if varies else None
+                continue
+            if name == "female":
+                if skind == "axis":
+                    sexes = np.array([s == "female" for s in self.axes[swhere].values[key]], float)
+                    values[name], axes[name] = sexes[idx[swhere]], 0
+                else:
+                    values[name], axes[name] = np.asarray(float(swhere == "female")), None
+                continue
+            values[name], batched = self._values(key, idx, None)
+            axes[name] = 0 if batched else None
+        return values, axes
+
+    def subjects(self):
+        """Every distinct subject of the sweep (for reachability), host values."""
+        subject_axes = [
+            p for p, a in enumerate(self.axes) if any(k.startswith("subject.") for k in a.keys)
+        ]
+        sizes = [self.axes[p].n for p in subject_axes]
+        combos = (
+            np.stack(np.meshgrid(*[np.arange(n) for n in sizes], indexing="ij"), axis=-1).reshape(
+                -1, len(sizes)
+            )
+            if sizes
+            else np.zeros((1, 0), int)
+        )
+        out = []
+        for combo in combos:
+            idx = [np.zeros(1, int) for _ in self.dims]
+            for p, i in zip(subject_axes, combo):
+                idx[p] = np.array([i])
+            values, axes = self._subject(tuple(idx))
+            out.append(SubjectParams(**{k: v[0] if axes[k] == 0 else v for k, v in values.items()}))
+        return out
+
+
+def seeds_for(run_seed: int, reps: int) -> np.ndarray:
+    """31-bit noise seed of each rep (splitmix64 of run seed and rep)."""
+    x = (np.uint64(run_seed) << np.uint64(32)) + np.arange(reps, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        x = x + np.uint64(0x9E3779B97F4A7C15)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        x = x ^ (x >> np.uint64(31))
+    return (x & np.uint64(0x7FFFFFFF)).astype(np.int64)
+
+
+def make_plan(spec: SweepSpec, chunk_size: int, n_devices: int = 1, check=None) -> Plan:
+    """The sweep's grid, with unreachable targets dropped (and reported).
+
+    Args:
+      spec: the validated sweep.
+      chunk_size: rollouts per device in one compiled batch.
+      n_devices: devices the batch axis is sharded over.
+      check: ``f(subject, offsets) -> reasons``; default ``workspace.check_targets``.
+    """
+    targets = np.asarray(spec.targets, float)
+    plan = Plan(
+        spec=spec,
+        dims=tuple(a.dim for a in spec.axes) + ("target", "rep"),
+        shape=(),
+        axes=list(spec.axes),
+        targets=targets,
+        dropped=[],
+        seeds=seeds_for(spec.run["seed"], spec.run["repetitions"]),
+        ref_dims=(),
+        chunk_size=chunk_size,
+        n_devices=n_devices,
+    )
+    plan.shape = tuple(a.n for a in spec.axes) + (len(targets), spec.run["repetitions"])
+    if spec.check_reachability:
+        if check is None:
+            from absynth.workspace import check_targets as check
+        keep = np.ones(len(targets), bool)
+        reasons = [""] * len(targets)
+        for s in plan.subjects():
+            for i, r in enumerate(check(s, targets)):
+                if r and keep[i]:
+                    keep[i], reasons[i] = False, r
+        plan.dropped = [(targets[i].tolist(), reasons[i]) for i in np.flatnonzero(~keep)]
+        plan.targets = targets[keep]
+        if not keep.any():
+            from absynth.config import ConfigError
+
+            raise ConfigError(
+                "[targets]: no target is reachable: "
+                + "; ".join(f"{t} {r}" for t, r in plan.dropped[:5])
+            )
+        plan.shape = plan.shape[:-2] + (len(plan.targets), plan.shape[-1])
+    plan.ref_dims = tuple(i for i, a in enumerate(plan.axes) if not a.controller_only) + (
+        len(plan.axes),
+        len(plan.axes) + 1,
+    )
+    return plan

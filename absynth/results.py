@@ -1,0 +1,152 @@
+"""Run directories: manifest, config, chunk files, merged datasets.
+
+Every file is written atomically (a temporary file in the same folder, then
+``os.replace``), so a run killed at any instant leaves either a whole chunk or
+none, and a resumed run picks up from the chunks that exist.
+
+    DIR/manifest.json     versions, commit, devices, seed, config hash, timings, status
+    DIR/config.toml       the effective config (file + --set), what --resume reads
+    DIR/plan.json         the expanded axes, targets (and the dropped ones), chunks
+    DIR/refs/ref-NNNNN.npz      transparent-mode hand paths, one file per chunk
+    DIR/chunks/chunk-NNNNN.npz  metrics of each finished chunk
+    DIR/metrics.nc        the merged dataset (xarray, netCDF)
+    DIR/traces.nc         100 Hz traces of the points [traces] asks for
+"""
+
+import io
+import json
+import os
+import platform
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import absynth
+
+NETCDF_ENGINE = "scipy"  # netCDF3 through scipy: no HDF5 library needed
+
+
+def atomic_write_bytes(path: Path, data: bytes):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are meant to be shared
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path, text: str):
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_json(path: Path, obj):
+    atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def atomic_write_npz(path: Path, arrays: dict):
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def chunk_path(run_dir: Path, kind: str, i: int) -> Path:
+    folder, prefix = {"ref": ("refs", "ref"), "chunk": ("chunks", "chunk")}[kind]
+    return run_dir / folder / f"{prefix}-{i:05d}.npz"
+
+
+def load_npz(path: Path) -> dict:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def versions() -> dict:
+    import jax
+    import mujoco
+
+    out = {
+        "absynth": absynth.__version__,
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+    try:
+        from importlib.metadata import version
+
+        out["mujoco_mjx"] = version("mujoco-mjx")
+    except Exception:  # noqa: BLE001 - a source checkout without metadata
+        out["mujoco_mjx"] = "unknown"
+    return out
+
+
+def git_commit() -> dict:
+    root = Path(absynth.__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        dirty = (
+            subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=root,
+                capture_output=True,
+                text=True,
+                timeout=10,
+            ).stdout.strip()
+            != ""
+        )
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit or None, "dirty": dirty if commit else None}
+
+
+def new_manifest(kind: str, name: str, seed: int, config_hash: str, devices) -> dict:
+    return {
+        "kind": kind,
+        "name": name,
+        "status": "running",
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "versions": versions(),
+        "git": git_commit(),
+        "devices": devices,
+        "seed": seed,
+        "config_hash": config_hash,
+        "timings": {},
+    }
+
+
+def read_manifest(run_dir: Path) -> dict:
+    return json.loads((run_dir / "manifest.json").read_text())
+
+
+def prepare_run_dir(run_dir: Path, resume: bool):
+    """Refuse to overwrite: a new run needs a missing or empty folder."""
+    if resume:
+        if not (run_dir / "manifest.json").is_file():
+            raise FileNotFoundError(f"{run_dir}: no run to resume (no manifest.json)")
+        return
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise FileExistsError(
+            f"{run_dir}: exists and is not empty; nothing is overwritten. Choose another --out, "
+            f"or continue that run with --resume {run_dir}"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)

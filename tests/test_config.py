@@ -1,0 +1,219 @@
+"""Sweep files: expansion into a plan, and a clear refusal of every kind of bad input."""
+
+import numpy as np
+import pytest
+
+from absynth import config
+from absynth import plan as plan_lib
+from absynth.config import ConfigError
+
+
+def no_check(subject, offsets):
+    return [""] * len(offsets)
+
+
+def make(text, overrides=(), chunk=4, devices=1):
+    spec = config.loads(text, overrides)
+    return plan_lib.make_plan(spec, chunk, devices, check=no_check)
+
+
+BASE = """
+[run]
+name = "t"
+seed = 3
+repetitions = 2
+[controller]
+k = [0.0, 0.5, 1.0]
+eps = { linspace = [0.0, 1.0, 2] }
+C = [[[0, 0.75, 0, 1]], [[0, 1, 0, 3]]]
+[subject]
+height = [1.6, 1.8]
+[targets]
+points = [[0.1, 0.3, -0.2], [0.05, 0.2, -0.1]]
+"""
+
+
+def test_grid_expansion_dims_and_order():
+    p = make(BASE)
+    assert p.dims == ("k", "eps", "C", "height", "target", "rep")
+    assert p.shape == (3, 2, 2, 2, 2, 2)
+    assert p.n_points == 96
+    # References drop the controller axes: height x target x rep.
+    assert p.ref_shape == (2, 2, 2) and p.n_refs == 8
+    flat = np.arange(p.n_points)
+    refs = p.ref_index(flat)
+    idx = np.unravel_index(flat, p.shape)
+    same_ref = refs == refs[0]
+    assert np.all(idx[3][same_ref] == idx[3][0]) and np.all(idx[4][same_ref] == idx[4][0])
+    assert len(np.unique(idx[0][same_ref])) == 3  # every k shares the reference
+
+
+def test_scenarios_carry_the_axis_values_and_batch_only_what_varies():
+    p = make(BASE)
+    flat = np.arange(p.n_points)
+    sc, axes = p.scenarios(flat, _FakePlant())
+    idx = np.unravel_index(flat, p.shape)
+    np.testing.assert_allclose(sc.field.k, np.array([0.0, 0.5, 1.0])[idx[0]])
+    np.testing.assert_allclose(sc.field.eps, np.array([0.0, 1.0])[idx[1]])
+    np.testing.assert_allclose(sc.field.C[:, 0, 3], np.array([1.0, 3.0])[idx[2]])
+    np.testing.assert_allclose(sc.subject.height, np.array([1.6, 1.8])[idx[3]])
+    assert axes.field.k == 0 and axes.subject.height == 0
+    assert axes.subject.mass is None and axes.plant.cuff_stiffness is None
+    assert sc.subject.mass.shape == ()
+    # Noise seeds depend on the rep only: paired across every other axis.
+    assert len(np.unique(sc.seed)) == 2
+    np.testing.assert_array_equal(sc.seed, p.seeds[idx[-1]])
+    # The transparent pass never batches the controller.
+    ref_sc, ref_axes = p.scenarios(
+        p.ref_representative(np.arange(p.n_refs)), _FakePlant(), transparent=True
+    )
+    assert float(ref_sc.field.k) == 0.0 and ref_axes.field.k is None and ref_axes.field.C is None
+
+
+def test_random_axes_are_reproducible_from_the_run_seed():
+    text = "[run]\nseed = 5\n[controller]\nk = { random = { n = 4, low = 0.1, high = 2.0 } }\n"
+    a, b = make(text), make(text)
+    other = make(text.replace("seed = 5", "seed = 6"))
+    ka, kb, kc = (np.array(x.axes[0].values["controller.k"]) for x in (a, b, other))
+    np.testing.assert_array_equal(ka, kb)
+    assert not np.allclose(ka, kc)
+    assert np.all((ka >= 0.1) & (ka <= 2.0))
+
+
+def test_logspace_zip_and_vector_axes():
+    text = """
+[controller]
+k = { logspace = [-1, 1, 3] }
+eps = [0.0, 0.5, 1.0]
+[plant]
+misalignment = [[0, 0, 0], [0, 0, 0.01]]
+[[zip]]
+keys = ["controller.k", "controller.eps"]
+"""
+    p = make(text)
+    assert p.dims == ("k_eps", "misalignment", "target", "rep")
+    assert p.shape == (3, 2, 1, 1)
+    np.testing.assert_allclose(p.axes[0].values["controller.k"], [0.1, 1.0, 10.0])
+    sc, axes = p.scenarios(np.arange(p.n_points), _FakePlant())
+    np.testing.assert_allclose(sc.plant.misalignment[1], [0, 0, 0.01])
+    assert axes.plant.misalignment == 0
+
+
+def test_preset_axis_varies_only_the_fields_that_differ():
+    p = make('[subject]\npreset = ["healthy", "patient"]\nheight = 1.7\n')
+    sc, axes = p.scenarios(np.arange(p.n_points), _FakePlant())
+    assert axes.subject.synergy == 0 and axes.subject.height is None
+    np.testing.assert_allclose(sc.subject.synergy[1], [1.0, 0.0, 0.0, -0.8])
+    assert float(sc.subject.height) == 1.7
+
+
+def test_targets_grid_sample_and_default():
+    grid = make("[targets]\ngrid = { x = [0.0, 0.1, 2], y = [0.1, 0.3, 3], z = -0.2 }\n")
+    assert grid.targets.shape == (6, 3) and np.all(grid.targets[:, 2] == -0.2)
+    sample = make("[targets]\nsample = { n = 5, low = [0, 0.1, -0.3], high = [0.2, 0.4, 0] }\n")
+    assert sample.targets.shape == (5, 3)
+    default = make("")
+    np.testing.assert_allclose(default.targets, [[0.10, 0.30, -0.20]])
+
+
+def test_unreachable_targets_are_dropped_and_reported():
+    spec = config.loads("[targets]\npoints = [[0.1, 0.3, -0.2], [0.6, 0.6, 0.6]]\n")
+    p = plan_lib.make_plan(spec, 4)  # the real check (MuJoCo C kinematics)
+    assert p.targets.shape == (1, 3)
+    assert len(p.dropped) == 1 and p.dropped[0][0] == [0.6, 0.6, 0.6]
+    assert p.dropped[0][1]  # a reason is given
+
+
+def test_set_overrides_parse_as_toml():
+    p = make(BASE, ["controller.k=[0.25, 2.0]", "subject.preset=patient", "run.repetitions=1"])
+    assert p.axes[0].values["controller.k"] == [0.25, 2.0]
+    assert p.spec.fixed["subject.preset"] == "patient"
+    assert p.shape[-1] == 1
+
+
+def test_effective_config_round_trips_through_toml():
+    spec = config.loads(BASE, ["controller.alpha_max=5.0"])
+    again = config.loads(config.dumps_toml(spec.effective))
+    assert again.effective == spec.effective
+    assert again.config_hash() == spec.config_hash()
+    assert config.loads(BASE).config_hash() != spec.config_hash()
+
+
+def test_chunking_pads_nothing_more_than_the_devices_need():
+    p = make(BASE, chunk=10)
+    chunks = p.chunks(p.n_points)
+    assert chunks[0] == (0, 10) and chunks[-1] == (90, 96) and len(chunks) == 10
+    two = make(BASE, chunk=10, devices=2)
+    assert two.chunk_len(two.n_points) == 20  # 10 per device
+    assert two.chunk_len(3) == 6  # each device the same 3-lane program as on one device
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[controler]\nk = 1\n", "controler: unknown section (did you mean controller?)"),
+        ("[controller]\nkk = 1\n", "controller.kk: unknown key (did you mean controller.k?)"),
+        ("[controller]\neps = 1.5\n", "controller.eps = 1.5: must be a number in [0, 1]"),
+        ("[controller]\nk = -1\n", "controller.k = -1: must be a number in [0, 1000]"),
+        ('[controller]\nk = "fast"\n', "controller.k = 'fast': must be a number"),
+        ("[controller]\nk = [0.5, -1]\n", "controller.k = -1: must be a number in [0, 1000]"),
+        ("[controller]\nC = [[0, 1, 0]]\n", "C is a list of rows of 4 numbers"),
+        ("[controller]\nC = [[0, 1, 0, 3], [0, 2, 0, 6]]\n", "C must have full row rank"),
+        (
+            "[controller]\nC = [[[0, 1, 0, 3]], [[1, 0, 0, 0], [0, 1, 0, 0]]]\n",
+            "controller.C axis: matrices have [1, 2] rows",
+        ),
+        ("[plant]\nmisalignment = [0, 0]\n", "plant.misalignment = [0, 0]: must be 3 numbers"),
+        ("[plant]\ncuff_stiffness = 0\n", "plant.cuff_stiffness = 0: must be a number in (0"),
+        ('[subject]\npreset = "athlete"\n', "subject.preset = 'athlete': must be one of"),
+        ("[subject]\nfeedback_delay = 0.05\n", "exceeds sim.max_delay = 0 s"),
+        ("[subject]\nsynergy = [0, 0, 0, 0]\n", "the synergy row must not be zero"),
+        ("[controller]\nk = { linspace = [0, 1] }\n", "linspace takes [start, stop, count]"),
+        ("[controller]\nk = { range = [0, 1, 2] }\n", "an axis table is one of"),
+        ("[controller]\nk = { random = { n = 3, low = 2, high = 1 } }\n", "with low <= high"),
+        (
+            '[controller]\nk = [0, 1]\neps = [0, 0.5, 1]\n[[zip]]\nkeys = ["controller.k", '
+            '"controller.eps"]\n',
+            "keys must have equal lengths: controller.k (2 values), controller.eps (3 values)",
+        ),
+        (
+            '[controller]\nk = [0, 1]\n[[zip]]\nkeys = ["controller.k", "controller.eps"]\n',
+            "controller.eps is not an axis of this sweep",
+        ),
+        ("[sim]\nduration = 0.555\n", "sim.duration = 0.555: must be a whole number of 100 Hz"),
+        ("[sim]\ndt = [0.001, 0.002]\n", "sim.dt = [0.001, 0.002]: cannot be an axis"),
+        ('[run]\nname = "a b"\n', "run.name = 'a b': use letters, digits"),
+        ("[run]\nrepetitions = 0\n", "run.repetitions = 0: must be an integer in [1"),
+        ("[targets]\npoints = [[0.1, 0.2]]\n", "targets.points = [[0.1, 0.2]]: a list of"),
+        ("[targets]\npoints = [[1, 2, 3]]\n", "offsets are in metres"),
+        ("[targets]\ngrid = { x = 0 }\n", "targets.grid = {'x': 0}: needs x, y, z"),
+        ("[traces]\nlimit = 0\n", "traces.limit = 0: a positive integer"),
+        ("[run\n", "not valid TOML"),
+    ],
+)
+def test_bad_input_names_the_key_the_value_and_what_is_allowed(text, message):
+    with pytest.raises(ConfigError) as e:
+        config.loads(text)
+    assert message in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("controller.k", "expected key=value"),
+        ("k=1", "key must be section.name"),
+        ("controller.k=[0.5, -2]", "controller.k = -2"),
+    ],
+)
+def test_bad_overrides_are_refused(override, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
+        config.loads("", [override])
+
+
+class _FakePlant:
+    """Just the defaults ``Plan.scenarios`` reads (no MuJoCo, no JAX)."""
+
+    def __init__(self):
+        from absynth.plant import PlantParams
+
+        self.defaults = PlantParams(*([np.zeros(4)] * len(PlantParams._fields)))

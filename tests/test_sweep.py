@@ -1,0 +1,251 @@
+"""Sweeps end to end on the CPU: the dataset, divergence as data, atomic chunks and resume
+after kill -9, and identical results on 1 device, 2 devices and 2 processes.
+
+The sweeps are small (0.5 s reaches) and every variant shares the persistent
+compilation cache; the multi-device runs compile their own programs.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from absynth import config, metrics, sweep
+
+TINY = """
+[run]
+name = "tiny"
+repetitions = 2
+chunk_size = 3
+
+[sim]
+duration = 0.5
+
+[controller]
+k = [0.0, 1.0]
+eps = [0.0, 0.8]
+C = [[0, 1, 0, 3]]
+
+[plant]
+cuff_damping = [20.0, 1000.0]   # the second diverges: explicit 1 kHz steps of a stiff damper
+
+[targets]
+points = [[0.10, 0.30, -0.20], [0.05, 0.20, -0.10]]
+
+[traces]
+match = { k = 1.0, rep = 0 }
+"""
+
+
+def _env(**extra):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    env.pop("XLA_FLAGS", None)
+    env.update(extra)
+    return env
+
+
+def _cli(args, timeout=600, **env):
+    return subprocess.run(
+        [sys.executable, "-m", "absynth", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=_env(**env),
+    )
+
+
+@pytest.fixture(scope="module")
+def tiny_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
+    path.write_text(TINY)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """An uninterrupted run, in this process."""
+    out = tmp_path_factory.mktemp("runs") / "ref"
+    sweep.run(config.loads(TINY), out)
+    return out
+
+
+def _open(path):
+    with xr.open_dataset(path, engine="scipy") as ds:
+        return ds.load()
+
+
+def test_dataset_is_labelled_by_every_axis_with_units(reference_run):
+    ds = _open(reference_run / "metrics.nc")
+    assert dict(ds.sizes) == {"k": 2, "eps": 2, "cuff_damping": 2, "target": 2, "rep": 2}
+    np.testing.assert_allclose(ds["k"], [0.0, 1.0])
+    assert set(metrics.METRIC_NAMES) <= set(ds.data_vars)
+    for name in metrics.METRIC_NAMES:
+        assert ds[name].attrs["units"] == metrics.METRICS[name].unit
+    assert {"target_x", "target_y", "target_z", "seed"} <= set(ds.coords)
+    manifest = json.loads((reference_run / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and manifest["rollouts"] == 32
+    assert manifest["references"] == 8  # cuff_damping x target x rep, not once per gain point
+    assert {"jax", "mujoco", "mujoco_mjx", "absynth"} <= set(manifest["versions"])
+    assert set(manifest["timings"]["compile_s"]) >= {"reference", "main"}
+    assert (reference_run / "config.toml").is_file() and (reference_run / "plan.json").is_file()
+
+
+def test_diverged_rollouts_are_flagged_and_excluded(reference_run):
+    ds = _open(reference_run / "metrics.nc")
+    wild = ds.sel(cuff_damping=1000.0)
+    assert bool(wild["diverged"].all()) and bool(wild["reference_diverged"].all())
+    assert bool((wild["diverged_step"] >= 0).all())
+    assert bool(np.isnan(wild["mean_power"]).all())  # never poisons an aggregate
+    tame = ds.sel(cuff_damping=20.0)
+    assert not bool(tame["diverged"].any())
+    assert np.isfinite(float(ds["mean_power"].mean()))
+    assert json.loads((reference_run / "manifest.json").read_text())["diverged"] == 16
+
+
+def test_physics_in_the_dataset(reference_run):
+    ds = _open(reference_run / "metrics.nc")
+    ds = ds.sel(cuff_damping=20.0)
+    transparent = ds.sel(k=0.0)
+    assert float(abs(transparent["mean_power"]).max()) == 0.0
+    assert float(transparent["hand_path_dev_rms"].max()) < 1e-5  # its own reference
+    field = ds.sel(k=1.0)
+    assert bool((field["mean_power"].sel(eps=0.0) < 0).all())
+
+
+def test_traces_hold_only_the_points_asked_for(reference_run):
+    tr = _open(reference_run / "traces.nc")
+    assert tr.sizes["point"] == 8  # k = 1, rep 0: 2 eps x 2 cuff dampings x 2 targets
+    np.testing.assert_allclose(tr["k"], 1.0)
+    assert tr.sizes["time"] == 50 and tr["q"].attrs["units"] == "rad"
+
+
+def test_a_non_empty_out_is_refused_and_left_alone(reference_run, tiny_file):
+    before = (reference_run / "metrics.nc").read_bytes()
+    r = _cli(["sweep", str(tiny_file), "--out", str(reference_run)])
+    assert r.returncode == 2 and "not empty; nothing is overwritten" in r.stderr
+    assert (reference_run / "metrics.nc").read_bytes() == before
+
+
+def test_kill_9_then_resume_gives_the_uninterrupted_dataset(reference_run, tiny_file, tmp_path):
+    out = tmp_path / "killed"
+    # Die by SIGKILL right after the third chunk file of the main pass is on disk.
+    driver = textwrap.dedent(f"""
+        import os, signal, sys
+        from absynth import results
+        write, n = results.atomic_write_npz, [0]
+        def dying_write(path, arrays):
+            write(path, arrays)
+            n[0] += path.name.startswith("chunk-")
+            if n[0] == 3:
+                os.kill(os.getpid(), signal.SIGKILL)
+        results.atomic_write_npz = dying_write
+        from absynth.cli import main
+        sys.exit(main(["sweep", {str(tiny_file)!r}, "--out", {str(out)!r}]))
+    """)
+    r = subprocess.run(
+        [sys.executable, "-c", driver], capture_output=True, text=True, timeout=600, env=_env()
+    )
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    assert len(list((out / "chunks").glob("chunk-*.npz"))) == 3
+    assert not (out / "metrics.nc").exists()
+    assert json.loads((out / "manifest.json").read_text())["status"] == "running"
+    (out / "chunks" / ".chunk-00003.npz.half.tmp").write_bytes(b"torn write")  # ignored
+
+    r = _cli(["sweep", "--resume", str(out)])
+    assert r.returncode == 0, r.stderr
+    assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and len(manifest["resumed"]) == 1
+
+
+def test_resume_refuses_another_config(reference_run, tmp_path):
+    other = tmp_path / "other.toml"
+    other.write_text(TINY.replace("repetitions = 2", "repetitions = 3"))
+    r = _cli(["sweep", "--resume", str(reference_run), str(other)])
+    assert r.returncode == 2 and "differs from the config of" in r.stderr
+
+
+def test_two_cpu_devices_give_the_same_dataset(reference_run, tiny_file, tmp_path):
+    out = tmp_path / "two"
+    r = _cli(
+        ["sweep", str(tiny_file), "--out", str(out)],
+        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+    )
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "manifest.json").read_text())["devices"] == [
+        "cpu (cpu:0)",
+        "cpu (cpu:1)",
+    ]
+    assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+
+
+def test_two_processes_under_jax_distributed_give_the_same_dataset(
+    reference_run, tiny_file, tmp_path
+):
+    out = tmp_path / "dist"
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    common = [
+        "sweep",
+        str(tiny_file),
+        "--out",
+        str(out),
+        "--coordinator",
+        f"localhost:{port}",
+        "--num-processes",
+        "2",
+        "--process-id",
+    ]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "absynth", *common, str(i)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(),
+        )
+        for i in (1, 0)
+    ]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs[1][1][-2000:]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["process_count"] == 2
+    assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+
+
+def test_dry_run_prints_the_plan_and_writes_nothing(tiny_file, tmp_path):
+    out = tmp_path / "dry"
+    r = _cli(
+        [
+            "sweep",
+            str(tiny_file),
+            "--out",
+            str(out),
+            "--dry-run",
+            "--set",
+            "controller.k=[0.5, 1.0]",
+        ],
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "32 rollouts (+ 8 transparent references)" in r.stdout
+    assert "device memory per chunk" in r.stdout
+    assert not out.exists()
+
+
+def test_bad_config_exits_2_before_any_work(tiny_file, tmp_path):
+    out = tmp_path / "bad"
+    r = _cli(
+        ["sweep", str(tiny_file), "--out", str(out), "--set", "controller.eps=[0, 2]"], timeout=120
+    )
+    assert r.returncode == 2
+    assert "controller.eps = 2: must be a number in [0, 1]" in r.stderr
+    assert not out.exists()
