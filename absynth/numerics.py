@@ -39,3 +39,30 @@ def soft_limit_torque(q, lower, upper, stiffness, width):
     push_up = jax.nn.softplus((lower - q) / width)
     push_down = jax.nn.softplus((q - upper) / width)
     return stiffness * width * (push_up - push_down)
+
+
+def det3(a, b, c):
+    """Determinant of the 3x3 matrix with columns a, b, c (triple product)."""
+    return jnp.dot(a, jnp.cross(b, c))
+
+
+def spd_solve(A, b):
+    """Solve ``A x = b`` for a small symmetric positive definite ``A`` (n static).
+
+    An unrolled Cholesky factorisation in plain array ops: on a GPU this fuses
+    with its neighbours instead of calling a batched LAPACK kernel per step.
+    """
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j, j] - sum(L[j][k] ** 2 for k in range(j))
+        L[j][j] = jnp.sqrt(s)
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return jnp.stack(x)

@@ -150,7 +150,12 @@ class Layout:
 
 
 def compose(
-    height=1.75, mass=75.0, female=0.0, misalignment=(0.0, 0.0, 0.0), pointer_length=0.15
+    height=1.75,
+    mass=75.0,
+    female=0.0,
+    misalignment=(0.0, 0.0, 0.0),
+    pointer_length=0.15,
+    visual=True,
 ) -> mujoco.MjModel:
     """Compose ABLE and a subject's arm with MjSpec and compile them.
 
@@ -160,6 +165,9 @@ def compose(
       female: 0 male table, 1 female table (de Leva), blends in between.
       misalignment: (3,) human shoulder centre minus ABLE's [m].
       pointer_length: rod tip beyond the wrist, along the forearm [m].
+      visual: keep the capsules that draw the arm and the exo. They carry no mass
+        (inertias are explicit) and touch nothing, so the simulated model drops
+        them: MJX would otherwise place every geom at every step.
 
     Returns:
       The compiled ``mujoco.MjModel`` (exo joints first, arm joints prefixed ``arm_``).
@@ -197,6 +205,9 @@ def compose(
 
     shoulder = exo.worldbody.add_frame(pos=list(np.asarray(misalignment, dtype=float)))
     exo.attach(arm, frame=shoulder, prefix=ARM_PREFIX)
+    if not visual:
+        for geom in exo.geoms:
+            exo.delete(geom)
     return exo.compile()
 
 
@@ -222,12 +233,25 @@ class Plant:
         return float(self.mj_model.opt.timestep)
 
 
-def build_plant(dt: float = 0.001) -> Plant:
-    """Compose the nominal subject's model, put it on the device, read defaults."""
-    mj_model = compose()
+def build_plant(dt: float = 0.001, sparse_inertia=None) -> Plant:
+    """Compose the nominal subject's model, put it on the device, read defaults.
+
+    Args:
+      dt: control and integration period [s].
+      sparse_inertia: factorise the joint-space inertia sparsely. MJX's sparse
+        path is index arithmetic that fuses; its dense path calls a batched
+        Cholesky kernel per step. Default (None): sparse on a GPU, dense on a
+        CPU, where the dense LAPACK call is the faster (benchmarks/NOTES.md).
+    """
+    mj_model = compose(visual=False)
     if mj_model.nu or mj_model.neq or mj_model.ntendon:
         raise ValueError("absynth's plant must have no actuators, equalities or tendons")
     mj_model.opt.timestep = dt
+    if sparse_inertia is None:
+        sparse_inertia = jax.default_backend() == "gpu"
+    mj_model.opt.jacobian = (
+        mujoco.mjtJacobian.mjJAC_SPARSE if sparse_inertia else mujoco.mjtJacobian.mjJAC_DENSE
+    )
     layout = Layout.of(mj_model)
     defaults = PlantParams(
         gravity_id_error=0.05,

@@ -143,7 +143,8 @@ class Outcome(NamedTuple):
 
 
 class _Carry(NamedTuple):
-    d: object
+    qpos: jax.Array  # the physical state; everything else in mjx.Data is derived
+    qvel: jax.Array
     estimator: lowlevel.Estimator
     subject: subj.SubjectState
     sums: ReachSums
@@ -152,6 +153,12 @@ class _Carry(NamedTuple):
 
 def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
     """Simulate one reach (see module docstring). Pure; jit/vmap/grad-able."""
+    # Full float32 products: a GPU's default (TF32) would cost the physics 3 digits.
+    with jax.default_matmul_precision("highest"):
+        return _rollout(plant, cfg, sc)
+
+
+def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
     dt = plant.dt
     n_steps = cfg.steps(dt)
     lay = plant.layout
@@ -187,7 +194,7 @@ def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
     J0 = plant_lib.site_jacobian(plant, d0, "arm_pointer")
 
     def control_step(c: _Carry, _):
-        d = plant_lib.evaluate(m, c.d)
+        d = plant_lib.evaluate(m, plant.data.replace(qpos=c.qpos, qvel=c.qvel))
         t = c.step * dt
         in_reach = (t < window) & ~c.sums.diverged
 
@@ -261,15 +268,15 @@ def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
 
         qfrc = jnp.zeros(lay.nv, dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
         d_next = plant_lib.advance(m, d, qfrc)
+        qpos, qvel = d_next.qpos, d_next.qvel
 
-        bad = ~(jnp.all(jnp.isfinite(d_next.qpos)) & jnp.all(jnp.isfinite(d_next.qvel))) | (
-            jnp.max(jnp.abs(d_next.qvel)) > cfg.max_joint_speed
+        bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
+            jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
         )
         newly = bad & ~c.sums.diverged
         # Freeze a diverged rollout at its last finite state: NaN never propagates.
-        d_next = jax.tree_util.tree_map(
-            lambda new, old: jnp.where(c.sums.diverged | bad, old, new), d_next, c.d
-        )
+        frozen = c.sums.diverged | bad
+        qpos, qvel = jnp.where(frozen, c.qpos, qpos), jnp.where(frozen, c.qvel, qvel)
 
         hand_vel = arm.jacobian @ v_a
         speed = safe_norm(hand_vel)
@@ -319,7 +326,9 @@ def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
                     power=power,
                 ),
             )
-        carry = _Carry(d=d_next, estimator=est, subject=subject_state, sums=sums, step=c.step + 1)
+        carry = _Carry(
+            qpos=qpos, qvel=qvel, estimator=est, subject=subject_state, sums=sums, step=c.step + 1
+        )
         return carry, out
 
     @jax.checkpoint
@@ -329,7 +338,8 @@ def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
 
     zero = jnp.zeros((), dtype)
     carry = _Carry(
-        d=d0,
+        qpos=d0.qpos,
+        qvel=d0.qvel,
         estimator=lowlevel.initial_estimator(q0, pp.encoder_resolution),
         subject=subj.initial_state(J0, cfg.delay_buffer(dt)),
         sums=ReachSums(

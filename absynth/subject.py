@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from absynth.numerics import safe_norm
+from absynth.numerics import det3, safe_norm, spd_solve
 
 # Below this |c . n| (unit synergy row against the unit null direction) the synergy
 # can no longer be held by null-space motion; the correction fades out smoothly.
@@ -227,7 +227,8 @@ def null_direction(J):
 
     The generalised cross product of J's rows: smooth in J, no SVD, sign fixed.
     """
-    minors = [jnp.linalg.det(J[:, [j for j in range(4) if j != i]]) for i in range(4)]
+    cols = [J[:, j] for j in range(4)]
+    minors = [det3(*[cols[j] for j in range(4) if j != i]) for i in range(4)]
     n = jnp.stack([m if i % 2 == 0 else -m for i, m in enumerate(minors)])
     return n / jnp.maximum(safe_norm(n), 1e-12)
 
@@ -291,7 +292,7 @@ def muscle_torque(
     jdot_qdot = (J - state.jacobian_prev) @ arm.qdot / dt
     A = jnp.concatenate([J, c[None]], axis=0)
     rhs = jnp.concatenate([a_plan - jdot_qdot, jnp.zeros(1, J.dtype)])
-    qdd_plan = jnp.linalg.solve(A.T @ A + PLAN_REGULARISATION**2 * jnp.eye(4), A.T @ rhs)
+    qdd_plan = spd_solve(A.T @ A + PLAN_REGULARISATION**2 * jnp.eye(4, dtype=J.dtype), A.T @ rhs)
     inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
     tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias)
 

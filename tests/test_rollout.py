@@ -13,8 +13,10 @@ from absynth import metrics, rollout
 from absynth import subject as subj
 
 MODIFIED_C = jnp.array([[0.0, 1.0, 0.0, 3.0]])  # the seed's non-natural coupling
-# float32 rollouts, batched against unbatched: the same arithmetic, regrouped.
-VMAP_RTOL, VMAP_ATOL = 1e-4, 1e-6
+# float32 rollouts, batched against unbatched: the same arithmetic, regrouped by XLA;
+# 2000 closed-loop steps let the rounding differences grow to ~1e-4 relative. A
+# batching bug (a leaf mapped to the wrong rollout) shows up as O(1).
+VMAP_RTOL, VMAP_ATOL = 2e-3, 1e-5
 
 
 @pytest.fixture(scope="module")
