@@ -1,5 +1,8 @@
 """absynth's command line.
 
+absynth sweep CONFIG [--out DIR] [--set KEY=VALUE ...] [--dry-run]
+absynth sweep --resume DIR [CONFIG]
+absynth tune CONFIG [--out DIR] [--set KEY=VALUE ...]
 absynth simulate [--k K] [--eps E] [--C "0,0.75,0,1"] [--target x,y,z]
                  [--subject healthy|patient] [--seed S] [--duration T] [--json]
 """
@@ -177,6 +180,41 @@ def build_parser() -> argparse.ArgumentParser:
     dist.add_argument("--num-processes", type=int, metavar="N", help="number of processes")
     dist.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
     sw.set_defaults(run=cmd_sweep)
+
+    tn = sub.add_parser(
+        "tune",
+        help="find gains by following gradients of the simulation itself",
+        description="Minimise hand-path deviation, dissipated energy and a constraint (or "
+        "coordination) penalty, averaged over the config's subjects, targets and seeds, by "
+        "projected Adam on gradients taken through the MJX rollout (forward mode for few free "
+        "parameters, reverse mode beyond). The config is a sweep file whose [controller] "
+        "holds the start values and whose [tune] section names the free ones, their bounds, "
+        "the steps and the loss weights. Writes DIR/tune_log.csv (every term, every "
+        "parameter, per step), DIR/tuned.toml (a fragment a sweep can include) and "
+        "DIR/holdout.json (start and tuned parameters on held-out seeds and targets).",
+        epilog="Examples:\n"
+        "  absynth tune sweeps/tune_gains.toml\n"
+        "  absynth tune sweeps/tune_gains.toml --set tune.steps=5 --out results/tune-smoke\n"
+        "  absynth tune sweeps/design_patient_C.toml\n\n"
+        "[tune] keys: free (controller.k, .eps, .C, .alpha_max), bounds, steps, learning_rate,\n"
+        "schedule (constant, cosine, exponential), gradient (auto, forward, reverse), resample,\n"
+        "loss = { hand_path [1/m^2], energy [1/J], constraint, residual_target, coordination,\n"
+        "coordination_reference }, holdout = { repetitions, seed, points }. See sweeps/README.md.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    tn.add_argument("config", help="tuning TOML file (a sweep file with a [tune] section)")
+    tn.add_argument(
+        "--out",
+        help="run directory (default results/<run.name>-<timestamp>); must be missing or empty",
+    )
+    tn.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a key, value in TOML syntax, e.g. --set tune.steps=5",
+    )
+    tn.set_defaults(run=cmd_tune)
     return parser
 
 
@@ -289,6 +327,28 @@ def cmd_sweep(args) -> int:
     try:
         sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run)
     except (config_lib.ConfigError, FileExistsError, FileNotFoundError) as e:
+        raise UsageError(str(e)) from None
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from pathlib import Path
+
+    from absynth import config as config_lib
+
+    spec = _load_spec(args.config, args.set)
+    if spec.tune is None:
+        raise UsageError(
+            f"{args.config}: no [tune] section; say what is free, e.g. "
+            '[tune] free = ["controller.k", "controller.eps"]'
+        )
+    run_dir = Path(args.out or f"results/{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    from absynth import runtime, tune
+
+    runtime.enable_compilation_cache()
+    try:
+        tune.run(spec, run_dir)
+    except (config_lib.ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     return 0
 

@@ -159,7 +159,18 @@ SCHEMA = {
         "limit_width": _p((), 0.0, 0.5, "rad", open_low=True),
     },
 }
-SECTIONS = ("run", "sim", "controller", "subject", "plant", "targets", "zip", "traces")
+SECTIONS = (
+    "include",
+    "run",
+    "sim",
+    "controller",
+    "subject",
+    "plant",
+    "targets",
+    "zip",
+    "traces",
+    "tune",
+)
 TARGET_KEYS = ("points", "grid", "sample", "check_reachability")
 TRACE_KEYS = ("match", "limit")
 
@@ -203,6 +214,7 @@ class SweepSpec:
     targets: np.ndarray  # (T, 3) offsets from the start point [m], before reachability
     check_reachability: bool
     traces: dict = field(default_factory=dict)
+    tune: dict = None  # the validated [tune] section, if any
 
     @property
     def name(self) -> str:
@@ -222,6 +234,21 @@ def hash_config(effective: dict) -> str:
 
 def load(path, overrides=()) -> SweepSpec:
     """Read a TOML sweep file, apply ``--set`` overrides, validate, resolve."""
+    return resolve(apply_overrides(read_with_includes(path), overrides))
+
+
+def read_with_includes(path, _seen=()) -> dict:
+    """A TOML file with its ``include = ["other.toml", ...]`` merged in.
+
+    Included files come first (paths relative to the including file); the
+    including file's tables override theirs key by key. This is how a sweep uses
+    the gains ``absynth tune`` wrote: ``include = ["results/tune-x/tuned.toml"]``.
+    """
+    from pathlib import Path
+
+    path = Path(path)
+    if path.resolve() in _seen:
+        raise ConfigError(f"{path}: includes itself")
     try:
         with open(path, "rb") as f:
             raw = tomllib.load(f)
@@ -229,7 +256,25 @@ def load(path, overrides=()) -> SweepSpec:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return resolve(apply_overrides(raw, overrides))
+    includes = raw.pop("include", [])
+    if isinstance(includes, str):
+        includes = [includes]
+    if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
+        raise ConfigError(f"{path}: include = {includes!r}: a list of TOML file paths")
+    merged = {}
+    for inc in includes:
+        other = read_with_includes(path.parent / inc, _seen + (path.resolve(),))
+        for section, body in other.items():
+            if isinstance(body, dict) and isinstance(merged.get(section), dict):
+                merged[section].update(body)
+            else:
+                merged[section] = body
+    for section, body in raw.items():
+        if isinstance(body, dict) and isinstance(merged.get(section), dict):
+            merged[section] = {**merged[section], **body}
+        else:
+            merged[section] = body
+    return merged
 
 
 def loads(text: str, overrides=()) -> SweepSpec:
@@ -248,16 +293,18 @@ def apply_overrides(raw: dict, overrides) -> dict:
             raise ConfigError(f"--set {item!r}: expected key=value, e.g. controller.k=[0.5,1.0]")
         key, text = (s.strip() for s in item.split("=", 1))
         parts = key.split(".")
-        if len(parts) != 2 or not all(parts):
+        if len(parts) not in (2, 3) or not all(parts):
             raise ConfigError(f"--set {item!r}: key must be section.name, e.g. controller.k")
         try:
             value = tomllib.loads(f"v = {text}")["v"]
         except tomllib.TOMLDecodeError:
             value = text  # a bare word: a string such as subject.preset=patient
-        section = raw.setdefault(parts[0], {})
-        if not isinstance(section, dict):
-            raise ConfigError(f"--set {item!r}: [{parts[0]}] is not a table")
-        section[parts[1]] = value
+        table = raw
+        for part in parts[:-1]:
+            table = table.setdefault(part, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"--set {item!r}: [{part}] is not a table")
+        table[parts[-1]] = value
     return raw
 
 
@@ -331,6 +378,7 @@ def resolve(raw: dict) -> SweepSpec:
         raise ConfigError(f"traces.match = {traces['match']!r}: a table of dimension = value(s)")
     if not isinstance(traces["limit"], int) or traces["limit"] < 1:
         raise ConfigError(f"traces.limit = {traces['limit']!r}: a positive integer")
+    tune = _tune(raw["tune"], axes) if "tune" in raw else None
     effective = {k: v for k, v in raw.items()}
     return SweepSpec(
         effective=effective,
@@ -341,6 +389,7 @@ def resolve(raw: dict) -> SweepSpec:
         targets=targets,
         check_reachability=check,
         traces=traces,
+        tune=tune,
     )
 
 
@@ -633,6 +682,144 @@ def _targets(cfg, seed):
             f"{np.abs(pts).max():g} m is beyond any arm"
         )
     return pts, check
+
+
+# --- tuning -----------------------------------------------------------------
+
+FREE_PARAMS = {  # free parameter -> default bounds
+    "controller.k": (0.0, 5.0),
+    "controller.eps": (0.0, 1.0),
+    "controller.C": (-1.0, 1.0),
+    "controller.alpha_max": (1.0, 100.0),
+}
+TUNE_KEYS = (
+    "free",
+    "bounds",
+    "steps",
+    "learning_rate",
+    "schedule",
+    "gradient",
+    "resample",
+    "loss",
+    "holdout",
+)
+LOSS_KEYS = {
+    "hand_path": 1e4,
+    "energy": 10.0,
+    "constraint": 100.0,
+    "residual_target": 0.0,
+    "coordination": 0.0,
+    "coordination_reference": "healthy",
+}
+HOLDOUT_KEYS = ("repetitions", "seed", "points")
+_TUNE_ALLOWED = {
+    "steps": ("an integer in [1, 100000]", lambda v: _is_int(v) and 1 <= v <= 100000, 50),
+    "learning_rate": ("a number in (0, 10]", lambda v: _is_number(v) and 0 < v <= 10, 0.05),
+    "schedule": (
+        "'constant', 'cosine' or 'exponential'",
+        lambda v: v in ("constant", "cosine", "exponential"),
+        "cosine",
+    ),
+    "gradient": (
+        "'auto', 'forward' or 'reverse'",
+        lambda v: v in ("auto", "forward", "reverse"),
+        "auto",
+    ),
+    "resample": ("true or false", lambda v: isinstance(v, bool), False),
+}
+
+
+def _tune(raw, axes):
+    """Validate ``[tune]``; the start values come from ``[controller]``."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"[tune] must be a table, got {raw!r}")
+    for key in raw:
+        if key not in TUNE_KEYS:
+            raise ConfigError(_unknown(f"tune.{key}", [f"tune.{k}" for k in TUNE_KEYS]))
+    controller_axes = [k for a in axes for k in a.keys if k.startswith("controller.")]
+    if controller_axes:
+        raise ConfigError(
+            f"{controller_axes[0]}: a tuning run starts from fixed controller "
+            "values; give one value (the start), not an axis"
+        )
+    free = raw.get("free", ["controller.k", "controller.eps"])
+    if not (
+        isinstance(free, list)
+        and free
+        and all(f in FREE_PARAMS for f in free)
+        and len(set(free)) == len(free)
+    ):
+        raise ConfigError(
+            f"tune.free = {free!r}: a list of distinct parameters from {', '.join(FREE_PARAMS)}"
+        )
+    bounds = {k: list(FREE_PARAMS[k]) for k in free}
+    given = raw.get("bounds", {})
+    if not isinstance(given, dict):
+        raise ConfigError(f"tune.bounds = {given!r}: a table of parameter = [low, high]")
+    for key, b in given.items():
+        if key not in free:
+            raise ConfigError(f"tune.bounds.{key}: not a free parameter ({', '.join(free)})")
+        if not (
+            isinstance(b, list) and len(b) == 2 and all(_is_number(x) for x in b) and b[0] < b[1]
+        ):
+            raise ConfigError(f"tune.bounds.{key} = {b!r}: [low, high] with low < high")
+        spec = SCHEMA["controller"][key.split(".")[1]]
+        if key != "controller.C" and (b[0] < spec.low or b[1] > spec.high):
+            raise ConfigError(
+                f"tune.bounds.{key} = {b!r}: must lie in [{spec.low:g}, {spec.high:g}]"
+            )
+        bounds[key] = [float(b[0]), float(b[1])]
+    out = {"free": free, "bounds": bounds}
+    for key, (allowed, ok, default) in _TUNE_ALLOWED.items():
+        value = raw.get(key, default)
+        if not ok(value):
+            raise ConfigError(f"tune.{key} = {value!r}: must be {allowed}")
+        out[key] = value
+    loss = dict(LOSS_KEYS)
+    given = raw.get("loss", {})
+    if not isinstance(given, dict):
+        raise ConfigError(f"tune.loss = {given!r}: a table of weights")
+    for key, value in given.items():
+        if key not in LOSS_KEYS:
+            raise ConfigError(_unknown(f"tune.loss.{key}", [f"tune.loss.{k}" for k in LOSS_KEYS]))
+        if key == "coordination_reference":
+            if value not in subj.PRESETS:
+                raise ConfigError(
+                    f"tune.loss.{key} = {value!r}: one of {', '.join(sorted(subj.PRESETS))}"
+                )
+        elif not (_is_number(value) and value >= 0):
+            raise ConfigError(f"tune.loss.{key} = {value!r}: a number >= 0")
+        loss[key] = value
+    if not any(loss[k] for k in ("hand_path", "energy", "constraint", "coordination")):
+        raise ConfigError("tune.loss: every weight is 0; nothing to minimise")
+    if "controller.C" in free and loss["constraint"] and not loss["coordination"]:
+        raise ConfigError(
+            "tune.free frees controller.C under a constraint penalty alone: a "
+            "free C can always be chosen to be 'met'; weight "
+            "tune.loss.coordination instead"
+        )
+    out["loss"] = loss
+    holdout = raw.get("holdout", {})
+    if not isinstance(holdout, dict):
+        raise ConfigError(f"tune.holdout = {holdout!r}: a table")
+    for key in holdout:
+        if key not in HOLDOUT_KEYS:
+            raise ConfigError(
+                _unknown(f"tune.holdout.{key}", [f"tune.holdout.{k}" for k in HOLDOUT_KEYS])
+            )
+    out["holdout"] = {
+        "repetitions": holdout.get("repetitions", 4),
+        "seed": holdout.get("seed", 1_000_003),
+        "points": holdout.get("points"),
+    }
+    if not (_is_int(out["holdout"]["repetitions"]) and out["holdout"]["repetitions"] >= 0):
+        raise ConfigError(
+            f"tune.holdout.repetitions = {out['holdout']['repetitions']!r}: an integer >= 0 "
+            "(0: no held-out evaluation)"
+        )
+    if not (_is_int(out["holdout"]["seed"]) and 0 <= out["holdout"]["seed"] < 2**32):
+        raise ConfigError(f"tune.holdout.seed = {out['holdout']['seed']!r}: an integer seed")
+    return out
 
 
 # --- writing ----------------------------------------------------------------

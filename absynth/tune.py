@@ -1,0 +1,478 @@
+"""Gradient-based tuning of the controller through the simulation: ``absynth tune``.
+
+The problem is a sweep file whose ``[controller]`` holds the start values and
+whose ``[tune]`` section says which of them are free. The batch the loss
+averages over is the sweep's grid of subjects, plant variants, targets and
+noise seeds (fixed, or resampled each step from the run seed).
+
+The loss, per reach, averaged over the batch (diverged reaches excluded):
+
+    L = w_hand   * hand_path_dev_rms^2                   [m^2]
+      + w_energy * dissipated energy, -energy            [J]
+      + w_constr * max(0, constraint_residual - r_req)^2  [-]
+      + w_coord  * |S - S_ref|_F^2                        [-]
+
+``hand_path_dev_rms`` is measured against the transparent reach of the same
+subject, target and seed (no gradient flows into that reference); the
+constraint term imposes C (``r_req = 0``: a penalty; ``r_req > 0``: a required
+level), so k = 0 is never the trivial optimum; the coordination term compares
+the normalised joint-velocity covariance ``S = Sigma / tr(Sigma)`` of the
+controlled reach with that of a reference subject's transparent reach (the
+healthy preset by default) at the same target and seed: the statistic the
+seed's coupling regressions and PCA are made of, independent of speed.
+
+Gradients flow through the MJX rollout: forward mode (``jax.jacfwd``, memory
+flat in the horizon) for up to four free scalars, reverse mode (the rollout is
+checkpointed every 10 steps) beyond, or as ``tune.gradient`` says. The
+optimiser is ``optim.adam_update`` with projection onto the bounds; rows of a
+free C are renormalised after each step (C's row space is what the field
+sees). A step whose loss or gradient is not finite is never applied: the step
+size is halved and the step retried on the next batch.
+"""
+
+import csv
+import io
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from absynth import config as config_lib
+from absynth import controller, identify, metrics, optim, results, rollout
+from absynth import plan as plan_lib
+from absynth import plant as plant_lib
+from absynth import subject as subj
+from absynth.numerics import safe_div, safe_norm
+from absynth.progress import Progress
+from absynth.sweep import sim_config
+
+TERMS = ("hand_path", "energy", "constraint", "coordination")
+FIELD = ("k", "eps", "C", "alpha_max")
+
+
+def _free_name(key):
+    return key.split(".")[1]
+
+
+def start_values(spec) -> dict:
+    """Free parameter -> start value (the fixed [controller] value, else the default)."""
+    out = {}
+    for key in spec.tune["free"]:
+        value = spec.fixed.get(key, plan_lib.CONTROLLER_DEFAULTS[key])
+        value = np.asarray(value, float)
+        if key == "controller.C":
+            value = value / np.linalg.norm(value, axis=1, keepdims=True)
+        out[_free_name(key)] = value
+    return out
+
+
+def param_columns(theta) -> dict:
+    """Flat, named values of the parameters, for the log: ``controller.C[0][1]``."""
+    cols = {}
+    for name, value in theta.items():
+        value = np.asarray(value)
+        if value.ndim == 0:
+            cols[f"controller.{name}"] = float(value)
+        else:
+            for idx in np.ndindex(value.shape):
+                cols[f"controller.{name}" + "".join(f"[{i}]" for i in idx)] = float(value[idx])
+    return cols
+
+
+def normalized_covariance(sums):
+    n = jnp.maximum(sums.steps, 1.0)
+    mean = sums.qdot_sum / n
+    cov = sums.qdot_outer / n - jnp.outer(mean, mean)
+    return safe_div(cov, jnp.trace(cov))
+
+
+class Problem:
+    """The tuning problem of one config: batch, references, loss and its gradient."""
+
+    def __init__(self, spec, plant=None, check=None):
+        self.spec = spec
+        self.plant = plant or plant_lib.build_plant(dt=spec.sim["dt"])
+        self.cfg = sim_config(spec)
+        self.check = check
+        self.plan = plan_lib.make_plan(spec, chunk_size=10**9, check=check)
+        self.weights = spec.tune["loss"]
+        self.theta0 = start_values(spec)
+        lo = {_free_name(k): b[0] for k, b in spec.tune["bounds"].items()}
+        hi = {_free_name(k): b[1] for k, b in spec.tune["bounds"].items()}
+        self.lower = {n: np.full(np.shape(v), lo[n]) for n, v in self.theta0.items()}
+        self.upper = {n: np.full(np.shape(v), hi[n]) for n, v in self.theta0.items()}
+        for n, v in self.theta0.items():
+            if np.any(v < self.lower[n]) or np.any(v > self.upper[n]):
+                raise config_lib.ConfigError(
+                    f"controller.{n} = {v.tolist()}: the start value lies outside "
+                    f"tune.bounds [{lo[n]:g}, {hi[n]:g}]"
+                )
+        n_free = sum(np.size(v) for v in self.theta0.values())
+        mode = spec.tune["gradient"]
+        self.mode = ("forward" if n_free <= 4 else "reverse") if mode == "auto" else mode
+        self.n_free = n_free
+        self._fns = {}
+
+    # --- batches ---------------------------------------------------------
+
+    def batch(self, plan=None, step=None):
+        """Host arrays of the batch (seeds resampled for ``step`` when asked)."""
+        plan = plan or self.plan
+        if step is not None and self.spec.tune["resample"]:
+            plan.seeds = plan_lib.seeds_for(
+                (self.spec.run["seed"] * 1_000_003 + step + 1) % 2**32, self.spec.run["repetitions"]
+            )
+        sc, axes = plan.scenarios(np.arange(plan.n_points), self.plant)
+        return sc, axes
+
+    def references(self, sc, axes):
+        """Transparent hand paths of the batch and the reference subject's covariances."""
+        key = ("ref", _axes_key(axes))
+        if key not in self._fns:
+            field_axes = controller.FieldParams(None, None, None, None)
+            ref_axes = axes._replace(field=field_axes)
+            healthy_axes = ref_axes._replace(
+                subject=jax.tree_util.tree_map(
+                    lambda _: None, axes.subject, is_leaf=lambda x: x is None
+                )
+            )
+
+            def transparent(s):
+                out = rollout.rollout(self.plant, self.cfg, s)
+                return out.hand, out.sums.diverged
+
+            def reference_subject(s):
+                out = rollout.rollout(self.plant, self.cfg, s)
+                return normalized_covariance(out.sums), out.sums.diverged
+
+            self._fns[key] = (
+                jax.jit(jax.vmap(transparent, in_axes=(ref_axes,))),
+                jax.jit(jax.vmap(reference_subject, in_axes=(healthy_axes,))),
+            )
+        transparent_fn, reference_fn = self._fns[key]
+        field0 = controller.FieldParams(
+            k=np.float32(0.0),
+            eps=np.float32(0.0),
+            C=np.asarray(plan_lib.CONTROLLER_DEFAULTS["controller.C"], np.float32),
+            alpha_max=np.float32(controller.ALPHA_MAX),
+        )
+        hand, div = transparent_fn(_f32(sc._replace(field=field0)))
+        ref_subject = subj.PRESETS[self.weights["coordination_reference"]]()
+        cov, div2 = reference_fn(_f32(sc._replace(field=field0, subject=ref_subject)))
+        return {"hand": hand, "cov": cov, "bad": div | div2}
+
+    # --- loss ------------------------------------------------------------
+
+    def _field(self, theta):
+        values = {}
+        for name in FIELD:
+            if name in theta:
+                v = theta[name]
+                if name == "C":
+                    v = v / safe_norm(v, axis=1, keepdims=True)
+            else:
+                v = jnp.asarray(
+                    self.spec.fixed.get(
+                        f"controller.{name}", plan_lib.CONTROLLER_DEFAULTS[f"controller.{name}"]
+                    ),
+                    jnp.float32,
+                )
+            values[name] = v
+        return controller.FieldParams(**values)
+
+    def loss(self, theta, sc, axes, refs):
+        """``(total, terms)``: the batch-mean loss and each weighted term."""
+        w = self.weights
+        sc = sc._replace(field=self._field(theta))
+        run_axes = axes._replace(field=controller.FieldParams(None, None, None, None))
+
+        def one(s, ref_hand, ref_cov):
+            out = rollout.rollout(self.plant, self.cfg, s)
+            m = metrics.reach_metrics(out, ref_hand, self.cfg, self.plant.dt)
+            excess = jnp.maximum(m["constraint_residual"] - w["residual_target"], 0.0)
+            coord = jnp.sum((normalized_covariance(out.sums) - ref_cov) ** 2)
+            terms = {
+                "hand_path": w["hand_path"] * m["hand_path_dev_rms"] ** 2,
+                "energy": w["energy"] * -m["energy"],
+                "constraint": w["constraint"] * excess**2,
+                "coordination": w["coordination"] * coord,
+            }
+            return terms, m["diverged"]
+
+        terms, diverged = jax.vmap(one, in_axes=(run_axes, 0, 0))(sc, refs["hand"], refs["cov"])
+        keep = ~(diverged | refs["bad"])
+        count = jnp.maximum(jnp.sum(keep), 1)
+        means = {k: jnp.sum(jnp.where(keep, v, 0.0)) / count for k, v in terms.items()}
+        return sum(means.values()), means | {"diverged": jnp.sum(~keep)}
+
+    def value_and_grad(self, theta, sc, axes, refs):
+        key = ("grad", self.mode, _axes_key(axes))
+        if key not in self._fns:
+            if self.mode == "reverse":
+
+                def fn(theta, sc, refs):
+                    (total, terms), grad = jax.value_and_grad(self.loss, has_aux=True)(
+                        theta, sc, axes, refs
+                    )
+                    return total, terms, grad
+            else:
+
+                def fn(theta, sc, refs):
+                    flat, unravel = ravel_pytree(theta)
+
+                    def f(x):
+                        total, terms = self.loss(unravel(x), sc, axes, refs)
+                        return total, (total, terms)
+
+                    jac, (total, terms) = jax.jacfwd(f, has_aux=True)(flat)
+                    return total, terms, unravel(jac)
+
+            self._fns[key] = jax.jit(fn)
+        return self._fns[key](theta, _f32(sc), refs)
+
+    def evaluate(self, theta, sc, axes, refs):
+        key = ("eval", _axes_key(axes))
+        if key not in self._fns:
+            self._fns[key] = jax.jit(lambda t, s, r: self.loss(t, s, axes, r))
+        return self._fns[key](theta, _f32(sc), refs)
+
+
+def _axes_key(axes):
+    return tuple(jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
+
+
+def _f32(tree):
+    floats = jnp.result_type(float)
+    return jax.tree_util.tree_map(
+        lambda x: np.asarray(x, floats) if np.asarray(x).dtype == np.float64 else x, tree
+    )
+
+
+def project(theta, lower, upper):
+    """Clip into the bounds; renormalise the rows of C."""
+    out = {n: np.clip(np.asarray(v, float), lower[n], upper[n]) for n, v in theta.items()}
+    if "C" in out:
+        norms = np.linalg.norm(out["C"], axis=1, keepdims=True)
+        out["C"] = out["C"] / np.maximum(norms, 1e-12)
+    return out
+
+
+def acceptable(theta) -> bool:
+    """A parameter set the field can use: finite, C of full row rank."""
+    if not all(np.all(np.isfinite(v)) for v in theta.values()):
+        return False
+    return "C" not in theta or np.linalg.matrix_rank(theta["C"], tol=1e-3) == theta["C"].shape[0]
+
+
+def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
+    """Tune, log, evaluate on held-out seeds and targets; returns run_dir."""
+    if spec.tune is None:
+        raise config_lib.ConfigError("this config has no [tune] section: nothing is free")
+    results.prepare_run_dir(Path(run_dir), resume=False)
+    run_dir = Path(run_dir)
+    problem = Problem(spec, check=check)
+    t = spec.tune
+    manifest = results.new_manifest(
+        "tune",
+        spec.name,
+        spec.run["seed"],
+        spec.config_hash(),
+        [f"{d.device_kind} ({d.platform}:{d.id})" for d in jax.devices()],
+    )
+    manifest.update(
+        gradient=problem.mode,
+        free=t["free"],
+        batch=problem.plan.n_points,
+        dropped_targets=[{"offset": o, "reason": r} for o, r in problem.plan.dropped],
+    )
+    results.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
+    results.atomic_write_json(run_dir / "manifest.json", manifest)
+    print(
+        f"tuning {', '.join(t['free'])} ({problem.n_free} scalars, {problem.mode} mode) over "
+        f"{problem.plan.n_points} reaches, {t['steps']} steps",
+        file=stream,
+    )
+
+    lr = optim.schedule(t["schedule"], t["learning_rate"], t["steps"])
+    theta = {n: np.asarray(v, np.float32) for n, v in problem.theta0.items()}
+    state = optim.adam_init({n: jnp.asarray(v) for n, v in theta.items()})
+    scale, rows = 1.0, []
+    sc, axes = problem.batch()
+    refs = problem.references(sc, axes)
+    t_compile = time.perf_counter()
+    progress = None
+    for step in range(t["steps"]):
+        if t["resample"] and step:
+            sc, axes = problem.batch(step=step)
+            refs = problem.references(sc, axes)
+        t0 = time.perf_counter()
+        total, terms, grad = jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
+        elapsed = time.perf_counter() - t0
+        if progress is None:  # the first step compiled
+            manifest["timings"]["compile_and_first_step_s"] = time.perf_counter() - t_compile
+            progress = Progress(t["steps"], "steps", "tune", stream)
+        grad_np = {n: np.asarray(g, float) for n, g in grad.items()}
+        gnorm = float(np.sqrt(sum(np.sum(g**2) for g in grad_np.values())))
+        accepted = bool(np.isfinite(float(total)) and np.isfinite(gnorm))
+        candidate = None
+        if accepted:
+            new, new_state = optim.adam_update(
+                {n: jnp.asarray(g, jnp.float32) for n, g in grad_np.items()},
+                state,
+                {n: jnp.asarray(v) for n, v in theta.items()},
+                lr(step) * scale,
+                {n: jnp.asarray(v, jnp.float32) for n, v in problem.lower.items()},
+                {n: jnp.asarray(v, jnp.float32) for n, v in problem.upper.items()},
+            )
+            candidate = project(
+                {n: np.asarray(v) for n, v in new.items()}, problem.lower, problem.upper
+            )
+            accepted = acceptable(candidate)
+        row = {"step": step, "loss": float(total)} | {k: float(terms[k]) for k in TERMS}
+        row |= param_columns(theta) | {
+            "grad_norm": gnorm,
+            "lr": lr(step) * scale,
+            "accepted": int(accepted),
+            "time_s": elapsed,
+            "diverged": int(terms["diverged"]),
+        }
+        rows.append(row)
+        if accepted:
+            theta = {n: v.astype(np.float32) for n, v in candidate.items()}
+            state = new_state
+        else:
+            scale *= 0.5  # never apply a non-finite step; retry smaller
+        progress.update(1)
+    _write_log(run_dir / "tune_log.csv", rows)
+
+    steady = [r["time_s"] for r in rows[1:]] or [rows[0]["time_s"]]
+    manifest["timings"].update(
+        step_s_median=float(np.median(steady)), total_s=float(sum(r["time_s"] for r in rows))
+    )
+    final = {n: np.asarray(v, float) for n, v in theta.items()}
+    results.atomic_write_text(run_dir / "tuned.toml", tuned_toml(spec, final))
+    holdout = evaluate_holdout(problem, spec, problem.theta0, final)
+    results.atomic_write_json(run_dir / "holdout.json", holdout)
+    final_loss, _ = problem.evaluate(
+        {n: jnp.asarray(v, jnp.float32) for n, v in final.items()}, sc, axes, refs
+    )
+    manifest.update(
+        status="complete",
+        final_loss=float(final_loss),
+        start=param_columns(problem.theta0),
+        tuned=param_columns(final),
+        rejected_steps=sum(1 - r["accepted"] for r in rows),
+    )
+    results.atomic_write_json(run_dir / "manifest.json", manifest)
+    print(summary(rows, holdout, run_dir), file=stream)
+    return run_dir
+
+
+def _write_log(path, rows):
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    results.atomic_write_text(path, buf.getvalue())
+
+
+def tuned_toml(spec, theta) -> str:
+    lines = [
+        f"# tuned by absynth tune ({spec.name}, config {spec.config_hash()}); use it in a",
+        '# sweep with:  include = ["<this file>"]',
+        "",
+        "[controller]",
+    ]
+    for name, value in theta.items():
+        value = np.round(np.asarray(value, float), 6)
+        lines.append(f"{name} = {json.dumps(value.tolist())}")
+    return "\n".join(lines) + "\n"
+
+
+def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
+    """Loss terms of the start and the tuned parameters on held-out seeds (and targets)."""
+    h = spec.tune["holdout"]
+    if not h["repetitions"]:
+        return {"reaches": 0, "skipped": "tune.holdout.repetitions = 0"}
+    effective = json.loads(json.dumps(spec.effective))
+    effective.setdefault("run", {}).update(seed=h["seed"], repetitions=h["repetitions"])
+    if h["points"] is not None:
+        effective["targets"] = {"points": h["points"]}
+    held = config_lib.resolve(effective)
+    plan = plan_lib.make_plan(held, chunk_size=10**9, check=problem.check)
+    sc, axes = plan.scenarios(np.arange(plan.n_points), problem.plant)
+    refs = problem.references(sc, axes)
+    out = {
+        "reaches": plan.n_points,
+        "seed": h["seed"],
+        "targets": plan.targets.tolist(),
+        "dropped_targets": plan.dropped,
+    }
+    for label, theta in (("start", theta0), ("tuned", theta1)):
+        theta = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}
+        total, terms = problem.evaluate(theta, sc, axes, refs)
+        out[label] = (
+            {"loss": float(total)}
+            | {k: float(terms[k]) for k in TERMS}
+            | {"diverged": int(terms["diverged"]), "params": param_columns(theta)}
+        )
+    if problem.weights["coordination"] or "C" in theta1:
+        out["coordination"] = coordination_report(problem, sc, axes, theta1)
+    return out
+
+
+def coordination_report(problem, sc, axes, theta) -> dict:
+    """Couplings identified (pairwise regression, PCA) from mean joint-velocity covariances."""
+    field = problem._field({n: jnp.asarray(v, jnp.float32) for n, v in theta.items()})
+    run_axes = axes._replace(field=controller.FieldParams(None, None, None, None))
+    cfg, plant = problem.cfg, problem.plant
+
+    def cov(s):
+        return metrics.joint_velocity_covariance(rollout.rollout(plant, cfg, s))
+
+    f = jax.jit(jax.vmap(cov, in_axes=(run_axes,)))
+    zero = field._replace(k=jnp.float32(0.0))
+    ref_name = problem.weights["coordination_reference"]
+    subject_none = jax.tree_util.tree_map(lambda _: None, axes.subject, is_leaf=lambda x: x is None)
+    f_ref = jax.jit(jax.vmap(cov, in_axes=(run_axes._replace(subject=subject_none),)))
+    sets = {
+        "subject_transparent": np.asarray(f(_f32(sc._replace(field=zero)))).mean(0),
+        "subject_tuned_field": np.asarray(f(_f32(sc._replace(field=field)))).mean(0),
+        f"{ref_name}_transparent": np.asarray(
+            f_ref(_f32(sc._replace(field=zero, subject=subj.PRESETS[ref_name]())))
+        ).mean(0),
+    }
+    report = {"tuned_C": np.asarray(field.C).tolist()}
+    for name, c in sets.items():
+        best = identify.most_linear_pair(c)
+        pca, unexplained = identify.pca_constraint(c)
+        report[name] = {
+            "most_linear_pair": best,
+            "pca_C": pca.tolist(),
+            "pca_unexplained": unexplained,
+        }
+    return report
+
+
+def summary(rows, holdout, run_dir) -> str:
+    first, last = rows[0], rows[-1]
+    lines = [
+        f"\nloss {first['loss']:.4g} -> {last['loss']:.4g} over {len(rows)} steps "
+        f"(median {np.median([r['time_s'] for r in rows[1:]] or [0]):.3g} s a step)"
+    ]
+    if not holdout["reaches"]:
+        lines.append(f"results: {run_dir}/tune_log.csv, {run_dir}/tuned.toml (no held-out check)")
+        return "\n".join(lines)
+    s, t = holdout["start"], holdout["tuned"]
+    lines.append(
+        f"held out ({holdout['reaches']} reaches): loss {s['loss']:.4g} -> "
+        f"{t['loss']:.4g}; " + ", ".join(f"{k} {s[k]:.3g} -> {t[k]:.3g}" for k in TERMS)
+    )
+    lines.append("tuned: " + ", ".join(f"{k} = {v:.4g}" for k, v in t["params"].items()))
+    lines.append(f"results: {run_dir}/tune_log.csv, {run_dir}/tuned.toml")
+    return "\n".join(lines)

@@ -1,0 +1,199 @@
+"""Tuning through the simulation: the gradient, the optimiser, and a small problem solved."""
+
+import csv
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from absynth import config, optim, tune
+
+TINY = """
+[run]
+name = "tiny_tune"
+seed = 4
+repetitions = 2
+
+[sim]
+duration = 0.6
+reach_margin = 0.1
+
+[controller]
+k = 0.05
+eps = 0.1
+C = [[0, 1, 0, 3]]
+
+[subject]
+movement_time = 0.4
+
+[targets]
+points = [[0.06, 0.15, -0.10]]
+
+[tune]
+free = ["controller.k", "controller.eps"]
+bounds = { "controller.k" = [0.0, 1.5] }
+steps = 30
+learning_rate = 0.2
+schedule = "constant"
+
+[tune.loss]
+hand_path = 1e5
+energy = 1.0
+constraint = 2000.0
+residual_target = 0.05
+
+[tune.holdout]
+repetitions = 2    # the training batch's shape: no further compilation
+seed = 9
+"""
+
+
+def no_check(subject, offsets):
+    return [""] * len(offsets)
+
+
+# --- the optimiser ----------------------------------------------------------
+
+
+def test_adam_matches_its_definition_and_respects_bounds():
+    params = {"a": jnp.array(1.0), "b": jnp.array([0.5, -0.5])}
+    grads = {"a": jnp.array(0.3), "b": jnp.array([-2.0, 4.0])}
+    lo = {"a": jnp.array(0.0), "b": jnp.array([-1.0, -0.6])}
+    hi = {"a": jnp.array(2.0), "b": jnp.array([0.6, 1.0])}
+    state = optim.adam_init(params)
+    new, state = optim.adam_update(grads, state, params, 0.1, lo, hi)
+    # First bias-corrected Adam step: -lr * g / (|g| + eps) = -lr * sign(g).
+    np.testing.assert_allclose(new["a"], 0.9, rtol=1e-5)
+    np.testing.assert_allclose(new["b"], [0.6, -0.6], rtol=1e-5)  # both at their bounds
+    assert int(state.count) == 1
+    for _ in range(50):
+        new, state = optim.adam_update(grads, state, new, 0.5, lo, hi)
+        for k in new:
+            assert np.all(new[k] >= lo[k]) and np.all(new[k] <= hi[k])
+
+
+def test_schedules():
+    cos = optim.schedule("cosine", 1.0, 10, decay=0.1)
+    assert cos(0) == pytest.approx(1.0) and cos(10) == pytest.approx(0.1)
+    assert optim.schedule("constant", 0.3, 10)(7) == 0.3
+    with pytest.raises(ValueError, match="unknown schedule"):
+        optim.schedule("linear", 1.0, 10)
+
+
+# --- the gradient -----------------------------------------------------------
+
+GRAD = TINY.replace("duration = 0.6", "duration = 0.2").replace(
+    "reach_margin = 0.1", "reach_margin = 0.0"
+)
+
+
+@pytest.mark.parametrize(
+    "mode, free",
+    [
+        ("forward", ["controller.k", "controller.eps"]),
+        ("reverse", ["controller.k", "controller.eps", "controller.C"]),
+    ],
+)
+def test_tuning_gradient_equals_central_differences(mode, free):
+    overrides = [
+        f"tune.free={free!r}".replace("'", '"'),
+        f'tune.gradient="{mode}"',
+        "tune.loss.coordination=20.0",
+        "tune.loss.constraint=0.0",
+        "controller.k=0.8",
+        "controller.eps=0.5",
+        "plant.encoder_resolution=1e-12",
+    ]
+    with jax.enable_x64(True):
+        spec = config.loads(GRAD, overrides)
+        problem = tune.Problem(spec, check=no_check)
+        assert problem.mode == mode
+        sc, axes = problem.batch()
+        refs = problem.references(sc, axes)
+        theta = {n: jnp.asarray(v) for n, v in problem.theta0.items()}
+        total, terms, grad = problem.value_and_grad(theta, sc, axes, refs)
+        assert float(total) > 0 and float(terms["coordination"]) > 0
+        h = 1e-5
+        checks = [("k", ()), ("eps", ())] + ([("C", (0, 3)), ("C", (0, 1))] if "C" in theta else [])
+        for name, idx in checks:
+            plus = {n: v for n, v in theta.items()}
+            minus = {n: v for n, v in theta.items()}
+            plus[name] = theta[name].at[idx].add(h)
+            minus[name] = theta[name].at[idx].add(-h)
+            fd = (
+                problem.evaluate(plus, sc, axes, refs)[0]
+                - problem.evaluate(minus, sc, axes, refs)[0]
+            ) / (2 * h)
+            np.testing.assert_allclose(
+                grad[name][idx], fd, rtol=2e-4, atol=1e-8, err_msg=f"{mode} dL/d{name}{idx}"
+            )
+
+
+# --- a small problem, solved ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tuned_twice(tmp_path_factory):
+    spec = config.loads(TINY)
+    runs = []
+    for i in range(2):
+        out = tmp_path_factory.mktemp(f"tune{i}")
+        tune.run(spec, out / "run", check=no_check)
+        runs.append(out / "run")
+    return spec, runs
+
+
+def _log(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_tuning_from_a_poor_start_beats_the_best_grid_point(tuned_twice):
+    spec, (run, _) = tuned_twice
+    problem = tune.Problem(spec, check=no_check)
+    sc, axes = problem.batch()
+    refs = problem.references(sc, axes)
+    grid = [(k, e) for k in np.linspace(0.0, 1.5, 7) for e in np.linspace(0.0, 1.0, 5)]
+    losses = [
+        float(problem.evaluate({"k": jnp.float32(k), "eps": jnp.float32(e)}, sc, axes, refs)[0])
+        for k, e in grid
+    ]
+    start = float(
+        problem.evaluate(
+            {n: jnp.asarray(v, jnp.float32) for n, v in problem.theta0.items()}, sc, axes, refs
+        )[0]
+    )
+    import json
+
+    final = json.loads((run / "manifest.json").read_text())["final_loss"]
+    assert final < start
+    assert final <= min(losses) * (1 + 1e-3), (final, min(losses), grid[int(np.argmin(losses))])
+
+
+def test_bounds_hold_and_the_same_config_gives_the_same_trajectory(tuned_twice):
+    spec, (a, b) = tuned_twice
+    log_a, log_b = _log(a / "tune_log.csv"), _log(b / "tune_log.csv")
+    assert len(log_a) == 30
+    expected = {
+        "step",
+        "loss",
+        "hand_path",
+        "energy",
+        "constraint",
+        "coordination",
+        "controller.k",
+        "controller.eps",
+        "grad_norm",
+        "time_s",
+    }
+    assert expected <= set(log_a[0])
+    for ra, rb in zip(log_a, log_b, strict=True):
+        assert 0.0 <= float(ra["controller.k"]) <= 1.5
+        assert 0.0 <= float(ra["controller.eps"]) <= 1.0
+        for key in ra:
+            if key != "time_s":
+                assert ra[key] == rb[key], key
+    tuned = config.read_with_includes(a / "tuned.toml")
+    assert set(tuned["controller"]) == {"k", "eps"}
+    assert (a / "holdout.json").is_file()
