@@ -1,70 +1,224 @@
-"""Rollout throughput: compile and run time of batched reaches on the local device.
+"""Throughput of the full closed loop, against MuJoCo C, and the cost of its gradients.
 
-    python benchmarks/throughput.py --batch 1 256 [--duration 2.0] [--repeats 3]
-                                    [--out benchmarks/results/NAME.json]
+    python benchmarks/throughput.py [--batch 1 256 ...] [--baseline-batch 4096]
+        [--grad-batch 1024] [--parts rows baseline grad] [--out FILE.json]
 
-Times the full closed loop (ABLE + arm + cuffs + sensors + compensation +
-subject + constraint field, metrics included) as one ``jit(vmap(...))`` per batch
-size: compile time (lower + compile), then the median of ``--repeats`` runs
-after one warm-up, each ended by ``block_until_ready``. Every rollout of a batch
-has its own gains and noise seed, as in a sweep.
+rows      the compiled chunk function ``absynth sweep`` runs (``sweep.Runner``'s
+          main pass: rollout + metrics, gains and seeds batched), one compile per
+          batch size, then the median of ``--repeats`` runs after a warm-up,
+          each ended by ``block_until_ready``; compile time, run time, simulated
+          steps/s, reaches/s and the device's peak memory.
+baseline  the same MJCF stepped by ``mujoco.batch.Batch`` on every host core,
+          the same loop in vectorised numpy (benchmarks/mujoco_c_baseline.py,
+          checked against the JAX rollout first), steps/s and the ratio.
+grad      the tuning loss of ``absynth tune`` and its gradient, forward mode
+          (``jacfwd``) and reverse mode (checkpointed), for 2 free gains
+          (k, eps) and 6 free scalars (k, eps, C): time relative to the loss
+          alone at the same batch, and XLA's buffer sizes per rollout per 1000
+          steps (``compiled.memory_analysis()``: temporaries + outputs).
+
+Device, versions and every number go to ``--out`` (JSON); a table is printed last.
 """
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-def batched_scenarios(p, n):
-    from absynth import rollout
+BENCH = """
+[run]
+name = "bench"
+repetitions = {n}
+chunk_size = {n}
+[sim]
+duration = {duration}
+[controller]
+k = {{ linspace = [0.0, 2.0, {n_k}] }}
+eps = 0.5
+C = [[0, 1, 0, 3]]
+"""
 
-    base = rollout.make_scenario(p, C=jnp.array([[0.0, 1.0, 0.0, 3.0]]))
-    sc = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), base)
-    k = jnp.linspace(0.0, 2.0, n)
-    eps = jnp.tile(jnp.array([0.0, 0.5, 0.8, 1.0]), n // 4 + 1)[:n]
-    return sc._replace(field=sc.field._replace(k=k, eps=eps), seed=jnp.arange(n, dtype=jnp.uint32))
+TUNE = """
+[run]
+name = "bench_grad"
+repetitions = {n}
+[sim]
+duration = {duration}
+[controller]
+k = 1.0
+eps = 0.5
+C = [[0, 1, 0, 3]]
+[tune]
+free = {free}
+gradient = "{mode}"
+[tune.loss]
+constraint = {constraint}
+coordination = {coordination}
+"""
 
 
-def time_batch(p, cfg, n, repeats):
-    from absynth import metrics, rollout
+def no_check(subject, offsets):
+    return [""] * len(offsets)
 
-    samples = cfg.steps(p.dt) // cfg.decimation
 
-    def reach(sc):
-        out = rollout.rollout(p, cfg, sc)
-        return metrics.reach_metrics(out, jnp.zeros((samples, 3), out.hand.dtype), cfg, p.dt)
-
-    fn = jax.jit(jax.vmap(reach))
-    sc = batched_scenarios(p, n)
-    t0 = time.perf_counter()
-    compiled = fn.lower(sc).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(sc))  # warm-up
+def _median_time(fn, repeats):
+    jax.block_until_ready(fn())  # warm-up
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(sc))
+        jax.block_until_ready(fn())
         runs.append(time.perf_counter() - t0)
-    run_s = statistics.median(runs)
-    steps = n * cfg.steps(p.dt)
-    stats = jax.devices()[0].memory_stats() or {}
-    return {
-        "batch": n,
-        "compile_s": compile_s,
+    return statistics.median(runs), runs
+
+
+def _peak_memory():
+    stats = jax.local_devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
+def time_rows(batches, duration, repeats, sparse):
+    """The sweep's own compiled main pass, at each batch size."""
+    from absynth import config, sweep
+    from absynth import plan as plan_lib
+    from absynth import plant as plant_lib
+
+    plant = plant_lib.build_plant(sparse_inertia=sparse)
+    rows = []
+    for n in batches:
+        n_k = min(n, 4)
+        spec = config.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
+        plan = plan_lib.make_plan(spec, chunk_size=n, check=no_check)
+        runner = sweep.Runner(plan, plant, sweep.sim_config(spec))
+        flat = np.arange(plan.n_points)
+        ref = np.zeros((plan.n_points, runner.cfg.steps(plant.dt) // 10, 3), np.float32)
+        t0 = time.perf_counter()
+        args = runner._main_args(flat, ref)
+        compile_s = time.perf_counter() - t0
+        run_s, runs = _median_time(partial(runner._main_fn, *args), repeats)
+        steps = plan.n_points * runner.cfg.steps(plant.dt)
+        rows.append(
+            {
+                "batch": plan.n_points,
+                "compile_s": compile_s,
+                "run_s": run_s,
+                "runs_s": runs,
+                "steps_per_s": steps / run_s,
+                "reaches_per_s": plan.n_points / run_s,
+                "peak_memory_bytes": _peak_memory(),
+                "sparse_inertia": plant.mj_model.opt.jacobian == 1,
+            }
+        )
+        _say(
+            f"batch {plan.n_points:>7}: compile {compile_s:6.1f} s  run {run_s:8.4f} s  "
+            f"{rows[-1]['steps_per_s']:11.4g} steps/s  {rows[-1]['reaches_per_s']:9.4g} reaches/s"
+        )
+    return rows
+
+
+def time_baseline(nsim, steps, duration):
+    import mujoco_c_baseline as base
+
+    from absynth import plant as plant_lib
+    from absynth import rollout
+
+    agree = base.agreement(0.5)
+    plant = plant_lib.build_plant(sparse_inertia=False)
+    cfg = rollout.SimConfig(duration=duration)
+    k = np.linspace(0.0, 2.0, nsim)
+    loop = base.NumpyLoop(plant, cfg, k, 0.5, [[0, 1, 0, 3]], nthread=0)
+    loop.step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        loop.step()
+    run_s = time.perf_counter() - t0
+    threads = loop.batch.nthread
+    out = {
+        "steps_per_s": nsim * steps / run_s,
+        "threads": threads,
+        "nsim": nsim,
+        "steps": steps,
         "run_s": run_s,
-        "runs_s": runs,
-        "steps_per_s": steps / run_s,
-        "reaches_per_s": n / run_s,
-        "peak_memory_bytes": stats.get("peak_bytes_in_use"),
+        "agreement_max_hand_m": agree,
     }
+    _say(
+        f"mujoco.batch + numpy: {out['steps_per_s']:.4g} steps/s on {threads} threads "
+        f"(nsim {nsim}); agrees with the JAX rollout to {agree:.1e} m"
+    )
+    return out
+
+
+def time_grads(n, duration, repeats):
+    """Tuning loss vs its gradients (2 and 6 free scalars, forward and reverse)."""
+    from absynth import config, tune
+
+    out = {}
+    for label, free, constraint, coordination in (
+        ("2", ["controller.k", "controller.eps"], 100.0, 0.0),
+        ("6", ["controller.k", "controller.eps", "controller.C"], 0.0, 10.0),
+    ):
+        entry = {}
+        for mode in ("forward", "reverse"):
+            text = TUNE.format(
+                n=n,
+                duration=duration,
+                free=json.dumps(free),
+                mode=mode,
+                constraint=constraint,
+                coordination=coordination,
+            )
+            problem = tune.Problem(config.loads(text), check=no_check)
+            sc, axes = problem.batch()
+            refs = problem.references(sc, axes)
+            theta = {k: np.asarray(v, np.float32) for k, v in problem.theta0.items()}
+            if "loss_s" not in entry:
+                problem.evaluate(theta, sc, axes, refs)
+                fn = problem._fns[("eval", tune._axes_key(axes))]
+                mem = _memory(fn, theta, tune._f32(sc), refs)
+                entry["loss_s"], _ = _median_time(
+                    partial(problem.evaluate, theta, sc, axes, refs), repeats
+                )
+                entry["loss_memory_bytes"] = mem
+            t0 = time.perf_counter()
+            jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
+            compile_s = time.perf_counter() - t0
+            fn = problem._fns[("grad", mode, tune._axes_key(axes))]
+            mem = _memory(fn, theta, tune._f32(sc), refs)
+            run_s, _ = _median_time(partial(problem.value_and_grad, theta, sc, axes, refs), repeats)
+            steps = problem.cfg.steps(problem.plant.dt)
+            entry[mode] = {
+                "time_s": run_s,
+                "compile_s": compile_s,
+                "time_ratio": run_s / entry["loss_s"],
+                "memory_bytes": mem,
+                "memory_bytes_per_rollout_per_1000_steps": mem / n / (steps / 1000),
+            }
+            _say(
+                f"grad {label} free, {mode:>7}: {run_s:.3f} s ({entry[mode]['time_ratio']:.2f}x "
+                f"the loss), {entry[mode]['memory_bytes_per_rollout_per_1000_steps'] / 1024:.1f}"
+                f" KiB per rollout per 1000 steps (compile {compile_s:.0f} s)"
+            )
+        entry["batch"] = n
+        out[label] = entry
+    return out
+
+
+def _memory(jitted, *args):
+    m = jitted.lower(*args).compile().memory_analysis()
+    return int(m.temp_size_in_bytes + m.output_size_in_bytes)
+
+
+def _say(text):
+    print(text, file=sys.stderr, flush=True)
 
 
 def main(argv=None):
@@ -73,44 +227,48 @@ def main(argv=None):
     )
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 256], help="batch sizes")
     ap.add_argument("--duration", type=float, default=2.0, help="simulated time per reach [s]")
-    ap.add_argument("--repeats", type=int, default=3, help="timed runs per batch size (median)")
-    ap.add_argument("--out", type=Path, help="write the rows as JSON here")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs per size (median)")
+    ap.add_argument(
+        "--parts",
+        nargs="+",
+        default=["rows", "baseline", "grad"],
+        choices=["rows", "baseline", "grad"],
+    )
+    ap.add_argument("--baseline-batch", type=int, default=1024, help="simulations in the batch")
+    ap.add_argument("--baseline-steps", type=int, default=200, help="steps timed")
+    ap.add_argument("--grad-batch", type=int, default=64)
+    ap.add_argument(
+        "--sparse",
+        choices=["auto", "dense", "sparse"],
+        default="auto",
+        help="inertia factorisation of the rows (default: the plant's choice)",
+    )
+    ap.add_argument("--out", type=Path, help="write everything as JSON here")
     ap.add_argument(
         "--no-cache",
         action="store_true",
-        help="do not use the persistent compilation cache (honest compile times)",
+        help="skip the persistent compilation cache (honest compile times)",
     )
     args = ap.parse_args(argv)
 
     import mujoco
 
-    from absynth import plant, rollout, runtime
+    from absynth import runtime
 
     if not args.no_cache:
         runtime.enable_compilation_cache()
-    p = plant.build_plant()
-    cfg = rollout.SimConfig(duration=args.duration)
     device = jax.devices()[0]
-    print(
+    _say(
         f"device: {device.device_kind} ({device.platform}) x{len(jax.devices())}, "
-        f"jax {jax.__version__}, mujoco {mujoco.__version__}",
-        file=sys.stderr,
+        f"jax {jax.__version__}, mujoco {mujoco.__version__}, {os.cpu_count()} host cores"
     )
-    rows = []
-    for n in args.batch:
-        row = time_batch(p, cfg, n, args.repeats)
-        rows.append(row)
-        print(
-            f"batch {n:>7}: compile {row['compile_s']:7.2f} s  run {row['run_s']:8.4f} s  "
-            f"{row['steps_per_s']:12.4g} steps/s  {row['reaches_per_s']:10.4g} reaches/s",
-            file=sys.stderr,
-            flush=True,
-        )
     result = {
         "device": device.device_kind,
         "platform": device.platform,
         "devices": len(jax.devices()),
         "host": platform.node(),
+        "host_cores": os.cpu_count(),
+        "date": time.strftime("%Y-%m-%d"),
         "versions": {
             "jax": jax.__version__,
             "jaxlib": jax.lib.__version__,
@@ -118,18 +276,55 @@ def main(argv=None):
             "numpy": np.__version__,
         },
         "duration_s": args.duration,
-        "rows": rows,
-        "date": time.strftime("%Y-%m-%d"),
     }
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2))
-    print(f"\n{'batch':>8} {'compile_s':>10} {'run_s':>10} {'steps/s':>12} {'reaches/s':>11}")
-    for r in rows:
+
+    def save():
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(result, indent=2) + "\n")
+
+    if "rows" in args.parts:
+        sparse = {"auto": None, "dense": False, "sparse": True}[args.sparse]
+        result["rows"] = time_rows(args.batch, args.duration, args.repeats, sparse)
+        save()
+    if "baseline" in args.parts:
+        result["baseline"] = time_baseline(args.baseline_batch, args.baseline_steps, args.duration)
+        if "rows" in result:
+            best = max(r["steps_per_s"] for r in result["rows"])
+            result["ratio_vs_baseline"] = best / result["baseline"]["steps_per_s"]
+        save()
+    if "grad" in args.parts:
+        result["grad"] = time_grads(args.grad_batch, args.duration, args.repeats)
+        save()
+
+    print(f"\n{device.device_kind}, {result['date']}, {args.duration:g} s reaches at 1 kHz")
+    if "rows" in result:
         print(
-            f"{r['batch']:>8} {r['compile_s']:>10.2f} {r['run_s']:>10.4f} "
-            f"{r['steps_per_s']:>12.4g} {r['reaches_per_s']:>11.4g}"
+            f"{'batch':>8} {'compile_s':>10} {'run_s':>10} {'steps/s':>12} {'reaches/s':>11} "
+            f"{'peak MiB':>9}"
         )
+        for r in result["rows"]:
+            peak = r["peak_memory_bytes"] / 2**20 if r["peak_memory_bytes"] else float("nan")
+            print(
+                f"{r['batch']:>8} {r['compile_s']:>10.2f} {r['run_s']:>10.4f} "
+                f"{r['steps_per_s']:>12.4g} {r['reaches_per_s']:>11.4g} {peak:>9.0f}"
+            )
+    if "baseline" in result:
+        b = result["baseline"]
+        ratio = result.get("ratio_vs_baseline")
+        print(
+            f"mujoco.batch + numpy on {b['threads']} threads: {b['steps_per_s']:.4g} steps/s"
+            + (f"; best batch is {ratio:.1f}x that" if ratio else "")
+        )
+    if "grad" in result:
+        for label, e in result["grad"].items():
+            for mode in ("forward", "reverse"):
+                g = e[mode]
+                print(
+                    f"gradient, {label} free, {mode:>7}: {g['time_ratio']:.2f}x the loss's time, "
+                    f"{g['memory_bytes_per_rollout_per_1000_steps'] / 2**20:.3f} MiB per rollout "
+                    f"per 1000 steps (batch {e['batch']})"
+                )
 
 
 if __name__ == "__main__":

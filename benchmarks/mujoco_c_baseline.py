@@ -1,0 +1,255 @@
+"""The baseline a user would write instead of absynth: MuJoCo C, batched, plus numpy.
+
+The same MJCF (``absynth.plant.compose``, the nominal subject) stepped by
+``mujoco.batch.Batch`` on every host core, with the same closed loop as
+``absynth.rollout`` (encoders, filtered velocity, constraint field, identified
+compensation, saturation, dry friction, end stops, cuffs, the reaching subject)
+ported to numpy, vectorised over the simulations. ``agreement`` checks that the
+port computes what the JAX rollout computes on a short, noise-free reach.
+
+Differences kept on purpose: the subject's feedback delay is not ported (its
+default is 0), and the motor noise comes from numpy's generator, not JAX's
+(the same statistics, other numbers).
+"""
+
+import mujoco
+import numpy as np
+from mujoco import batch as mj_batch
+
+from absynth import anthropometry
+from absynth import plant as plant_lib
+from absynth import subject as subj
+from absynth.plant import GRAVITY
+
+
+class NumpyLoop:
+    """nsim closed-loop reaches, MuJoCo C for the physics, numpy for the rest."""
+
+    def __init__(
+        self,
+        plant,
+        cfg,
+        k,
+        eps,
+        C,
+        nthread=0,
+        subject=None,
+        plant_params=None,
+        target=subj.SEED_TARGET,
+        seed=0,
+        noise=True,
+    ):
+        sp = subject or subj.healthy()
+        pp = plant_params or plant.defaults
+        self.m = plant_lib.compose(
+            sp.height, sp.mass, sp.female, pp.misalignment, sp.pointer_length, visual=False
+        )
+        self.m.opt.timestep = plant.dt
+        m, lay = self.m, plant_lib.Layout.of(self.m)
+        self.lay, self.sp, self.pp, self.cfg, self.dt = lay, sp, pp, cfg, plant.dt
+        k, eps = np.broadcast_arrays(np.asarray(k, float), np.asarray(eps, float))
+        self.n = n = k.size
+        self.k, self.eps = k.reshape(n), eps.reshape(n)
+        C = np.asarray(C, float)
+        self.P = C.T @ np.linalg.solve(C @ C.T, C)
+        self.batch = mj_batch.Batch(m, n, nthread=nthread, persistent=True)
+        q0 = np.asarray(sp.start_posture, float)
+        qpos = self.batch.bind("qpos")
+        qpos[:, lay.exo_qpos] = q0
+        qpos[:, lay.arm_qpos] = q0
+        self.batch.bind("qvel")[:] = 0.0
+        self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.f = {
+            name: self.batch.bind(name)
+            for name in ("xaxis", "xanchor", "xipos", "site_xpos", "site_xmat", "qfrc_bias", "M")
+        }
+        self.qpos, self.qvel = qpos, self.batch.bind("qvel")
+        self.qfrc = self.batch.bind("qfrc_applied")
+        self.mass = m.body_mass.copy()
+        self.M_index = _mass_index(m)
+        site = lambda name: lay.site[name]  # noqa: E731
+        self.cuffs = [
+            (site("exo_cuff_upper"), site("arm_cuff_upper"), "exo_cuff_upper", "arm_cuff_upper"),
+            (site("exo_cuff_wrist"), site("arm_cuff_wrist"), "exo_cuff_wrist", "arm_cuff_wrist"),
+        ]
+        xmat = self.f["site_xmat"].reshape(n, -1, 3, 3)
+        xpos = self.f["site_xpos"]
+        self.rest = [
+            np.einsum("nji,nj->ni", xmat[:, e], xpos[:, a] - xpos[:, e])
+            for e, a, _, _ in self.cuffs
+        ]
+        self.start = xpos[:, site("arm_pointer")].copy()
+        self.target = self.start + np.asarray(target, float)
+        self.duration = float(sp.movement_time)
+        self.aim = self.target.copy()
+        self.rng = np.random.default_rng(seed)
+        self.noise_on = noise
+        res = float(pp.encoder_resolution)
+        self.q_meas = np.round(q0 / res) * res * np.ones((n, 4))
+        self.v_est = np.zeros((n, 4))
+        self.eta = np.zeros((n, 4))
+        self.J_prev = self._jac("arm_pointer", xpos[:, site("arm_pointer")])
+        c = np.asarray(sp.synergy, float)
+        self.c = c / np.linalg.norm(c)
+        self.step_i = 0
+
+    def _jac(self, site_name, point):
+        lay = self.lay
+        joints = lay.exo_jnt if site_name.startswith("exo_") else lay.arm_jnt
+        axes, anchors = self.f["xaxis"][:, joints], self.f["xanchor"][:, joints]
+        cols = np.cross(axes, point[:, None, :] - anchors) * lay.site_joints[site_name][:, None]
+        return np.swapaxes(cols, 1, 2)  # (n, 3, 4)
+
+    def step(self):
+        lay, sp, pp, dt, f, n = self.lay, self.sp, self.pp, self.dt, self.f, self.n
+        t = self.step_i * dt
+        q_e, v_e = self.qpos[:, lay.exo_qpos], self.qvel[:, lay.exo_dof]
+        q_a, v_a = self.qpos[:, lay.arm_qpos], self.qvel[:, lay.arm_dof]
+
+        res = float(pp.encoder_resolution)
+        q_meas = np.round(q_e / res) * res
+        raw = (q_meas - self.q_meas) / dt
+        blend = 1.0 - np.exp(-2 * np.pi * float(pp.velocity_filter_hz) * dt)
+        self.v_est = self.v_est + blend * (raw - self.v_est)
+        self.q_meas = q_meas
+        v = self.v_est
+
+        viol = v @ self.P.T
+        a = np.sum(v * viol, axis=1)
+        b = np.sum(v * v, axis=1) - a
+        amax = 10.0
+        exact = a < amax * b
+        alpha = np.where(exact, a / np.where(exact, b, 1.0), amax)
+        tau_c = -self.k[:, None] * (viol - self.eps[:, None] * alpha[:, None] * (v - viol))
+
+        axes, anchors = f["xaxis"][:, lay.exo_jnt], f["xanchor"][:, lay.exo_jnt]
+        weight = self.mass[:, None] * GRAVITY
+        lever = f["xipos"][:, None, :, :] - anchors[:, :, None, :]
+        moment = np.cross(lever, weight[None, None]) * lay.exo_gravity_mask[None, :, :, None]
+        gravity = np.einsum("njk,njk->nj", axes, moment.sum(axis=2))
+        damping = np.asarray(pp.exo_damping, float)
+        tau_g = -(1 + float(pp.gravity_id_error)) * gravity
+        tau_f = (1 + float(pp.friction_id_error)) * damping * v
+        lim = np.asarray(pp.torque_limit, float)
+        tau_m = np.clip(tau_g + tau_f + tau_c, -lim, lim)
+        tau_exo = (
+            tau_m
+            - np.asarray(pp.dry_friction) * np.tanh(v_e / float(pp.dry_friction_speed))
+            + _soft_limit(q_e, self.m.jnt_range[lay.exo_jnt], pp)
+        )
+
+        xpos = f["site_xpos"]
+        xmat = f["site_xmat"].reshape(n, -1, 3, 3)
+        tau_cuff_arm = np.zeros((n, 4))
+        for (e, a_site, e_name, a_name), r0 in zip(self.cuffs, self.rest):
+            p_exo = xpos[:, e] + np.einsum("nij,nj->ni", xmat[:, e], r0)
+            J_exo = self._jac(e_name, p_exo)
+            p_arm = xpos[:, a_site]
+            J_arm = self._jac(a_name, p_arm)
+            vel_arm = np.einsum("nij,nj->ni", J_arm, v_a)
+            vel_exo = np.einsum("nij,nj->ni", J_exo, v_e)
+            force = -float(pp.cuff_stiffness) * (p_arm - p_exo) - float(pp.cuff_damping) * (
+                vel_arm - vel_exo
+            )
+            tau_cuff_arm += np.einsum("nij,ni->nj", J_arm, force)
+            tau_exo = tau_exo - np.einsum("nij,ni->nj", J_exo, force)
+
+        M = np.concatenate([f["M"], np.zeros((n, 1))], axis=1)[:, self.M_index]  # dense
+        M_arm = M[:, lay.arm_dof][:, :, lay.arm_dof]
+        M_exo = M[:, lay.exo_dof][:, :, lay.exo_dof]
+        bias = f["qfrc_bias"][:, lay.arm_dof]
+        hand = xpos[:, lay.site["arm_pointer"]].copy()  # bound outputs refresh on the next call
+        J = self._jac("arm_pointer", hand)
+        s = np.clip(t / self.duration, 0.0, 1.0)
+        moving = 0.0 < t < self.duration
+        delta = self.aim - self.start
+        x_plan = self.start + (10 * s**3 - 15 * s**4 + 6 * s**5) * delta
+        v_plan = (30 * s**2 - 60 * s**3 + 30 * s**4) / self.duration * delta * moving
+        a_plan = (60 * s - 180 * s**2 + 120 * s**3) / self.duration**2 * delta * moving
+        hand_vel = np.einsum("nij,nj->ni", J, v_a)
+        c = self.c
+        err = (q_a - np.asarray(sp.start_posture)) @ c
+        err_rate = v_a @ c
+        f_hand = float(sp.hand_stiffness) * (x_plan - hand) + float(sp.hand_damping) * (
+            v_plan - hand_vel
+        )
+        cols = [J[:, :, i] for i in range(4)]
+        minors = [_det3(*[cols[j] for j in range(4) if j != i]) for i in range(4)]
+        null = np.stack([mi if i % 2 == 0 else -mi for i, mi in enumerate(minors)], axis=1)
+        null = null / np.maximum(np.linalg.norm(null, axis=1, keepdims=True), 1e-12)
+        cn = null @ c
+        gain = cn / (cn**2 + subj.SYNERGY_REGULARISATION**2)
+        restoring = -(float(sp.synergy_stiffness) * err + float(sp.synergy_damping) * err_rate)
+        tau_null = (restoring * gain)[:, None] * null
+        jdot_qdot = np.einsum("nij,nj->ni", J - self.J_prev, v_a) / dt
+        A = np.concatenate([J, np.broadcast_to(c, (n, 1, 4))], axis=1)
+        rhs = np.concatenate([a_plan - jdot_qdot, np.zeros((n, 1))], axis=1)
+        AtA = np.einsum("nki,nkj->nij", A, A) + subj.PLAN_REGULARISATION**2 * np.eye(4)
+        qdd = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, rhs)[..., None])[..., 0]
+        inertia = M_arm + float(sp.exo_adaptation) * M_exo
+        tau_ff = (1 + float(sp.internal_model_error)) * (
+            np.einsum("nij,nj->ni", inertia, qdd) + bias
+        )
+        torque = tau_ff + np.einsum("nij,ni->nj", J, f_hand) + tau_null
+        if self.noise_on:
+            decay = dt / float(sp.noise_time_constant)
+            w = self.rng.standard_normal((n, 4))
+            self.eta = self.eta * (1 - decay) + np.sqrt(2 * decay) * w
+            torque = (
+                torque + (float(sp.noise_floor) + float(sp.noise_sd) * np.abs(torque)) * self.eta
+            )
+        self.J_prev = J
+        tau_arm = torque + tau_cuff_arm + _soft_limit(q_a, self.m.jnt_range[lay.arm_jnt], pp)
+
+        self.last = {"tau_c": tau_c, "tau_m": tau_m, "tau_h": torque, "v_est": v}
+        self.qfrc[:, lay.exo_dof] = tau_exo
+        self.qfrc[:, lay.arm_dof] = tau_arm
+        self.batch.step(stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.step_i += 1
+        return hand
+
+
+def _det3(a, b, c):
+    return np.sum(a * np.cross(b, c), axis=-1)
+
+
+def _soft_limit(q, rng, pp):
+    w, k = float(pp.limit_width), float(pp.limit_stiffness)
+    up = np.logaddexp(0.0, (rng[:, 0] - q) / w)
+    down = np.logaddexp(0.0, (q - rng[:, 1]) / w)
+    return k * w * (up - down)
+
+
+def _mass_index(m):
+    """Index into MjData.M (CSR, lower triangle) of every dense M[i, j]; m.nM: zero."""
+    index = np.full((m.nv, m.nv), m.nM)
+    for i in range(m.nv):
+        for k in range(m.M_rownnz[i]):
+            adr = m.M_rowadr[i] + k
+            j = m.M_colind[adr]
+            index[i, j] = index[j, i] = adr
+    return index
+
+
+def agreement(duration=0.3):
+    """Max |hand path| difference, JAX rollout vs this port, noise-free, float64 [m]."""
+    import jax
+    import jax.numpy as jnp
+
+    from absynth import rollout
+
+    quiet = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0, aim_sd=0.0, duration_cv=0.0)
+    with jax.enable_x64(True):
+        p = plant_lib.build_plant(sparse_inertia=False)
+        cfg = rollout.SimConfig(duration=duration)
+        C = np.array([[0.0, 1.0, 0.0, 3.0]])
+        sc = rollout.make_scenario(p, k=1.0, eps=0.5, C=jnp.asarray(C), subject=quiet)
+        cfg_rec = rollout.SimConfig(duration=duration, record=True)
+        out = jax.jit(lambda s: rollout.rollout(p, cfg_rec, s))(sc)
+        loop = NumpyLoop(p, cfg, 1.0, 0.5, C, nthread=1, subject=quiet, noise=False)
+        hands = np.stack([loop.step() for _ in range(cfg.steps(p.dt))])
+        jax_hand = np.asarray(out.hand)
+        return float(np.abs(hands[:: cfg.decimation, 0] - jax_hand).max())
+
+
+del anthropometry  # only the plant composes subjects here
