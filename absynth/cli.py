@@ -3,6 +3,7 @@
 absynth sweep CONFIG [--out DIR] [--set KEY=VALUE ...] [--dry-run]
 absynth sweep --resume DIR [CONFIG]
 absynth tune CONFIG [--out DIR] [--set KEY=VALUE ...]
+absynth report DIR [--landscape SWEEP_DIR] [--no-render]
 absynth simulate [--k K] [--eps E] [--C "0,0.75,0,1"] [--target x,y,z]
                  [--subject healthy|patient] [--seed S] [--duration T] [--json]
 """
@@ -215,6 +216,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a key, value in TOML syntax, e.g. --set tune.steps=5",
     )
     tn.set_defaults(run=cmd_tune)
+
+    rp = sub.add_parser(
+        "report",
+        help="draw a run's figures and write DIR/report/index.html",
+        description="Figures of any sweep, tune or paper run directory, written to "
+        "DIR/report/ as PNG (and SVG where vector output fits) with a static index.html that "
+        "shows them with captions and a summary table. From metrics.nc: k x eps maps of every "
+        "metric faceted by C, workspace maps, the trade-off with its Pareto front, spreads "
+        "over seeds; from traces.nc: the seed's Figs. 4-10 (joint-speed coordination maps, "
+        "cuff forces and power, wrist speed, wrist paths) and a rendered filmstrip where MuJoCo "
+        "renders offscreen; from tune_log.csv: the loss and its terms per step, and the gains' "
+        "path. Headless.",
+        epilog="The filmstrip needs an offscreen renderer: MUJOCO_GL=egl (a GPU driver) or\n"
+        "MUJOCO_GL=osmesa (Debian: apt install libosmesa6). absynth picks one it can find\n"
+        "when MUJOCO_GL is unset; without one the report says so and goes on.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    rp.add_argument("run_dir", metavar="DIR", help="a run directory (sweep, tune or paper)")
+    rp.add_argument(
+        "--landscape",
+        metavar="SWEEP_DIR",
+        help="a k x eps sweep over which to draw a tune run's path",
+    )
+    rp.add_argument("--no-render", action="store_true", help="skip the rendered filmstrip")
+    rp.set_defaults(run=cmd_report)
     return parser
 
 
@@ -351,6 +377,38 @@ def cmd_tune(args) -> int:
     except (config_lib.ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     return 0
+
+
+def cmd_report(args) -> int:
+    from pathlib import Path
+
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise UsageError(f"{run_dir}: no such run directory")
+    if not args.no_render:
+        choose_gl_backend()
+    from absynth import report
+
+    try:
+        index = report.write(run_dir, landscape=args.landscape, render=not args.no_render)
+    except FileNotFoundError as e:
+        raise UsageError(str(e)) from None
+    print(f"report: {index}")
+    return 0
+
+
+def choose_gl_backend():
+    """Set MUJOCO_GL to an offscreen backend whose library is here, unless the user chose."""
+    import ctypes.util
+    import os
+
+    if "MUJOCO_GL" in os.environ:
+        return
+    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(lib):
+            os.environ["MUJOCO_GL"] = backend
+            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+            return
 
 
 def _load_spec(path, overrides):

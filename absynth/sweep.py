@@ -188,12 +188,11 @@ class Runner:
 
         def trace(s):
             out = rollout.rollout(self.plant, rec, s)
-            return out.trace, out.hand
+            return out.trace, out.hand, out.reach_window
 
         fn = self._compile("trace", trace, (axes,), args)
-        tr, hand = fn(*args)
         n = len(flat) - pad
-        return jax.tree_util.tree_map(lambda x: self._fetch(x)[:n], tr), self._fetch(hand)[:n]
+        return jax.tree_util.tree_map(lambda x: self._fetch(x)[:n], fn(*args))
 
     @staticmethod
     def _fetch(x):
@@ -257,11 +256,11 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
             )
         selected = select_trace_points(plan)
         if len(selected):
-            tr, hand = runner.traces(selected)
+            tr, hand, window = runner.traces(selected)
             if writer:
                 results.atomic_write_bytes(
                     run_dir / "traces.nc",
-                    traces_dataset(plan, selected, tr, hand, plant.dt, cfg).to_netcdf(
+                    traces_dataset(plan, selected, tr, hand, window, plant.dt, cfg).to_netcdf(
                         engine=results.NETCDF_ENGINE
                     ),
                 )
@@ -484,7 +483,28 @@ def select_trace_points(plan) -> np.ndarray:
     return flat
 
 
-def traces_dataset(plan, flat, tr, hand, dt, cfg):
+def condition_labels(plan, flat):
+    """A readable label per point from its coordinates (rep left out: pointings pool)."""
+    coords = coordinates(plan)
+    idx = np.unravel_index(flat, plan.shape)
+    labels = []
+    for p in range(len(flat)):
+        parts = []
+        for pos, dim in enumerate(plan.dims[:-1]):
+            i = idx[pos][p]
+            if dim == "C" and "C_value" in coords:
+                rows = np.asarray(coords["C_value"][1][i]).round(3)
+                parts.append("C=[" + "; ".join(" ".join(f"{v:g}" for v in r) for r in rows) + "]")
+            elif dim == "target" and plan.shape[pos] == 1:
+                continue
+            else:
+                v = np.asarray(coords[dim][1])[i]
+                parts.append(f"{dim}={v:g}" if v.dtype.kind == "f" else f"{dim}={v}")
+        labels.append(" ".join(parts) or "all")
+    return np.array(labels)
+
+
+def traces_dataset(plan, flat, tr, hand, window, dt, cfg):
     import xarray as xr
 
     idx = np.unravel_index(flat, plan.shape)
@@ -529,6 +549,12 @@ def traces_dataset(plan, flat, tr, hand, dt, cfg):
         )
         ds[name] = (dims, values, {"units": units.get(name, "-")})
     ds["hand"] = (("point", "time", "xyz"), np.asarray(hand, np.float32), {"units": "m"})
+    ds["reach_window"] = (
+        "point",
+        np.asarray(window, np.float32),
+        {"units": "s", "description": "the reaching phase: planned duration + sim.reach_margin"},
+    )
+    ds = ds.assign_coords(condition=("point", condition_labels(plan, flat)))
     ds.attrs = {"title": f"absynth traces {plan.spec.name}", "rate_hz": 1.0 / (cfg.decimation * dt)}
     return ds
 

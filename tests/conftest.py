@@ -19,3 +19,45 @@ def plant():
     from absynth.plant import build_plant
 
     return build_plant()
+
+
+TINY_SWEEP = """
+[run]
+name = "tiny"
+repetitions = 2
+chunk_size = 3
+
+[sim]
+duration = 0.5
+
+[controller]
+k = [0.0, 1.0]
+eps = [0.0, 0.8]
+C = [[0, 1, 0, 3]]
+
+[plant]
+cuff_damping = [20.0, 1000.0]   # the second diverges: explicit 1 kHz steps of a stiff damper
+
+[targets]
+points = [[0.10, 0.30, -0.20], [0.05, 0.20, -0.10]]
+
+[traces]
+match = { k = 1.0, rep = 0 }
+"""
+
+
+@pytest.fixture(scope="session")
+def tiny_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
+    path.write_text(TINY_SWEEP)
+    return path
+
+
+@pytest.fixture(scope="session")
+def reference_run(tmp_path_factory):
+    """A small uninterrupted sweep, in this process (shared by the sweep and report tests)."""
+    from absynth import config, sweep
+
+    out = tmp_path_factory.mktemp("runs") / "ref"
+    sweep.run(config.loads(TINY_SWEEP), out)
+    return out

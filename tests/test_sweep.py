@@ -14,34 +14,10 @@ import sys
 import textwrap
 
 import numpy as np
-import pytest
 import xarray as xr
+from conftest import TINY_SWEEP as TINY
 
-from absynth import config, metrics, sweep
-
-TINY = """
-[run]
-name = "tiny"
-repetitions = 2
-chunk_size = 3
-
-[sim]
-duration = 0.5
-
-[controller]
-k = [0.0, 1.0]
-eps = [0.0, 0.8]
-C = [[0, 1, 0, 3]]
-
-[plant]
-cuff_damping = [20.0, 1000.0]   # the second diverges: explicit 1 kHz steps of a stiff damper
-
-[targets]
-points = [[0.10, 0.30, -0.20], [0.05, 0.20, -0.10]]
-
-[traces]
-match = { k = 1.0, rep = 0 }
-"""
+from absynth import metrics
 
 
 def _env(**extra):
@@ -59,21 +35,6 @@ def _cli(args, timeout=600, **env):
         timeout=timeout,
         env=_env(**env),
     )
-
-
-@pytest.fixture(scope="module")
-def tiny_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
-    path.write_text(TINY)
-    return path
-
-
-@pytest.fixture(scope="module")
-def reference_run(tmp_path_factory):
-    """An uninterrupted run, in this process."""
-    out = tmp_path_factory.mktemp("runs") / "ref"
-    sweep.run(config.loads(TINY), out)
-    return out
 
 
 def _open(path):

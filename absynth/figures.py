@@ -1,0 +1,402 @@
+"""The report's figures: pure functions from datasets to matplotlib figures.
+
+Sweep figures take the ``metrics.nc`` dataset; trace figures take a
+``traces.nc``-style dataset with a ``point`` dimension, a ``time`` dimension and
+a ``condition`` label per point (the seed's figures are per control mode:
+pointings of one condition are pooled). Every axis carries its unit, every
+colour bar its name; a condition keeps its colour in every figure.
+"""
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless; must precede pyplot
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from absynth.metrics import METRICS  # noqa: E402
+
+JOINTS = ("q1 abduction", "q2 int. rotation", "q3 flexion", "q4 elbow")
+PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+NON_GRID = ("target", "rep")
+plt.rcParams.update(
+    {
+        "figure.dpi": 110,
+        "font.size": 9,
+        "axes.titlesize": 9,
+        "axes.labelsize": 9,
+        "legend.fontsize": 8,
+    }
+)
+
+
+def label(metric: str) -> str:
+    return f"{metric} [{METRICS[metric].unit}]" if metric in METRICS else metric
+
+
+def condition_colours(conditions):
+    cmap = plt.get_cmap("tab10")
+    return {c: cmap(i % 10) for i, c in enumerate(dict.fromkeys(conditions))}
+
+
+def grid_dims(ds):
+    """The sweep's own dimensions, numeric-coordinate ones first."""
+    dims = [d for d in ds["hand_path_dev_rms"].dims if d not in NON_GRID]
+    numeric = [
+        d for d in dims if ds[d].dtype.kind in "fi" and ds.sizes[d] > 1 and not _is_index_dim(ds, d)
+    ]
+    return numeric, [d for d in dims if d not in numeric]
+
+
+def _is_index_dim(ds, dim):
+    return f"{dim}_value" in ds.coords or dim == "C"
+
+
+def _dim_label(ds, dim, i):
+    if dim == "C" and "C_value" in ds.coords:
+        rows = np.asarray(ds["C_value"].isel(C=i)).round(3)
+        return "C=" + ";".join(" ".join(f"{v:g}" for v in r) for r in rows)
+    value = ds[dim].values[i]
+    return f"{dim}={value:g}" if isinstance(value, (float, np.floating)) else f"{dim}={value}"
+
+
+def heatmap(ds, metric):
+    """metric over the two leading numeric axes, one panel per value of the next axis."""
+    numeric, other = grid_dims(ds)
+    if len(numeric) < 2:
+        return None
+    x, y = numeric[0], numeric[1]
+    facet = (numeric[2:] + other)[:1]
+    panels = range(ds.sizes[facet[0]]) if facet else [None]
+    fig, axes = plt.subplots(
+        1,
+        len(panels),
+        figsize=(3.6 * len(panels) + 0.8, 3.2),
+        squeeze=False,
+        constrained_layout=True,
+    )
+    data = ds[metric]
+    keep = {x, y} | set(facet)
+    mean = data.mean([d for d in data.dims if d not in keep], skipna=True)
+    vmin, vmax = float(np.nanmin(mean)), float(np.nanmax(mean))
+    for ax, p in zip(axes[0], panels, strict=True):
+        panel = mean.isel({facet[0]: p}) if facet else mean
+        img = ax.pcolormesh(
+            _edges(ds[x].values),
+            _edges(ds[y].values),
+            panel.transpose(y, x).values,
+            shading="flat",
+            vmin=vmin,
+            vmax=vmax,
+            cmap="viridis",
+        )
+        ax.set_xticks(ds[x].values)
+        ax.set_yticks(ds[y].values)
+        ax.set_xlabel(_axis_label(x))
+        ax.set_ylabel(_axis_label(y))
+        ax.set_title(_dim_label(ds, facet[0], p) if facet else metric)
+    fig.colorbar(
+        img,
+        ax=axes[0].tolist(),
+        label=label(metric),
+    )
+    return fig
+
+
+def _axis_label(dim):
+    units = {"k": "k [N m s/rad]", "eps": "eps [-]"}
+    return units.get(dim, dim)
+
+
+def _edges(v):
+    v = np.asarray(v, float)
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = (v[1:] + v[:-1]) / 2
+    return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+
+
+def line(ds, metric):
+    """metric along the single numeric axis (mean and spread over the rest)."""
+    numeric, _ = grid_dims(ds)
+    if len(numeric) != 1:
+        return None
+    x = numeric[0]
+    data = ds[metric]
+    rest = [d for d in data.dims if d != x]
+    fig, ax = plt.subplots(figsize=(4.2, 3.0), constrained_layout=True)
+    mean, sd = data.mean(rest, skipna=True), data.std(rest, skipna=True)
+    ax.errorbar(ds[x].values, mean.values, yerr=sd.values, marker="o", capsize=3)
+    ax.set_xlabel(_axis_label(x))
+    ax.set_ylabel(label(metric))
+    ax.set_title(f"{metric}: mean +- sd over {', '.join(rest)}")
+    return fig
+
+
+def workspace(ds, metric):
+    """metric per target in the subject's frame: top (x-y) and side (x-z) views."""
+    if ds.sizes.get("target", 1) < 2:
+        return None
+    data = ds[metric].mean([d for d in ds[metric].dims if d != "target"], skipna=True)
+    fig, axes = plt.subplots(1, 2, figsize=(7.4, 3.2), constrained_layout=True)
+    tx, ty, tz = (ds[f"target_{a}"].values for a in "xyz")
+    for ax, (h, v, hl, vl) in zip(
+        axes,
+        (
+            (ty, tx, "y, to the left [m]", "x, forward [m]"),
+            (ty, tz, "y, to the left [m]", "z, up [m]"),
+        ),
+        strict=True,
+    ):
+        sc = ax.scatter(h, v, c=data.values, s=70, cmap="magma", edgecolors="k", linewidths=0.4)
+        ax.scatter([0], [0], marker="*", s=120, c="tab:blue", label="start point")
+        ax.set_xlabel(hl)
+        ax.set_ylabel(vl)
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].set_title("top view (targets from the start point)")
+    axes[1].set_title("seen from behind the subject")
+    axes[0].legend(loc="best")
+    fig.colorbar(sc, ax=axes.tolist(), label=label(metric))
+    return fig
+
+
+def pareto_mask(points):
+    """Rows of ``points`` (n, m) not dominated in every column (all minimised)."""
+    points = np.asarray(points, float)
+    keep = np.isfinite(points).all(axis=1)
+    for i in range(len(points)):
+        if not keep[i]:
+            continue
+        others = np.delete(points, i, axis=0)
+        dominated = np.all(others <= points[i], axis=1) & np.any(others < points[i], axis=1)
+        if dominated.any():
+            keep[i] = False
+    return keep
+
+
+def tradeoff(ds):
+    """Hand-path deviation against dissipated power, coloured by residual; Pareto front."""
+    grid = [d for d in ds["hand_path_dev_rms"].dims if d not in NON_GRID]
+    if not grid:
+        return None
+    pooled = ds[["hand_path_dev_rms", "mean_power", "constraint_residual"]].mean(
+        [d for d in NON_GRID if d in ds.dims], skipna=True
+    )
+    stacked = pooled.stack(point=grid)
+    dev = stacked["hand_path_dev_rms"].values
+    power = -stacked["mean_power"].values
+    resid = stacked["constraint_residual"].values
+    front = pareto_mask(np.stack([dev, power, resid], axis=1))
+    fig, ax = plt.subplots(figsize=(5.2, 3.8), constrained_layout=True)
+    sc = ax.scatter(power, dev * 1000, c=resid, cmap="viridis_r", s=28)
+    ax.scatter(
+        power[front],
+        dev[front] * 1000,
+        facecolors="none",
+        edgecolors="crimson",
+        s=90,
+        linewidths=1.2,
+        label="Pareto front (dev, power, residual)",
+    )
+    ax.set_xlabel("dissipated power, -mean_power [W]")
+    ax.set_ylabel("hand_path_dev_rms [mm]")
+    ax.set_title("what the coordination costs: each point a gain setting")
+    ax.legend(loc="upper left")
+    fig.colorbar(sc, ax=ax, label="constraint_residual [-] (lower: more imposed)")
+    return fig
+
+
+def distributions(ds, metric):
+    """metric's spread over targets and repetitions for each grid point."""
+    grid = [d for d in ds[metric].dims if d not in NON_GRID]
+    pool = [d for d in NON_GRID if d in ds.dims and ds.sizes[d] > 1]
+    if not pool:
+        return None
+    data = ds[metric]
+    if grid:
+        stacked = data.stack(point=grid, sample=pool)
+        groups = [
+            np.asarray(stacked.isel(point=i).values, float) for i in range(stacked.sizes["point"])
+        ]
+        names = [
+            ", ".join(f"{_short(stacked[d].values[i])}" for d in grid)
+            for i in range(stacked.sizes["point"])
+        ]
+    else:
+        groups, names = [np.asarray(data.values, float).ravel()], ["all"]
+    groups = [g[np.isfinite(g)] for g in groups]
+    if len(groups) > 40:  # keep it readable: the 40 widest spreads
+        order = np.argsort([-np.ptp(g) if g.size else 0 for g in groups])[:40]
+        groups, names = [groups[i] for i in order], [names[i] for i in order]
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.28 * len(groups) + 2), 3.4), constrained_layout=True)
+    ax.boxplot([g if g.size else [np.nan] for g in groups], showfliers=False)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=70, ha="right", fontsize=6)
+    ax.set_ylabel(label(metric))
+    ax.set_title(f"{metric} over {' x '.join(pool)} ({', '.join(grid) or 'all'} per box)")
+    return fig
+
+
+def _short(v):
+    return f"{v:g}" if isinstance(v, (float, np.floating)) else str(v)
+
+
+def diverged(ds):
+    if not int(ds["diverged"].sum()):
+        return None
+    grid = [d for d in ds["diverged"].dims if d not in NON_GRID] or list(ds["diverged"].dims)[:1]
+    counts = ds["diverged"].sum([d for d in ds["diverged"].dims if d != grid[0]])
+    fig, ax = plt.subplots(figsize=(4.2, 3.0), constrained_layout=True)
+    ax.bar([_short(v) for v in ds[grid[0]].values], counts.values, color="crimson")
+    ax.set_xlabel(grid[0])
+    ax.set_ylabel("diverged rollouts")
+    ax.set_title("diverged rollouts (excluded from every mean)")
+    return fig
+
+
+# --- trace figures (the seed's) ----------------------------------------------
+
+
+def _reach(tr, p):
+    """Samples of point p inside its reaching phase."""
+    t = tr["time"].values
+    window = float(tr["reach_window"].values[p]) if "reach_window" in tr else t[-1]
+    return t <= window
+
+
+def coordination_maps(tr, condition):
+    """Joint-speed coordination maps of one condition (seed Figs. 4-7)."""
+    points = np.flatnonzero(tr["condition"].values == condition)
+    fig, axes = plt.subplots(2, 3, figsize=(8.4, 5.2), constrained_layout=True)
+    colour = condition_colours(tr["condition"].values)[condition]
+    for ax, (i, j) in zip(axes.ravel(), PAIRS, strict=True):
+        xs, ys = [], []
+        for p in points:
+            w = _reach(tr, p)
+            x, y = tr["qdot"].values[p, w, i], tr["qdot"].values[p, w, j]
+            ax.plot(x, y, ".", ms=2, color=colour, alpha=0.6)
+            xs.append(x)
+            ys.append(y)
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        if np.ptp(x) > 0:
+            slope, icpt = np.polyfit(x, y, 1)
+            r2 = np.corrcoef(x, y)[0, 1] ** 2
+            grid = np.linspace(x.min(), x.max(), 10)
+            ax.plot(grid, slope * grid + icpt, "k-", lw=1)
+            ax.set_title(f"slope {slope:.2f}, r2 {r2:.2f}")
+        ax.set_xlabel(f"qdot{i + 1} [rad/s]")
+        ax.set_ylabel(f"qdot{j + 1} [rad/s]")
+    fig.suptitle(f"joint-speed coordination, {condition} ({len(points)} pointings, reaching phase)")
+    return fig
+
+
+def forces_and_power(tr):
+    """Mean cuff force norms and mean controller power per condition (seed Fig. 8)."""
+    conditions = list(dict.fromkeys(tr["condition"].values))
+    colours = condition_colours(conditions)
+    stats = {c: {"upper": [], "wrist": [], "power": []} for c in conditions}
+    for p, c in enumerate(tr["condition"].values):
+        w = _reach(tr, p)
+        stats[c]["upper"].append(np.linalg.norm(tr["cuff_force_upper"].values[p, w], axis=1).mean())
+        stats[c]["wrist"].append(np.linalg.norm(tr["cuff_force_wrist"].values[p, w], axis=1).mean())
+        stats[c]["power"].append(tr["power"].values[p, w].mean())
+    height = max(2.6, 0.32 * len(conditions) + 1.2)
+    fig, axes = plt.subplots(1, 3, figsize=(11.0, height), sharey=True, constrained_layout=True)
+    where = np.arange(len(conditions))
+    for ax, key, xlabel in zip(
+        axes,
+        ("upper", "wrist", "power"),
+        ("upper-arm cuff force [N]", "wrist cuff force [N]", "mean power tau_c . qdot [W]"),
+        strict=True,
+    ):
+        means = [np.mean(stats[c][key]) for c in conditions]
+        sds = [np.std(stats[c][key]) for c in conditions]
+        ax.barh(where, means, xerr=sds, capsize=3, color=[colours[c] for c in conditions])
+        ax.set_xlabel(xlabel)
+        ax.axvline(0, color="k", lw=0.6)
+    axes[0].set_yticks(where, conditions)
+    axes[0].invert_yaxis()
+    fig.suptitle(
+        "interaction forces and controller power per condition (mean +- sd over "
+        "pointings, reaching phase)"
+    )
+    return fig
+
+
+def wrist_speed(tr):
+    """Norm of the wrist's speed over time, per condition (seed Fig. 9)."""
+    colours = condition_colours(tr["condition"].values)
+    fig, ax = plt.subplots(figsize=(5.6, 3.4), constrained_layout=True)
+    t = tr["time"].values
+    seen = set()
+    dt = t[1] - t[0]
+    for p, c in enumerate(tr["condition"].values):
+        wrist = tr["wrist"].values[p]
+        speed = np.linalg.norm(np.gradient(wrist, dt, axis=0), axis=1)
+        ax.plot(t, speed, color=colours[c], lw=1, alpha=0.8, label=None if c in seen else c)
+        seen.add(c)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("wrist speed [m/s]")
+    ax.set_title("wrist speed norm, every pointing")
+    ax.legend()
+    return fig
+
+
+def wrist_paths(tr):
+    """Wrist paths, X-Y and X-Z projections, per condition (seed Fig. 10)."""
+    colours = condition_colours(tr["condition"].values)
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.6), constrained_layout=True)
+    seen = set()
+    for p, c in enumerate(tr["condition"].values):
+        w = tr["wrist"].values[p]
+        for ax, (a, b) in zip(axes, ((0, 1), (0, 2)), strict=True):
+            ax.plot(
+                w[:, a], w[:, b], color=colours[c], lw=1, alpha=0.8, label=None if c in seen else c
+            )
+        seen.add(c)
+    for ax, ylab in zip(axes, ("Y, to the left [m]", "Z, up [m]"), strict=True):
+        ax.set_xlabel("X, forward [m]")
+        ax.set_ylabel(ylab)
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].set_title("X-Y")
+    axes[1].set_title("X-Z")
+    axes[0].legend()
+    return fig
+
+
+# --- tuning ----------------------------------------------------------------
+
+
+def tune_curves(log):
+    """Loss and each term per iteration."""
+    fig, ax = plt.subplots(figsize=(5.6, 3.4), constrained_layout=True)
+    steps = np.array([float(r["step"]) for r in log])
+    for key in ("loss", "hand_path", "energy", "constraint", "coordination"):
+        values = np.array([float(r[key]) for r in log])
+        if np.any(values > 0):
+            ax.semilogy(steps, np.maximum(values, 1e-12), label=key, lw=2 if key == "loss" else 1)
+    rejected = [float(r["step"]) for r in log if r.get("accepted") == "0"]
+    for s in rejected:
+        ax.axvline(s, color="crimson", lw=0.6)
+    ax.set_xlabel("tuning step")
+    ax.set_ylabel("loss term (weighted) [-]")
+    ax.set_title("tuning: the loss and its terms" + (" (red: rejected steps)" if rejected else ""))
+    ax.legend()
+    return fig
+
+
+def tune_trajectory(log, landscape, x="controller.k", y="controller.eps"):
+    """The gains' path over a loss landscape computed from a matching sweep."""
+    fig, ax = plt.subplots(figsize=(5.0, 3.8), constrained_layout=True)
+    if landscape is not None:
+        xs, ys, z = landscape
+        img = ax.pcolormesh(_edges(xs), _edges(ys), z.T, shading="flat", cmap="viridis")
+        fig.colorbar(img, ax=ax, label="loss from the sweep's metrics [-]")
+    px = [float(r[x]) for r in log]
+    py = [float(r[y]) for r in log]
+    ax.plot(px, py, "w.-" if landscape is not None else "k.-", lw=1)
+    ax.plot(px[0], py[0], "o", color="tab:orange", label="start")
+    ax.plot(px[-1], py[-1], "*", color="crimson", ms=12, label="tuned")
+    ax.set_xlabel(_axis_label(x.split(".")[1]))
+    ax.set_ylabel(_axis_label(y.split(".")[1]))
+    ax.set_title("the gains' path" + (" over the sweep's loss" if landscape is not None else ""))
+    ax.legend()
+    return fig

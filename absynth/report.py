@@ -1,0 +1,413 @@
+"""``absynth report DIR``: the figures of a run, and a static index.html that shows them.
+
+Reads whatever the run directory holds: ``metrics.nc`` (sweep figures),
+``traces.nc`` (the seed's figure types, and a rendered filmstrip where MuJoCo
+can render offscreen), ``tune_log.csv`` (the tuning curves; over a loss
+landscape when ``--landscape SWEEP_DIR`` names a matching sweep). Writes
+``DIR/report/``: PNG figures (SVG as well where vector output fits) and
+``index.html`` with captions and a summary table. Headless (Agg).
+"""
+
+import csv
+import html
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from absynth import figures
+from absynth.metrics import METRICS
+
+KEY_METRICS = (
+    "hand_path_dev_rms",
+    "constraint_residual",
+    "mean_power",
+    "cuff_force_wrist",
+    "coupling_r2",
+    "subject_effort",
+)
+VECTOR = {"tradeoff", "forces_and_power", "wrist_paths", "tune_curves", "line"}
+
+
+class Report:
+    def __init__(self, run_dir: Path):
+        self.run_dir = Path(run_dir)
+        self.out = self.run_dir / "report"
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.items = []  # (section, file, caption, svg file or None)
+        self.notes = []
+
+    def add(self, section, name, fig, caption, kind=None):
+        if fig is None:
+            return
+        import matplotlib.pyplot as plt
+
+        png = f"{name}.png"
+        fig.savefig(self.out / png)
+        svg = None
+        if kind in VECTOR:
+            svg = f"{name}.svg"
+            fig.savefig(self.out / svg)
+        plt.close(fig)
+        self.items.append((section, png, caption, svg))
+
+
+def write(run_dir, landscape=None, render=True) -> Path:
+    """Write ``run_dir/report/`` and return the path of its index.html."""
+    rep = Report(run_dir)
+    manifest = _read_json(rep.run_dir / "manifest.json") or {}
+    table = {}
+    if (rep.run_dir / "metrics.nc").exists():
+        ds = _open(rep.run_dir / "metrics.nc")
+        table = _sweep_figures(rep, ds)
+    if (rep.run_dir / "traces.nc").exists():
+        tr = _open(rep.run_dir / "traces.nc")
+        _trace_figures(rep, tr)
+        if render:
+            _filmstrip(rep, tr, manifest)
+    if (rep.run_dir / "tune_log.csv").exists():
+        _tune_figures(rep, landscape)
+    if not rep.items:
+        raise FileNotFoundError(
+            f"{rep.run_dir}: no metrics.nc, traces.nc or tune_log.csv to report on"
+        )
+    extra = _read_text(rep.run_dir / "claims.md")
+    index = rep.out / "index.html"
+    index.write_text(_html(rep, manifest, table, extra))
+    return index
+
+
+def _open(path):
+    import xarray as xr
+
+    with xr.open_dataset(path, engine="scipy") as ds:
+        return ds.load()
+
+
+def _read_json(path):
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _read_text(path):
+    return path.read_text() if path.exists() else None
+
+
+def _sweep_figures(rep, ds):
+    numeric, _ = figures.grid_dims(ds)
+    floats = [m for m in METRICS if m in ds and ds[m].dtype.kind == "f"]
+    for metric in floats:
+        if len(numeric) >= 2:
+            rep.add(
+                "maps",
+                f"map_{metric}",
+                figures.heatmap(ds, metric),
+                f"{metric} [{METRICS[metric].unit}] over {numeric[0]} x {numeric[1]}, mean "
+                f"over the other dimensions. {METRICS[metric].description}.",
+            )
+        elif len(numeric) == 1:
+            rep.add(
+                "maps",
+                f"line_{metric}",
+                figures.line(ds, metric),
+                f"{metric} [{METRICS[metric].unit}] along {numeric[0]}. "
+                f"{METRICS[metric].description}.",
+                kind="line",
+            )
+    for metric in KEY_METRICS:
+        rep.add(
+            "workspace",
+            f"workspace_{metric}",
+            figures.workspace(ds, metric),
+            f"{metric} per target in the subject's frame (offsets from the start point), "
+            "mean over the other dimensions: top and front views.",
+        )
+    rep.add(
+        "trade-off",
+        "tradeoff",
+        figures.tradeoff(ds),
+        "Each point a setting of the swept parameters (mean over targets and seeds): hand-path "
+        "deviation against dissipated power, colour the constraint residual; circled, the "
+        "Pareto front of the three (all minimised).",
+        kind="tradeoff",
+    )
+    for metric in ("hand_path_dev_rms", "constraint_residual", "mean_power"):
+        rep.add(
+            "distributions",
+            f"spread_{metric}",
+            figures.distributions(ds, metric),
+            f"Spread of {metric} over targets and noise seeds, one box per setting.",
+        )
+    rep.add(
+        "diverged",
+        "diverged",
+        figures.diverged(ds),
+        "Diverged rollouts per value of the first axis; their metrics are NaN.",
+    )
+    table = {}
+    for metric in floats:
+        v = ds[metric].values
+        if np.isfinite(v).any():
+            table[metric] = (np.nanmean(v), np.nanstd(v), np.nanmin(v), np.nanmax(v))
+    table["_diverged"] = int(ds["diverged"].values.sum())
+    table["_rollouts"] = int(ds["diverged"].size)
+    return table
+
+
+def _trace_figures(rep, tr):
+    conditions = list(dict.fromkeys(tr["condition"].values))
+    for i, c in enumerate(conditions[:8]):
+        rep.add(
+            "seed figures",
+            f"coordination_{i}",
+            figures.coordination_maps(tr, c),
+            f"Joint-speed coordination, {c}: every pair of joint velocities over the reaching "
+            "phase of every pointing, with the regression line (the seed's Figs. 4-7).",
+        )
+    if len(conditions) > 8:
+        rep.notes.append(f"coordination maps drawn for the first 8 of {len(conditions)} conditions")
+    rep.add(
+        "seed figures",
+        "forces_and_power",
+        figures.forces_and_power(tr),
+        "Mean interaction force at each cuff and mean controller power per condition "
+        "(the seed's Fig. 8).",
+        kind="forces_and_power",
+    )
+    rep.add(
+        "seed figures",
+        "wrist_speed",
+        figures.wrist_speed(tr),
+        "Norm of the wrist's speed over time, every pointing (the seed's Fig. 9).",
+    )
+    rep.add(
+        "seed figures",
+        "wrist_paths",
+        figures.wrist_paths(tr),
+        "Wrist paths in X-Y and X-Z, every pointing (the seed's Fig. 10).",
+        kind="wrist_paths",
+    )
+
+
+def _tune_figures(rep, landscape_dir):
+    with open(rep.run_dir / "tune_log.csv") as f:
+        log = list(csv.DictReader(f))
+    rep.add(
+        "tuning",
+        "tune_curves",
+        figures.tune_curves(log),
+        "Tuning: the loss and each weighted term per step (log scale).",
+        kind="tune_curves",
+    )
+    if "controller.k" in log[0] and "controller.eps" in log[0]:
+        landscape = None
+        if landscape_dir is not None:
+            landscape = loss_landscape(rep.run_dir, Path(landscape_dir), rep.notes)
+        caption = "The path of (k, eps) while tuning"
+        caption += (
+            f", over the loss evaluated from the metrics of the sweep in {landscape_dir}."
+            if landscape is not None
+            else " (absynth report DIR --landscape SWEEP_DIR draws it over a sweep's loss)."
+        )
+        rep.add("tuning", "tune_trajectory", figures.tune_trajectory(log, landscape), caption)
+
+
+def loss_landscape(tune_dir, sweep_dir, notes):
+    """The tuning loss over a sweep's (k, eps) grid, from the sweep's metrics."""
+    from absynth import config
+
+    spec = config.read_with_includes(tune_dir / "config.toml")
+    weights = dict(config.LOSS_KEYS, **spec.get("tune", {}).get("loss", {}))
+    if weights.get("coordination"):
+        notes.append("no landscape: the coordination term needs covariances a sweep does not keep")
+        return None
+    path = sweep_dir / "metrics.nc"
+    if not path.exists():
+        notes.append(f"no landscape: {path} does not exist")
+        return None
+    ds = _open(path)
+    if not {"k", "eps"} <= set(ds.dims):
+        notes.append(f"no landscape: {path} has no k x eps grid")
+        return None
+    excess = np.maximum(ds["constraint_residual"] - weights["residual_target"], 0.0)
+    loss = (
+        weights["hand_path"] * ds["hand_path_dev_rms"] ** 2
+        + weights["energy"] * -ds["energy"]
+        + weights["constraint"] * excess**2
+    )
+    loss = loss.mean([d for d in loss.dims if d not in ("k", "eps")], skipna=True)
+    return ds["k"].values, ds["eps"].values, loss.transpose("k", "eps").values
+
+
+# --- the filmstrip ----------------------------------------------------------
+
+
+def renderer_available():
+    """Whether MuJoCo can render offscreen here (MUJOCO_GL=egl or osmesa, with its library)."""
+    return os.environ.get("MUJOCO_GL") in ("egl", "osmesa")
+
+
+def _filmstrip(rep, tr, manifest, point=0, frames=5):
+    if not renderer_available():
+        rep.notes.append(
+            "no filmstrip: MuJoCo has no offscreen renderer here (set MUJOCO_GL=egl "
+            "or MUJOCO_GL=osmesa with libEGL or libOSMesa installed)"
+        )
+        return
+    try:
+        images, arrows = render_strip(tr, point, frames)
+    except Exception as e:  # noqa: BLE001 - a renderer that fails is reported, not fatal
+        rep.notes.append(f"no filmstrip: the renderer failed ({type(e).__name__}: {e})")
+        return
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        1, len(images), figsize=(2.3 * len(images), 2.5), constrained_layout=True
+    )
+    for ax, img, frame_arrows, t in zip(
+        axes, images, arrows, np.linspace(0, 1, len(images)), strict=True
+    ):
+        ax.imshow(img)
+        for (x0, y0), (x1, y1) in frame_arrows:
+            ax.annotate(
+                "",
+                xy=(x1, y1),
+                xytext=(x0, y0),
+                arrowprops={"arrowstyle": "->", "color": "orange", "lw": 1.5},
+            )
+        ax.set_title(f"{100 * t:.0f} % of the reach")
+        ax.axis("off")
+    fig.suptitle(str(tr["condition"].values[point]))
+    rep.add(
+        "filmstrip",
+        "filmstrip",
+        fig,
+        "Key frames of one reach: the arm (skin), ABLE (grey), "
+        "the cuff forces the exo applies (orange arrows, 5 cm per N).",
+    )
+
+
+def render_strip(tr, point=0, frames=5, size=(360, 320)):
+    """Key frames of one reach, rendered by MuJoCo, with the cuff forces' arrows projected.
+
+    Returns:
+      ``(images, arrows)``: a list of (H, W, 3) frames and, per frame, the
+      (start, end) pixel coordinates of each cuff force arrow (5 cm per N).
+    """
+    import mujoco
+
+    from absynth import plant as plant_lib
+
+    m = plant_lib.compose()
+    lay = plant_lib.Layout.of(m)
+    d = mujoco.MjData(m)
+    t = tr["time"].values
+    window = float(tr["reach_window"].values[point]) if "reach_window" in tr else t[-1]
+    picks = np.searchsorted(t, np.linspace(0.0, min(window, t[-1]), frames))
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = [0.2, -0.05, -0.22]
+    cam.distance, cam.azimuth, cam.elevation = 1.1, 200.0, -25.0
+    height, width = size
+    images, arrows = [], []
+    with mujoco.Renderer(m, height, width) as renderer:
+        for i in picks:
+            d.qpos[lay.exo_qpos] = tr["q"].values[point, i]
+            d.qpos[lay.arm_qpos] = tr["arm_q"].values[point, i]
+            mujoco.mj_kinematics(m, d)
+            renderer.update_scene(d, camera=cam)
+            frame_arrows = []
+            for site, key in (
+                ("arm_cuff_upper", "cuff_force_upper"),
+                ("arm_cuff_wrist", "cuff_force_wrist"),
+            ):
+                start = d.site_xpos[lay.site[site]]
+                end = start + 0.05 * tr[key].values[point, i]
+                frame_arrows.append(
+                    (
+                        project(renderer.scene.camera[0], start, width, height),
+                        project(renderer.scene.camera[0], end, width, height),
+                    )
+                )
+            images.append(renderer.render().copy())
+            arrows.append(frame_arrows)
+    return images, arrows
+
+
+def project(glcam, point, width, height):
+    """Pixel (column, row) of a world point in a MuJoCo OpenGL camera's image."""
+    pos, forward, up = (np.asarray(v, float) for v in (glcam.pos, glcam.forward, glcam.up))
+    right = np.cross(forward, up)
+    rel = np.asarray(point, float) - pos
+    xc, yc, zc = rel @ right, rel @ up, rel @ forward
+    near = glcam.frustum_near
+    x_near, y_near = near * xc / zc, near * yc / zc
+    half = glcam.frustum_width  # 0: the renderer takes it from the aspect ratio, as here
+    if half == 0:
+        half = 0.5 * (width / height) * (glcam.frustum_top - glcam.frustum_bottom)
+    u = (x_near - (glcam.frustum_center - half)) / (2 * half)
+    v = (y_near - glcam.frustum_bottom) / (glcam.frustum_top - glcam.frustum_bottom)
+    return u * width, (1.0 - v) * height
+
+
+# --- the page ---------------------------------------------------------------
+
+
+def _html(rep, manifest, table, extra) -> str:
+    title = f"absynth {manifest.get('kind', 'run')}: {manifest.get('name', rep.run_dir.name)}"
+    h = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+        "figure{margin:1.5em 0}img{max-width:100%;border:1px solid #ddd}"
+        "table{border-collapse:collapse}td,th{padding:2px 8px;border-bottom:1px solid #ddd;"
+        "text-align:right}th:first-child,td:first-child{text-align:left}"
+        "figcaption{font-size:90%;color:#444}pre{background:#f6f6f6;padding:1em}</style>"
+        "</head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
+    facts = [
+        ("status", manifest.get("status")),
+        ("rollouts", table.get("_rollouts", manifest.get("rollouts"))),
+        ("diverged", table.get("_diverged", manifest.get("diverged"))),
+        ("devices", ", ".join(manifest.get("devices", []))),
+        ("config hash", manifest.get("config_hash")),
+        ("git commit", (manifest.get("git") or {}).get("commit")),
+        ("timings", json.dumps(manifest.get("timings", {}))),
+    ]
+    h.append(
+        "<table>"
+        + "".join(
+            f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>"
+            for k, v in facts
+            if v is not None
+        )
+        + "</table>"
+    )
+    rows = [(k, v) for k, v in table.items() if not k.startswith("_")]
+    if rows:
+        h.append(
+            "<h2>Summary</h2><p>Over every rollout that did not diverge.</p><table><tr>"
+            "<th>metric</th><th>unit</th><th>mean</th><th>sd</th><th>min</th><th>max</th>"
+            "</tr>"
+        )
+        for k, (mean, sd, lo, hi) in rows:
+            h.append(
+                f"<tr><td>{k}</td><td>{html.escape(METRICS[k].unit)}</td><td>{mean:.4g}</td>"
+                f"<td>{sd:.4g}</td><td>{lo:.4g}</td><td>{hi:.4g}</td></tr>"
+            )
+        h.append("</table>")
+    if extra:
+        h.append("<h2>The seed's claims</h2><pre>" + html.escape(extra) + "</pre>")
+    for note in rep.notes:
+        h.append(f"<p><em>{html.escape(note)}</em></p>")
+    section = None
+    for sec, png, caption, svg in rep.items:
+        if sec != section:
+            h.append(f"<h2>{html.escape(sec)}</h2>")
+            section = sec
+        link = f" <a href='{svg}'>[svg]</a>" if svg else ""
+        h.append(
+            f"<figure><a href='{png}'><img src='{png}' alt='{html.escape(png)}'></a>"
+            f"<figcaption>{html.escape(caption)}{link}</figcaption></figure>"
+        )
+    h.append("</body></html>")
+    return "\n".join(h)
