@@ -4,6 +4,7 @@ absynth sweep CONFIG [--out DIR] [--set KEY=VALUE ...] [--dry-run]
 absynth sweep --resume DIR [CONFIG]
 absynth tune CONFIG [--out DIR] [--set KEY=VALUE ...]
 absynth report DIR [--landscape SWEEP_DIR] [--no-render]
+absynth paper [--out DIR] [--subject healthy|patient] [--set KEY=VALUE ...]
 absynth simulate [--k K] [--eps E] [--C "0,0.75,0,1"] [--target x,y,z]
                  [--subject healthy|patient] [--seed S] [--duration T] [--json]
 """
@@ -241,6 +242,41 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("--no-render", action="store_true", help="skip the rendered filmstrip")
     rp.set_defaults(run=cmd_report)
+
+    pp = sub.add_parser(
+        "paper",
+        help="the seed's experiment in silico, with its claims checked",
+        description="Run the seed's protocol (section III-B) with 8 pointings per mode, all modes "
+        "with the same 8 noise seeds: mode 1 transparent, whose joint velocities identify the "
+        "subject's coupling (pairwise regressions, the most linear pair kept; and PCA); mode 2 "
+        "the identified coupling imposed (k = 1 N m s/rad, eps = 0), mode 2b the PCA one; "
+        "mode 3 C = [0 1 0 3] (k = 1, eps = 0); mode 4 the same C with k = 0.4, eps = 0.8. "
+        "With --subject patient, modes 3 and 4 impose the healthy coupling [0 0.75 0 1] "
+        "instead (the seed's future work). Writes a run directory (metrics.nc with mode and "
+        "rep dimensions, traces.nc of every pointing, identification.json), claims.md (each "
+        "claim of the seed's section III-C beside the simulated numbers, a verdict computed "
+        "from them, the test used) and the report with the seed's Figs. 4-10 regenerated.",
+        epilog="Examples:\n  absynth paper\n  absynth paper --subject patient\n"
+        "  absynth paper --set subject.synergy_stiffness=4 --out results/paper-stiff",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    pp.add_argument("--out", help="run directory (default results/paper-<subject>-<timestamp>)")
+    pp.add_argument(
+        "--subject",
+        choices=sorted(subj.PRESETS),
+        default="healthy",
+        help="subject preset (default healthy)",
+    )
+    pp.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a subject., plant., sim. or run. key (TOML value), e.g. "
+        "--set run.repetitions=4",
+    )
+    pp.add_argument("--no-report", action="store_true", help="skip the figures")
+    pp.set_defaults(run=cmd_paper)
     return parser
 
 
@@ -409,6 +445,24 @@ def choose_gl_backend():
             os.environ["MUJOCO_GL"] = backend
             os.environ.setdefault("PYOPENGL_PLATFORM", backend)
             return
+
+
+def cmd_paper(args) -> int:
+    from pathlib import Path
+
+    from absynth import config as config_lib
+
+    run_dir = Path(args.out or f"results/paper-{args.subject}-{time.strftime('%Y%m%d-%H%M%S')}")
+    if not args.no_report:
+        choose_gl_backend()
+    from absynth import paper, runtime
+
+    runtime.enable_compilation_cache()
+    try:
+        paper.run(args.subject, run_dir, args.set, report=not args.no_report)
+    except (config_lib.ConfigError, FileExistsError) as e:
+        raise UsageError(str(e)) from None
+    return 0
 
 
 def _load_spec(path, overrides):

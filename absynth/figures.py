@@ -80,17 +80,19 @@ def heatmap(ds, metric):
     vmin, vmax = float(np.nanmin(mean)), float(np.nanmax(mean))
     for ax, p in zip(axes[0], panels, strict=True):
         panel = mean.isel({facet[0]: p}) if facet else mean
+        # One equal cell per grid value (sweeps are rarely evenly spaced), labelled by value.
+        nx, ny = ds.sizes[x], ds.sizes[y]
         img = ax.pcolormesh(
-            _edges(ds[x].values),
-            _edges(ds[y].values),
+            np.arange(nx + 1) - 0.5,
+            np.arange(ny + 1) - 0.5,
             panel.transpose(y, x).values,
             shading="flat",
             vmin=vmin,
             vmax=vmax,
             cmap="viridis",
         )
-        ax.set_xticks(ds[x].values)
-        ax.set_yticks(ds[y].values)
+        ax.set_xticks(range(nx), [f"{v:g}" for v in ds[x].values])
+        ax.set_yticks(range(ny), [f"{v:g}" for v in ds[y].values])
         ax.set_xlabel(_axis_label(x))
         ax.set_ylabel(_axis_label(y))
         ax.set_title(_dim_label(ds, facet[0], p) if facet else metric)

@@ -22,7 +22,7 @@ healthy preset by default) at the same target and seed: the statistic the
 seed's coupling regressions and PCA are made of, independent of speed.
 
 Gradients flow through the MJX rollout: forward mode (``jax.jacfwd``, memory
-flat in the horizon) for up to four free scalars, reverse mode (the rollout is
+flat in the horizon) for up to eight free scalars, reverse mode (the rollout is
 checkpointed every 10 steps) beyond, or as ``tune.gradient`` says. The
 optimiser is ``optim.adam_update`` with projection onto the bounds; rows of a
 free C are renormalised after each step (C's row space is what the field
@@ -52,6 +52,10 @@ from absynth.progress import Progress
 from absynth.sweep import sim_config
 
 TERMS = ("hand_path", "energy", "constraint", "coordination")
+# Forward mode up to this many free scalars (auto): on an H100 at 1,024 reaches, jacfwd
+# took 2.1x the loss for 2 scalars and 2.9x for 6, reverse mode 6.8x and 7.0x
+# (benchmarks/results/h100.json); memory is small either way.
+FORWARD_MODE_MAX = 8
 FIELD = ("k", "eps", "C", "alpha_max")
 
 
@@ -114,7 +118,9 @@ class Problem:
                 )
         n_free = sum(np.size(v) for v in self.theta0.values())
         mode = spec.tune["gradient"]
-        self.mode = ("forward" if n_free <= 4 else "reverse") if mode == "auto" else mode
+        self.mode = (
+            ("forward" if n_free <= FORWARD_MODE_MAX else "reverse") if mode == "auto" else mode
+        )
         self.n_free = n_free
         self._fns = {}
 

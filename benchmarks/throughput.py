@@ -157,15 +157,19 @@ def time_baseline(nsim, steps, duration):
     return out
 
 
-def time_grads(n, duration, repeats):
+GRAD_SETS = {
+    "2": (["controller.k", "controller.eps"], 100.0, 0.0),
+    "6": (["controller.k", "controller.eps", "controller.C"], 0.0, 10.0),
+}
+
+
+def time_grads(n, duration, repeats, sets=("2", "6")):
     """Tuning loss vs its gradients (2 and 6 free scalars, forward and reverse)."""
     from absynth import config, tune
 
     out = {}
-    for label, free, constraint, coordination in (
-        ("2", ["controller.k", "controller.eps"], 100.0, 0.0),
-        ("6", ["controller.k", "controller.eps", "controller.C"], 0.0, 10.0),
-    ):
+    for label in sets:
+        free, constraint, coordination = GRAD_SETS[label]
         entry = {}
         for mode in ("forward", "reverse"):
             text = TUNE.format(
@@ -238,6 +242,13 @@ def main(argv=None):
     ap.add_argument("--baseline-steps", type=int, default=200, help="steps timed")
     ap.add_argument("--grad-batch", type=int, default=64)
     ap.add_argument(
+        "--grad-sets",
+        nargs="+",
+        default=["2", "6"],
+        choices=["2", "6"],
+        help="free-parameter sets of the gradient part: 2 (k, eps), 6 (k, eps, C)",
+    )
+    ap.add_argument(
         "--sparse",
         choices=["auto", "dense", "sparse"],
         default="auto",
@@ -294,7 +305,7 @@ def main(argv=None):
             result["ratio_vs_baseline"] = best / result["baseline"]["steps_per_s"]
         save()
     if "grad" in args.parts:
-        result["grad"] = time_grads(args.grad_batch, args.duration, args.repeats)
+        result["grad"] = time_grads(args.grad_batch, args.duration, args.repeats, args.grad_sets)
         save()
 
     print(f"\n{device.device_kind}, {result['date']}, {args.duration:g} s reaches at 1 kHz")

@@ -1,0 +1,498 @@
+"""The seed's experiment in silico: ``absynth paper``.
+
+The protocol of the seed's section III-B, eight pointings per mode, all modes
+with the same eight noise seeds (paired):
+
+1. transparent (k = 0); the joint velocities of these pointings identify the
+   subject's coupling, by pairwise linear regression (the most linear pair is
+   kept, as the seed did) and by PCA (the seed's stated next step);
+2. the identified coupling imposed, k = 1 N m s/rad, eps = 0;
+   2b. the same with the PCA coupling (an addition to the seed's protocol);
+3. the modified coupling C = [0 1 0 3], k = 1, eps = 0;
+4. the same C, k = 0.4, eps = 0.8.
+
+For the patient preset (the seed's future work) modes 3 and 4 impose the
+healthy coupling C = [0 0.75 0 1] instead, the correction a therapist would ask
+for. ``claims.md`` sets each claim of the seed's section III-C beside the
+simulated numbers, with a verdict computed from them and the test used.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from absynth import config as config_lib
+from absynth import controller, identify, metrics, results, rollout
+from absynth import plan as plan_lib
+from absynth import plant as plant_lib
+from absynth import subject as subj
+from absynth.sweep import FLOAT_METRICS, sim_config
+
+MODIFIED_C = [[0.0, 1.0, 0.0, 3.0]]
+HEALTHY_C = subj.SEED_NATURAL_SYNERGY[None].tolist()
+# Thresholds of the verdicts: stated here, used by the code, printed in claims.md.
+SIGNIFICANCE = 0.05  # paired tests
+ROUGHLY_UNCHANGED = 0.25  # |slope change| / (|slope| + 0.1) for the other joint pairs
+SIMILAR_FORCE = 0.15  # relative difference of the mean cuff force
+SMALL_POWER = 0.25  # mode 2's |power| against mode 3's
+CLEAR_REDUCTION = 0.5  # mode 4's |power| against mode 3's
+HAND_SPEED_CHANGE = 0.10  # relative change of the peak hand speed
+HAND_PATH_DEV = 0.01  # m: RMS deviation from the transparent path
+
+
+def modes(identified_C, pca_C, subject_name):
+    """The protocol: (name, description, k, eps, C) per mode."""
+    other, other_name = (
+        (HEALTHY_C, "the healthy coupling")
+        if subject_name == "patient"
+        else (MODIFIED_C, "the modified coupling")
+    )
+    return [
+        ("mode 1", "transparent", 0.0, 0.0, identified_C),
+        ("mode 2", "identified coupling imposed", 1.0, 0.0, identified_C),
+        ("mode 2b", "PCA coupling imposed", 1.0, 0.0, pca_C),
+        ("mode 3", f"{other_name} imposed", 1.0, 0.0, other),
+        ("mode 4", f"{other_name}, k = 0.4, eps = 0.8", 0.4, 0.8, other),
+    ]
+
+
+def protocol_spec(subject_name, overrides=()):
+    """The protocol's population as a validated sweep spec (no axes, no controller)."""
+    for item in overrides:
+        if item.strip().startswith("controller."):
+            raise config_lib.ConfigError(
+                f"--set {item!r}: the protocol's modes set the "
+                "controller; override subject., plant., sim., run."
+            )
+    raw = {
+        "run": {"name": f"paper_{subject_name}", "seed": 0, "repetitions": 8},
+        "subject": {"preset": subject_name},
+        "targets": {"points": [subj.SEED_TARGET.tolist()]},
+    }
+    spec = config_lib.resolve(config_lib.apply_overrides(raw, overrides))
+    if spec.axes:
+        raise config_lib.ConfigError(
+            f"{spec.axes[0].keys[0]}: the protocol runs one subject and "
+            "one target; give fixed values, not axes"
+        )
+    if len(spec.targets) != 1:
+        raise config_lib.ConfigError("targets: the protocol points at one target")
+    return spec
+
+
+def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=True) -> Path:
+    spec = protocol_spec(subject_name, overrides)
+    results.prepare_run_dir(Path(run_dir), resume=False)
+    run_dir = Path(run_dir)
+    p = plant_lib.build_plant(dt=spec.sim["dt"])
+    cfg = sim_config(spec)
+    rec = rollout.SimConfig(**{**cfg.__dict__, "record": True})
+    plan = plan_lib.make_plan(spec, chunk_size=10**9)
+    sc, axes = plan.scenarios(np.arange(plan.n_points), p)
+    n = plan.n_points
+    manifest = results.new_manifest(
+        "paper",
+        spec.name,
+        spec.run["seed"],
+        spec.config_hash(),
+        [f"{d.device_kind} ({d.platform}:{d.id})" for d in jax.devices()],
+    )
+    manifest.update(subject=subject_name, pointings_per_mode=n)
+    results.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
+    results.atomic_write_json(run_dir / "manifest.json", manifest)
+
+    run_axes = axes._replace(field=controller.FieldParams(None, None, None, None))
+    simulate = jax.jit(jax.vmap(lambda s: rollout.rollout(p, rec, s), in_axes=(run_axes,)))
+    score = jax.jit(jax.vmap(lambda o, r: metrics.reach_metrics(o, r, rec, p.dt)))
+    floats = jnp.result_type(float)
+
+    def field(k, eps, C):
+        return controller.FieldParams(
+            k=np.asarray(k, floats),
+            eps=np.asarray(eps, floats),
+            C=np.asarray(C, floats),
+            alpha_max=np.asarray(controller.ALPHA_MAX, floats),
+        )
+
+    print(f"the seed's protocol, {subject_name} subject, {n} pointings per mode", file=stream)
+    outs = {"mode 1": simulate(_f(sc._replace(field=field(0.0, 0.0, HEALTHY_C))))}
+    cov1 = pooled_covariance(outs["mode 1"].sums)
+    pairs = identify.pairwise(cov1)
+    best = identify.most_linear_pair(cov1)
+    pca_C, pca_unexplained = identify.pca_constraint(cov1, rows=1)
+    identified_C = [best["C"]]
+    protocol = modes(identified_C, pca_C.tolist(), subject_name)
+    for name, _, k, eps, C in protocol[1:]:
+        outs[name] = simulate(_f(sc._replace(field=field(k, eps, C))))
+        print(f"  {name} done", file=stream)
+    ref = outs["mode 1"].hand
+    values = {}
+    for name, _, _, _, C in protocol:
+        values[name] = {key: np.asarray(v) for key, v in score(outs[name], ref).items()}
+        # Every mode's residual against its own C; mode 1's against the identified one
+        # (it ran with no field, so any C: the residual is recomputed from its sums).
+        values[name]["constraint_residual"] = residual_for(C, outs[name].sums)
+    ds = dataset(protocol, values, plan, spec)
+    results.atomic_write_bytes(run_dir / "metrics.nc", ds.to_netcdf(engine=results.NETCDF_ENGINE))
+    tr = traces(protocol, outs, rec, p.dt)
+    results.atomic_write_bytes(run_dir / "traces.nc", tr.to_netcdf(engine=results.NETCDF_ENGINE))
+    covs = {name: pooled_covariance(outs[name].sums) for name, *_ in protocol}
+    per_pointing = {name: pointing_covariances(outs[name].sums) for name, *_ in protocol}
+    ident = {
+        "pairwise_mode_1": pairs,
+        "most_linear_pair": best,
+        "pca_C": pca_C.tolist(),
+        "pca_unexplained_share": pca_unexplained,
+        "pairwise_by_mode": {m: identify.pairwise(c) for m, c in covs.items()},
+    }
+    results.atomic_write_json(run_dir / "identification.json", ident)
+    table = claims(protocol, values, covs, per_pointing, best, subject_name)
+    text = claims_markdown(table, protocol, ident, subject_name, n)
+    if subject_name == "patient":
+        text += patient_predictions(protocol, values, covs, outs)
+    results.atomic_write_text(run_dir / "claims.md", text)
+    manifest.update(
+        status="complete",
+        identified_C=identified_C,
+        pca_C=pca_C.tolist(),
+        verdicts={c["claim"]: c["verdict"] for c in table},
+    )
+    results.atomic_write_json(run_dir / "manifest.json", manifest)
+    print(text, file=stream)
+    if report:
+        from absynth import report as report_lib
+
+        index = report_lib.write(run_dir)
+        print(f"report: {index}", file=stream)
+    return run_dir
+
+
+def _f(tree):
+    floats = jnp.result_type(float)
+    return jax.tree_util.tree_map(
+        lambda x: np.asarray(x, floats) if np.asarray(x).dtype == np.float64 else x, tree
+    )
+
+
+def pooled_covariance(sums):
+    """Joint-velocity covariance of all pointings' reaching phases together (the seed's
+    regressions pool every recorded sample of a mode)."""
+    n = float(np.sum(sums.steps))
+    mean = np.asarray(sums.qdot_sum).sum(0) / n
+    return np.asarray(sums.qdot_outer).sum(0) / n - np.outer(mean, mean)
+
+
+def pointing_covariances(sums):
+    """(n, 4, 4) joint-velocity covariance of each pointing's reaching phase."""
+    n = np.maximum(np.asarray(sums.steps), 1.0)[:, None]
+    mean = np.asarray(sums.qdot_sum) / n
+    return np.asarray(sums.qdot_outer) / n[..., None] - mean[:, :, None] * mean[:, None, :]
+
+
+def residual_for(C, sums):
+    """constraint_residual of each pointing against C: sqrt(tr(P O) / tr(O)), O = sum qdot qdot^T.
+
+    The same number the rollout accumulates (``violation_sq / speed_sq``), for any C.
+    """
+    C = np.asarray(C, float)
+    P = C.T @ np.linalg.solve(C @ C.T, C)
+    O = np.asarray(sums.qdot_outer, float)
+    return np.sqrt(np.einsum("ij,nji->n", P, O) / np.einsum("nii->n", O)).astype(np.float32)
+
+
+def dataset(protocol, values, plan, spec):
+    import xarray as xr
+
+    names = [m[0] for m in protocol]
+    ds = xr.Dataset(
+        coords={
+            "mode": ("mode", np.array(names)),
+            "mode_description": ("mode", np.array([m[1] for m in protocol])),
+            "k": ("mode", np.array([m[2] for m in protocol], float)),
+            "eps": ("mode", np.array([m[3] for m in protocol], float)),
+            "C_value": (
+                ("mode", "C_row", "joint"),
+                np.array([np.asarray(m[4], float) for m in protocol]),
+            ),
+            "rep": ("rep", np.arange(plan.n_points)),
+            "seed": ("rep", plan.seeds.astype(np.int32)),
+        }
+    )
+    for name in metrics.METRIC_NAMES:
+        stack = np.stack([values[m][name] for m in names])
+        if name in FLOAT_METRICS:
+            bad = np.stack([values[m]["diverged"] for m in names]).astype(bool)
+            stack = np.where(bad, np.nan, stack).astype(np.float32)
+        elif name == "diverged":
+            stack = stack.astype(bool)
+        else:
+            stack = stack.astype(np.int32)
+        ds[name] = (
+            ("mode", "rep"),
+            stack,
+            {"units": metrics.METRICS[name].unit, "description": metrics.METRICS[name].description},
+        )
+    ds.attrs = {
+        "title": f"absynth paper {spec.name}",
+        "config_hash": spec.config_hash(),
+        "config": json.dumps(spec.effective, sort_keys=True),
+    }
+    return ds
+
+
+def traces(protocol, outs, cfg, dt):
+    import xarray as xr
+
+    names = [m[0] for m in protocol]
+    first = outs[names[0]]
+    n, samples = first.hand.shape[:2]
+    labels = np.repeat([f"{m[0]}: {m[1]}" for m in protocol], n)
+    ds = xr.Dataset(
+        coords={
+            "point": np.arange(len(names) * n),
+            "time": np.arange(samples) * cfg.decimation * dt,
+            "mode": ("point", np.repeat(names, n)),
+            "rep": ("point", np.tile(np.arange(n), len(names))),
+            "condition": ("point", labels),
+        }
+    )
+    for field_name in rollout.Trace._fields:
+        stack = np.concatenate([np.asarray(getattr(outs[m].trace, field_name)) for m in names])
+        dims = ("point", "time") + {3: ("joint",) if stack.shape[-1] == 4 else ("xyz",)}.get(
+            stack.ndim, ()
+        )
+        ds[field_name] = (dims, stack.astype(np.float32))
+    ds["hand"] = (
+        ("point", "time", "xyz"),
+        np.concatenate([np.asarray(outs[m].hand) for m in names]).astype(np.float32),
+    )
+    ds["reach_window"] = (
+        "point",
+        np.concatenate([np.asarray(outs[m].reach_window) for m in names]).astype(np.float32),
+    )
+    return ds
+
+
+# --- the claims -------------------------------------------------------------
+
+
+def _paired(a, b):
+    """Wilcoxon signed-rank p-value of a paired difference (1.0 when no difference)."""
+    from scipy import stats
+
+    d = np.asarray(a, float) - np.asarray(b, float)
+    d = d[np.isfinite(d)]
+    if d.size < 2 or np.allclose(d, 0):
+        return 1.0
+    return float(stats.wilcoxon(d).pvalue)
+
+
+def _slope_r2(cov, pair):
+    i, j = pair[0] - 1, pair[1] - 1
+    slope = cov[i, j] / cov[i, i]
+    return float(slope), float(cov[i, j] ** 2 / (cov[i, i] * cov[j, j]))
+
+
+def claims(protocol, values, covs, per_pointing, best, subject_name):
+    """Each claim of the seed's section III-C, the numbers, the test, the verdict."""
+    v = values
+    pair = tuple(best["pair"])
+    out = []
+
+    def add(claim, numbers, test, verdict):
+        out.append(
+            {
+                "claim": claim,
+                "numbers": numbers,
+                "test": test,
+                "verdict": "reproduced" if verdict else "not reproduced",
+            }
+        )
+
+    s1, r1 = _slope_r2(covs["mode 1"], pair)
+    s2, r2 = _slope_r2(covs["mode 2"], pair)
+    per1 = _pair_r2(per_pointing["mode 1"], pair)
+    per2 = _pair_r2(per_pointing["mode 2"], pair)
+    p = _paired(per2, per1)
+    add(
+        f"mode 2 makes the chosen coupling (q{pair[0]}-q{pair[1]}) linear, with very little "
+        "dispersion",
+        f"r2 {r1:.3f} (mode 1) -> {r2:.3f} (mode 2); residual of the identified C "
+        f"{np.nanmean(v['mode 1']['constraint_residual']):.3f} -> "
+        f"{np.nanmean(v['mode 2']['constraint_residual']):.3f}",
+        f"pooled r2 rises and the per-pointing r2 rises (Wilcoxon signed-rank, p = {p:.3g} "
+        f"< {SIGNIFICANCE})",
+        r2 > r1 and p < SIGNIFICANCE,
+    )
+
+    changes = []
+    for other in identify.PAIRS:
+        q = (other[0] + 1, other[1] + 1)
+        if q == pair:
+            continue
+        a, _ = _slope_r2(covs["mode 1"], q)
+        b, _ = _slope_r2(covs["mode 2"], q)
+        changes.append((q, a, b, abs(b - a) / (abs(a) + 0.1)))
+    worst = max(changes, key=lambda c: c[3])
+    add(
+        "in mode 2 the other 2-by-2 velocity maps are roughly unchanged",
+        "slopes mode 1 -> 2: "
+        + ", ".join(f"q{q[0]}-q{q[1]} {a:.2f} -> {b:.2f}" for q, a, b, _ in changes),
+        f"every other pair's slope changes by < {ROUGHLY_UNCHANGED:.0%} of (|slope| + 0.1); "
+        f"largest: q{worst[0][0]}-q{worst[0][1]}, {worst[3]:.0%}",
+        worst[3] < ROUGHLY_UNCHANGED,
+    )
+
+    f = {m: np.nanmean(v[m]["cuff_force_upper"]) + np.nanmean(v[m]["cuff_force_wrist"]) for m in v}
+    per = {m: v[m]["cuff_force_upper"] + v[m]["cuff_force_wrist"] for m in v}
+    p3 = _paired(per["mode 3"], per["mode 2"])
+    add(
+        "the exo applies larger interaction forces to impose the non-natural coupling (mode 3)"
+        if subject_name != "patient"
+        else "the exo applies larger interaction forces to impose the healthy coupling on the "
+        "patient (mode 3)",
+        f"mean cuff force, upper + wrist: mode 1 {f['mode 1']:.2f} N, mode 2 "
+        f"{f['mode 2']:.2f} N, mode 3 {f['mode 3']:.2f} N",
+        f"mode 3 > mode 2 per pointing (Wilcoxon, p = {p3:.3g} < {SIGNIFICANCE})",
+        f["mode 3"] > f["mode 2"] and p3 < SIGNIFICANCE,
+    )
+    rel = abs(f["mode 2"] - f["mode 1"]) / f["mode 1"]
+    add(
+        "force levels are similar in mode 1 and mode 2",
+        f"{f['mode 1']:.2f} N vs {f['mode 2']:.2f} N ({rel:.1%} apart)",
+        f"relative difference < {SIMILAR_FORCE:.0%}",
+        rel < SIMILAR_FORCE,
+    )
+
+    power = {m: np.nanmean(v[m]["mean_power"]) for m in v}
+    add(
+        "the controller's power is null in mode 1",
+        f"mean power {power['mode 1']:.3g} W (every pointing: "
+        f"max |P| = {np.nanmax(np.abs(v['mode 1']['mean_power'])):.3g} W)",
+        "exactly 0 (tau_c = 0 when k = 0)",
+        np.all(v["mode 1"]["mean_power"] == 0),
+    )
+    add(
+        "the power is small in mode 2 (the natural coupling)",
+        f"mode 2 {power['mode 2']:.3g} W, mode 3 {power['mode 3']:.3g} W",
+        f"|P2| < {SMALL_POWER:.0%} of |P3|",
+        abs(power["mode 2"]) < SMALL_POWER * abs(power["mode 3"]),
+    )
+    p4 = _paired(np.abs(v["mode 4"]["mean_power"]), np.abs(v["mode 3"]["mean_power"]))
+    add(
+        "eps = 0.8 clearly reduces the dissipated power (mode 4 against mode 3)",
+        f"mode 3 {power['mode 3']:.3g} W, mode 4 {power['mode 4']:.3g} W "
+        f"(energy {np.nanmean(v['mode 3']['energy']):.3g} J -> "
+        f"{np.nanmean(v['mode 4']['energy']):.3g} J)",
+        f"|P4| < {CLEAR_REDUCTION:.0%} of |P3| and lower per pointing (Wilcoxon, p = {p4:.3g})",
+        abs(power["mode 4"]) < CLEAR_REDUCTION * abs(power["mode 3"]) and p4 < SIGNIFICANCE,
+    )
+
+    speeds = {m: np.nanmean(v[m]["peak_hand_speed"]) for m in v}
+    worst_speed = max(
+        (abs(speeds[m] - speeds["mode 1"]) / speeds["mode 1"], m) for m in v if m != "mode 1"
+    )
+    add(
+        "the hand (wrist) speed is not significantly modified across modes",
+        "peak hand speed: " + ", ".join(f"{m} {speeds[m]:.3f} m/s" for m in v),
+        f"every mode within {HAND_SPEED_CHANGE:.0%} of mode 1 (largest: {worst_speed[1]}, "
+        f"{worst_speed[0]:.1%}); an effect size, since paired simulations make any change "
+        "'significant'",
+        worst_speed[0] < HAND_SPEED_CHANGE,
+    )
+    devs = {m: np.nanmean(v[m]["hand_path_dev_rms"]) for m in v if m != "mode 1"}
+    worst_dev = max((d, m) for m, d in devs.items())
+    add(
+        "the hand (wrist) path is not significantly modified across modes",
+        "RMS deviation from the transparent path: "
+        + ", ".join(f"{m} {d * 1000:.1f} mm" for m, d in devs.items()),
+        f"every mode's mean RMS deviation < {HAND_PATH_DEV * 1000:.0f} mm (largest: "
+        f"{worst_dev[1]}, {worst_dev[0] * 1000:.1f} mm)",
+        worst_dev[0] < HAND_PATH_DEV,
+    )
+    return out
+
+
+def _pair_r2(covs, pair):
+    i, j = pair[0] - 1, pair[1] - 1
+    return covs[:, i, j] ** 2 / (covs[:, i, i] * covs[:, j, j])
+
+
+def patient_predictions(protocol, values, covs, outs) -> str:
+    """What the simulation predicts of a healthy C imposed on the patient (no verdicts)."""
+    lines = [
+        "",
+        "## Predictions for the patient (the seed's future work)",
+        "",
+        "How far each mode moves the patient toward the healthy coordination: the residual "
+        "of the healthy C = [0 0.75 0 1], the healthy pair q2-q4 (healthy slope -0.75) "
+        "and the preset's pathological pair q1-q4 (slope 1.25 by construction), pooled "
+        "over the pointings.",
+        "",
+        "| mode | residual of healthy C | q2-q4 slope | q2-q4 r2 | q1-q4 slope | q1-q4 r2 | "
+        "hand path dev [mm] | cuff force upper + wrist [N] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, *_ in protocol:
+        healthy = np.nanmean(residual_for(HEALTHY_C, outs[name].sums))
+        s24, r24 = _slope_r2(covs[name], (2, 4))
+        s14, r14 = _slope_r2(covs[name], (1, 4))
+        v = values[name]
+        force = np.nanmean(v["cuff_force_upper"]) + np.nanmean(v["cuff_force_wrist"])
+        lines.append(
+            f"| {name} | {healthy:.3f} | {s24:.3f} | {r24:.3f} | {s14:.3f} | "
+            f"{r14:.3f} | {np.nanmean(v['hand_path_dev_rms']) * 1000:.1f} | "
+            f"{force:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def claims_markdown(table, protocol, ident, subject_name, n) -> str:
+    best = ident["most_linear_pair"]
+    lines = [
+        f"# The seed's claims, in silico ({subject_name} subject, {n} pointings per mode)",
+        "",
+        "Every verdict below is computed from the simulated numbers by `absynth paper` "
+        "(absynth/paper.py, `claims`), with the thresholds printed in the test column.",
+        "",
+        "## Identification (mode 1, transparent)",
+        "",
+        "| pair | slope | r2 |",
+        "| --- | ---: | ---: |",
+    ]
+    for pr in ident["pairwise_mode_1"]:
+        lines.append(f"| q{pr['pair'][0]}-q{pr['pair'][1]} | {pr['slope']:.3f} | {pr['r2']:.3f} |")
+    c = np.round(best["C"], 3).tolist()
+    pca = np.round(ident["pca_C"], 3).tolist()
+    lines += [
+        "",
+        f"Most linear pair: q{best['pair'][0]}-q{best['pair'][1]}, C = {c} "
+        f"(the seed found q2-q4, C = [0 0.75 0 1]). PCA (smallest-variance direction of "
+        f"the joint velocity, {ident['pca_unexplained_share'][0]:.1%} of the variance): "
+        f"C = {pca}.",
+        "",
+        "## Modes",
+        "",
+        "| mode | what | k | eps | C |",
+        "| --- | --- | ---: | ---: | --- |",
+    ]
+    for name, what, k, eps, C in protocol:
+        lines.append(
+            f"| {name} | {what} | {k:g} | {eps:g} | {np.round(np.asarray(C, float), 3).tolist()} |"
+        )
+    lines += [
+        "",
+        "## Claims",
+        "",
+        "| claim (seed, section III-C) | simulated | test | verdict |",
+        "| --- | --- | --- | --- |",
+    ]
+    for row in table:
+        lines.append(
+            f"| {row['claim']} | {row['numbers']} | {row['test']} | **{row['verdict']}** |"
+        )
+    return "\n".join(lines) + "\n"
