@@ -5,6 +5,7 @@ absynth sweep --resume DIR [CONFIG]
 absynth tune CONFIG [--out DIR] [--set KEY=VALUE ...]
 absynth report DIR [--landscape SWEEP_DIR] [--no-render]
 absynth paper [--out DIR] [--subject healthy|patient] [--set KEY=VALUE ...]
+absynth bench [-- BENCHMARK ARGS]
 absynth simulate [--k K] [--eps E] [--C "0,0.75,0,1"] [--target x,y,z]
                  [--subject healthy|patient] [--seed S] [--duration T] [--json]
 """
@@ -277,6 +278,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
     pp.set_defaults(run=cmd_paper)
+
+    bn = sub.add_parser(
+        "bench",
+        help="the throughput benchmark (benchmarks/throughput.py; a source checkout)",
+        description="Run benchmarks/throughput.py: the compiled chunk function of absynth sweep "
+        "per batch size, the MuJoCo C + numpy baseline on all host cores, and the cost of the "
+        "tuning gradients. Arguments after 'bench' go to the script (absynth bench -- --help).",
+        add_help=False,
+    )
+    bn.add_argument("args", nargs=argparse.REMAINDER)
+    bn.set_defaults(run=cmd_bench)
     return parser
 
 
@@ -462,6 +474,21 @@ def cmd_paper(args) -> int:
         paper.run(args.subject, run_dir, args.set, report=not args.no_report)
     except (config_lib.ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
+    return 0
+
+
+def cmd_bench(args) -> int:
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "throughput.py"
+    if not script.is_file():
+        raise UsageError(
+            f"{script}: not found; absynth bench needs a source checkout (pip install -e .)"
+        )
+    rest = [a for a in args.args if a != "--"]
+    sys.argv = [str(script), *rest]
+    runpy.run_path(str(script), run_name="__main__")
     return 0
 
 

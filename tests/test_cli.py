@@ -55,3 +55,12 @@ def test_bad_flags_exit_2_and_name_the_flag(flags, message):
     r = absynth("simulate", *flags, timeout=120)
     assert r.returncode == 2
     assert message in r.stderr
+
+
+def test_help_teaches_every_command():
+    r = absynth("--help", timeout=60)
+    assert r.returncode == 0
+    for command in ("simulate", "sweep", "tune", "report", "paper", "bench"):
+        assert command in r.stdout
+    r = absynth("bench", "--", "--help", timeout=120)
+    assert r.returncode == 0 and "--baseline-batch" in r.stdout
