@@ -17,6 +17,7 @@ for. ``claims.md`` sets each claim of the seed's section III-C beside the
 simulated numbers, with a verdict computed from them and the test used.
 """
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -90,17 +91,11 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=Tru
     run_dir = Path(run_dir)
     p = plant_lib.build_plant(dt=spec.sim["dt"])
     cfg = sim_config(spec)
-    rec = rollout.SimConfig(**{**cfg.__dict__, "record": True})
+    rec = dataclasses.replace(cfg, record=True)
     plan = plan_lib.make_plan(spec, chunk_size=10**9)
     sc, axes = plan.scenarios(np.arange(plan.n_points), p)
     n = plan.n_points
-    manifest = results.new_manifest(
-        "paper",
-        spec.name,
-        spec.run["seed"],
-        spec.config_hash(),
-        [f"{d.device_kind} ({d.platform}:{d.id})" for d in jax.devices()],
-    )
+    manifest = results.new_manifest("paper", spec)
     manifest.update(subject=subject_name, pointings_per_mode=n)
     results.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
     results.atomic_write_json(run_dir / "manifest.json", manifest)

@@ -119,17 +119,21 @@ def git_commit() -> dict:
     return {"commit": commit or None, "dirty": dirty if commit else None}
 
 
-def new_manifest(kind: str, name: str, seed: int, config_hash: str, devices) -> dict:
+def new_manifest(kind: str, spec, devices=None, config_hash: str | None = None) -> dict:
+    """A run's manifest as it starts: what ran, from which config, on which devices."""
+    import jax
+
+    devices = devices if devices is not None else jax.devices()
     return {
         "kind": kind,
-        "name": name,
+        "name": spec.name,
         "status": "running",
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "versions": versions(),
         "git": git_commit(),
-        "devices": devices,
-        "seed": seed,
-        "config_hash": config_hash,
+        "devices": [f"{d.device_kind} ({d.platform}:{d.id})" for d in devices],
+        "seed": spec.run["seed"],
+        "config_hash": config_hash or spec.config_hash(),
         "timings": {},
     }
 

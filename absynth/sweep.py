@@ -14,6 +14,7 @@ every process builds the same plan, contributes its devices' shards, and
 process 0 writes the files.
 """
 
+import dataclasses
 import json
 import sys
 import time
@@ -179,7 +180,7 @@ class Runner:
 
     def traces(self, flat):
         """100 Hz traces of the given points (one compiled batch of their count)."""
-        rec = rollout.SimConfig(**{**self.cfg.__dict__, "record": True})
+        rec = dataclasses.replace(self.cfg, record=True)
         n_dev = len(self.devices)
         pad = -len(flat) % n_dev
         flat = np.concatenate([flat, np.full(pad, flat[-1])])
@@ -225,13 +226,7 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
         manifest["status"] = "running"
         manifest.setdefault("resumed", []).append(time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     else:
-        manifest = results.new_manifest(
-            "sweep",
-            spec.name,
-            spec.run["seed"],
-            config_hash,
-            [f"{d.device_kind} ({d.platform}:{d.id})" for d in devices],
-        )
+        manifest = results.new_manifest("sweep", spec, devices, config_hash)
     manifest.update(
         rollouts=plan.n_points,
         references=plan.n_refs,

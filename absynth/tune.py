@@ -283,13 +283,7 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
     run_dir = Path(run_dir)
     problem = Problem(spec, check=check)
     t = spec.tune
-    manifest = results.new_manifest(
-        "tune",
-        spec.name,
-        spec.run["seed"],
-        spec.config_hash(),
-        [f"{d.device_kind} ({d.platform}:{d.id})" for d in jax.devices()],
-    )
+    manifest = results.new_manifest("tune", spec)
     manifest.update(
         gradient=problem.mode,
         free=t["free"],
