@@ -55,6 +55,8 @@ class SimConfig:
         reaching phase [s].
       speed_threshold: hand speed that marks movement [m/s].
       max_joint_speed: joint speed beyond which a rollout is diverged [rad/s].
+      unroll: control steps per iteration of the inner scan (speed only: the
+        same arithmetic, so the same results; see benchmarks/NOTES.md).
     """
 
     duration: float = 2.0
@@ -65,6 +67,7 @@ class SimConfig:
     reach_margin: float = 0.25
     speed_threshold: float = 0.05
     max_joint_speed: float = 50.0
+    unroll: int = 1
 
     def steps(self, dt: float) -> int:
         n = round(self.duration / dt)
@@ -333,7 +336,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
 
     @jax.checkpoint
     def sample(c: _Carry, _):
-        c, outs = jax.lax.scan(control_step, c, None, length=cfg.decimation)
+        c, outs = jax.lax.scan(control_step, c, None, length=cfg.decimation, unroll=cfg.unroll)
         return c, jax.tree_util.tree_map(lambda x: x[0], outs)
 
     zero = jnp.zeros((), dtype)

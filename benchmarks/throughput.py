@@ -27,6 +27,7 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -86,24 +87,30 @@ def _peak_memory():
     return stats.get("peak_bytes_in_use")
 
 
-def time_rows(batches, duration, repeats, sparse):
-    """The sweep's own compiled main pass, at each batch size."""
+def main_pass(plant, n, duration, unroll=1):
+    """The sweep's compiled main pass for ``n`` rollouts: (runner, its arguments, compile s)."""
     from absynth import config, sweep
     from absynth import plan as plan_lib
+
+    n_k = min(n, 4)
+    spec = config.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
+    plan = plan_lib.make_plan(spec, chunk_size=n, check=no_check)
+    runner = sweep.Runner(plan, plant, replace(sweep.sim_config(spec), unroll=unroll))
+    ref = np.zeros((plan.n_points, runner.cfg.steps(plant.dt) // 10, 3), np.float32)
+    t0 = time.perf_counter()
+    args = runner._main_args(np.arange(plan.n_points), ref)
+    return runner, args, time.perf_counter() - t0
+
+
+def time_rows(batches, duration, repeats, sparse, unroll=1):
+    """The sweep's own compiled main pass, at each batch size."""
     from absynth import plant as plant_lib
 
     plant = plant_lib.build_plant(sparse_inertia=sparse)
     rows = []
     for n in batches:
-        n_k = min(n, 4)
-        spec = config.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
-        plan = plan_lib.make_plan(spec, chunk_size=n, check=no_check)
-        runner = sweep.Runner(plan, plant, sweep.sim_config(spec))
-        flat = np.arange(plan.n_points)
-        ref = np.zeros((plan.n_points, runner.cfg.steps(plant.dt) // 10, 3), np.float32)
-        t0 = time.perf_counter()
-        args = runner._main_args(flat, ref)
-        compile_s = time.perf_counter() - t0
+        runner, args, compile_s = main_pass(plant, n, duration, unroll)
+        plan = runner.plan
         run_s, runs = _median_time(partial(runner._main_fn, *args), repeats)
         steps = plan.n_points * runner.cfg.steps(plant.dt)
         rows.append(
@@ -254,6 +261,9 @@ def main(argv=None):
         default="auto",
         help="inertia factorisation of the rows (default: the plant's choice)",
     )
+    ap.add_argument(
+        "--unroll", type=int, default=1, help="control steps per inner-scan iteration of the rows"
+    )
     ap.add_argument("--out", type=Path, help="write everything as JSON here")
     ap.add_argument(
         "--no-cache",
@@ -296,7 +306,8 @@ def main(argv=None):
 
     if "rows" in args.parts:
         sparse = {"auto": None, "dense": False, "sparse": True}[args.sparse]
-        result["rows"] = time_rows(args.batch, args.duration, args.repeats, sparse)
+        result["rows"] = time_rows(args.batch, args.duration, args.repeats, sparse, args.unroll)
+        result["unroll"] = args.unroll
         save()
     if "baseline" in args.parts:
         result["baseline"] = time_baseline(args.baseline_batch, args.baseline_steps, args.duration)
