@@ -54,7 +54,10 @@ def copy_bandwidth(repeats=5):
 
 
 def profile(fn, steps):
-    """Device kernels of one run of ``fn``: count, busy time, the costliest names."""
+    """Device kernels of one run of ``fn``: count, busy time, the costliest names.
+
+    None where the trace has no device stream (a CPU).
+    """
     from jax.profiler import ProfileData
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -75,6 +78,8 @@ def profile(fn, steps):
             for e in line.events:
                 by_name[e.name][0] += 1
                 by_name[e.name][1] += e.duration_ns * 1e-9
+    if not by_name:
+        return None  # no device plane: a CPU run's kernels are not traced as such
     count = sum(c for c, _ in by_name.values())
     busy = sum(t for _, t in by_name.values())
     top = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:15]
@@ -130,7 +135,7 @@ def main(argv=None):
     floor = per["bytes"] / bw
     tp._say(
         f"per rollout step: {per['flops'] / 1e3:.1f} kFLOP, {per['bytes'] / 1e3:.1f} kB; "
-        f"copy {bw / 1e12:.2f} TB/s -> floor {floor * 1e9:.1f} ns/step "
+        f"copy {bw / 1e9:.0f} GB/s -> floor {floor * 1e9:.1f} ns/step "
         f"({1 / floor / 1e6:.1f} M steps/s)"
     )
 
@@ -154,9 +159,9 @@ def main(argv=None):
         tp._say(
             f"unroll {u:>2}: compile {compile_s:5.1f} s  run {run_s:.3f} s  "
             f"{row['steps_per_s'] / 1e6:6.2f} M steps/s  "
-            f"{row['achieved_bytes_per_s'] / 1e12:.2f} TB/s of XLA's counted bytes"
+            f"{row['achieved_bytes_per_s'] / 1e9:.0f} GB/s of XLA's counted bytes"
         )
-        if "profile" in row:
+        if row.get("profile"):
             p = row["profile"]
             tp._say(
                 f"   {p['kernels_per_step']:.1f} kernels/step ({p['distinct_kernels']} distinct), "

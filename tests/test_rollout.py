@@ -92,6 +92,18 @@ def test_same_seed_same_result_other_seed_other_result(run_one, scenarios):
     assert float(jnp.max(jnp.abs(other.hand - a.hand))) > 1e-4
 
 
+def test_unrolling_the_inner_scan_changes_nothing_but_speed(plant, scenarios):
+    cfg = rollout.SimConfig(duration=0.3)
+    one, three = (
+        jax.jit(lambda sc, c=c: rollout.rollout(plant, c, sc))(scenarios[4])
+        for c in (cfg, rollout.SimConfig(duration=0.3, unroll=3))  # 3 does not divide 10
+    )
+    for name, a, b in zip(rollout.ReachSums._fields, one.sums, three.sums):
+        np.testing.assert_allclose(a, b, rtol=VMAP_RTOL, atol=VMAP_ATOL, err_msg=name)
+    np.testing.assert_allclose(one.hand, three.hand, rtol=VMAP_RTOL, atol=VMAP_ATOL)
+    assert float(jnp.max(jnp.abs(one.hand[-1] - one.hand[0]))) > 1e-2  # it moved
+
+
 def test_changing_any_swept_value_does_not_recompile(run_one, scenarios, plant):
     run_one(scenarios[0])
     compiled = run_one._cache_size()
