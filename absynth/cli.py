@@ -150,16 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sw.add_argument("config", nargs="?", help="sweep TOML file (optional with --resume)")
-    sw.add_argument(
-        "--out",
-        help="run directory (default results/<run.name>-<timestamp>); must be missing or empty",
-    )
-    sw.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a key, value in TOML syntax (repeatable), e.g. "
+    _add_out_and_set(
+        sw,
+        "results/<run.name>-<timestamp>",
+        "override a key, value in TOML syntax (repeatable), e.g. "
         "--set controller.k=[0.5,1.0] --set subject.preset=patient",
     )
     sw.add_argument(
@@ -206,16 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     tn.add_argument("config", help="tuning TOML file (a sweep file with a [tune] section)")
-    tn.add_argument(
-        "--out",
-        help="run directory (default results/<run.name>-<timestamp>); must be missing or empty",
-    )
-    tn.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a key, value in TOML syntax, e.g. --set tune.steps=5",
+    _add_out_and_set(
+        tn,
+        "results/<run.name>-<timestamp>",
+        "override a key, value in TOML syntax, e.g. --set tune.steps=5",
     )
     tn.set_defaults(run=cmd_tune)
 
@@ -261,20 +249,16 @@ def build_parser() -> argparse.ArgumentParser:
         "  absynth paper --set subject.synergy_stiffness=4 --out results/paper-stiff",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    pp.add_argument("--out", help="run directory (default results/paper-<subject>-<timestamp>)")
     pp.add_argument(
         "--subject",
         choices=sorted(subj.PRESETS),
         default="healthy",
         help="subject preset (default healthy)",
     )
-    pp.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a subject., plant., sim. or run. key (TOML value), e.g. "
-        "--set run.repetitions=4",
+    _add_out_and_set(
+        pp,
+        "results/paper-<subject>-<timestamp>",
+        "override a subject., plant., sim. or run. key (TOML value), e.g. --set run.repetitions=4",
     )
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
     pp.set_defaults(run=cmd_paper)
@@ -290,6 +274,22 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("args", nargs=argparse.REMAINDER)
     bn.set_defaults(run=cmd_bench)
     return parser
+
+
+def _add_out_and_set(p, default_out, set_help):
+    """The run directory and --set overrides, shared by the commands that start a run."""
+    p.add_argument(
+        "--out",
+        help=f"run directory (default {default_out}); must be missing or empty",
+    )
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
+
+
+def _run_dir(out, name):
+    """``--out``, or results/<name>-<timestamp>."""
+    from pathlib import Path
+
+    return Path(out or f"results/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
 def cmd_simulate(args) -> int:
@@ -385,7 +385,7 @@ def cmd_sweep(args) -> int:
         if not args.config:
             raise UsageError("give a sweep CONFIG file, or --resume DIR")
         spec = _load_spec(args.config, args.set)
-        run_dir = Path(args.out or f"results/{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+        run_dir = _run_dir(args.out, spec.name)
 
     from absynth import runtime, sweep
 
@@ -406,7 +406,6 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from pathlib import Path
 
     from absynth import config as config_lib
 
@@ -416,7 +415,7 @@ def cmd_tune(args) -> int:
             f"{args.config}: no [tune] section; say what is free, e.g. "
             '[tune] free = ["controller.k", "controller.eps"]'
         )
-    run_dir = Path(args.out or f"results/{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir = _run_dir(args.out, spec.name)
     from absynth import runtime, tune
 
     runtime.enable_compilation_cache()
@@ -460,11 +459,10 @@ def choose_gl_backend():
 
 
 def cmd_paper(args) -> int:
-    from pathlib import Path
 
     from absynth import config as config_lib
 
-    run_dir = Path(args.out or f"results/paper-{args.subject}-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir = _run_dir(args.out, f"paper-{args.subject}")
     if not args.no_report:
         choose_gl_backend()
     from absynth import paper, runtime
