@@ -31,6 +31,7 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp is absent
     from mujoco import mjx
     from mujoco.mjx._src import forward as mjx_forward
+    from mujoco.mjx._src import smooth as mjx_smooth
 
 from absynth import anthropometry
 
@@ -364,11 +365,14 @@ def advance(m: mjx.Model, d: mjx.Data, qfrc_applied) -> mjx.Data:
 
     Equivalent to ``mjx.step`` with ``qfrc_applied`` set, for a model with no
     actuators and no constraint rows (which ``build_plant`` checks), but without
-    repeating the position and velocity stages the controller already used.
+    repeating the position and velocity stages the controller already used, and
+    without MJX's ``fwd_acceleration``: that also projects ``xfrc_applied`` (body
+    wrenches, always zero here) through every body's Jacobian, work XLA cannot
+    drop because it does not know the zeros (benchmarks/NOTES.md, v5).
     """
-    d = d.replace(qfrc_applied=qfrc_applied)
-    d = mjx_forward.fwd_acceleration(m, d)
-    d = d.replace(qacc=d.qacc_smooth)
+    qfrc_smooth = d.qfrc_passive - d.qfrc_bias + qfrc_applied
+    qacc = mjx_smooth.solve_m(m, d, qfrc_smooth)
+    d = d.replace(qfrc_applied=qfrc_applied, qfrc_smooth=qfrc_smooth, qacc_smooth=qacc, qacc=qacc)
     return mjx_forward.euler(m, d)
 
 

@@ -1,7 +1,7 @@
 """Where one closed-loop control step's time goes on a device, and what bounds it.
 
-    python benchmarks/profile_step.py [--batch 32768] [--unroll 1 10] [--duration 2.0]
-        [--no-profile] [--out FILE.json]
+    python benchmarks/profile_step.py [--batch 32768] [--unroll 1] [--duration 2.0]
+        [--no-profile] [--hlo DIR] [--out FILE.json]
 
 For the compiled main pass of ``absynth sweep`` (the function
 ``benchmarks/throughput.py`` times), at one batch size:
@@ -9,15 +9,17 @@ For the compiled main pass of ``absynth sweep`` (the function
 cost       XLA's own cost analysis of the compiled program, per rollout and
            control step: floating-point operations and bytes its kernels read
            and write. XLA counts a loop body once, so the per-step figure is
-           the difference between the inner scan unrolled 10 and 1 times,
-           divided by 9 (exact: the unrolled body is 10 copies of one step).
+           the difference between the inner scan unrolled 2 and 1 times (the
+           unrolled body is two copies of one step).
 bandwidth  a device-to-device copy of 1 GiB (bytes read + written per second):
            the ceiling that bytes per step turn into a floor on the step time.
-variants   compile and median run time for each ``--unroll`` (control steps per
-           inner-scan iteration; the same arithmetic, so the same results).
-profile    one run under ``jax.profiler``: device kernels per control step,
-           the device's busy share of the wall time, and the kernels that take
-           the most time (names as XLA gives them).
+profile    one run of a short reach (``--profile-duration``) under
+           ``jax.profiler``: device kernels per control step, the device's busy
+           share of the wall time, the costliest kernels and the costliest HLO
+           operations (names as in the compiled program ``--hlo`` writes, whose
+           metadata says which JAX code each came from).
+variants   compile and median run time of the full reach for each ``--unroll``
+           (control steps per inner-scan iteration; same arithmetic, same results).
 
 Device, versions and every number go to ``--out`` (JSON); a summary is printed last.
 """
@@ -53,10 +55,17 @@ def copy_bandwidth(repeats=5):
     return 2 * x.nbytes / t
 
 
-def profile(fn, steps):
-    """Device kernels of one run of ``fn``: count, busy time, the costliest names.
+def _top(table, n):
+    rows = sorted(table.items(), key=lambda kv: -kv[1][1])[:n]
+    return [{"name": k[:160], "count": c, "time_s": t} for k, (c, t) in rows]
 
-    None where the trace has no device stream (a CPU).
+
+def profile(fn, steps, top=25):
+    """Device activity of one run of ``fn``: kernels, busy time, costliest names.
+
+    ``kernels`` is None where the trace has no device stream (a CPU); the names
+    of every plane and line are kept, so that a trace laid out otherwise can be
+    read afterwards.
     """
     from jax.profiler import ProfileData
 
@@ -68,46 +77,63 @@ def profile(fn, steps):
         wall = time.perf_counter() - t0
         files = glob.glob(f"{tmp}/**/*.xplane.pb", recursive=True)
         data = ProfileData.from_file(files[0])
-    by_name = collections.defaultdict(lambda: [0, 0.0])
+    kernels = collections.defaultdict(lambda: [0, 0.0])
+    hlo_ops = collections.defaultdict(lambda: [0, 0.0])
+    layout = []
     for plane in data.planes:
-        if not plane.name.startswith("/device:"):
-            continue
+        lines = []
         for line in plane.lines:
-            if "stream" not in line.name.lower():
+            events = list(line.events)
+            lines.append({"name": line.name, "events": len(events)})
+            if not plane.name.startswith("/device:"):
                 continue
-            for e in line.events:
-                by_name[e.name][0] += 1
-                by_name[e.name][1] += e.duration_ns * 1e-9
-    if not by_name:
-        return None  # no device plane: a CPU run's kernels are not traced as such
-    count = sum(c for c, _ in by_name.values())
-    busy = sum(t for _, t in by_name.values())
-    top = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:15]
-    return {
-        "wall_s": wall,
-        "device_busy_s": busy,
-        "kernels": count,
-        "kernels_per_step": count / steps,
-        "distinct_kernels": len(by_name),
-        "top": [{"name": k[:120], "count": c, "time_s": t} for k, (c, t) in top],
-    }
+            name = line.name.lower()
+            table = kernels if "stream" in name else hlo_ops if "xla ops" in name else None
+            if table is None:
+                continue
+            for e in events:
+                table[e.name][0] += 1
+                table[e.name][1] += e.duration_ns * 1e-9
+        layout.append({"plane": plane.name, "lines": lines})
+    out = {"wall_s": wall, "steps": steps, "layout": layout, "kernels": None}
+    if kernels:
+        count = sum(c for c, _ in kernels.values())
+        out.update(
+            kernels=count,
+            kernels_per_step=count / steps,
+            distinct_kernels=len(kernels),
+            device_busy_s=sum(t for _, t in kernels.values()),
+            top_kernels=_top(kernels, top),
+        )
+    if hlo_ops:
+        out.update(
+            hlo_ops_busy_s=sum(t for _, t in hlo_ops.values()), top_hlo_ops=_top(hlo_ops, top)
+        )
+    return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--batch", type=int, default=32768, help="rollouts in the batch")
-    ap.add_argument("--duration", type=float, default=2.0, help="simulated reach [s]")
     ap.add_argument(
-        "--unroll", type=int, nargs="+", default=[1, 10], help="inner-scan unroll factors to time"
+        "--duration", type=float, default=2.0, help="simulated reach of the variants [s]"
+    )
+    ap.add_argument(
+        "--profile-duration", type=float, default=0.1, help="simulated reach profiled [s]"
+    )
+    ap.add_argument(
+        "--unroll", type=int, nargs="*", default=[1], help="inner-scan unroll factors to time"
     )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-profile", action="store_true", help="skip the kernel profile")
+    ap.add_argument("--no-cost", action="store_true", help="skip the cost analysis and the profile")
     ap.add_argument(
         "--sparse",
         choices=["auto", "dense", "sparse"],
         default="auto",
         help="inertia factorisation (default: the plant's choice)",
     )
+    ap.add_argument("--hlo", type=Path, default=None, help="folder for the compiled program's text")
     ap.add_argument("--out", type=Path, default=None, help="JSON file for every number")
     a = ap.parse_args(argv)
 
@@ -122,14 +148,25 @@ def main(argv=None):
         "date": time.strftime("%Y-%m-%d"),
         "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__},
         "batch": a.batch,
+        "sparse_inertia": plant.mj_model.opt.jacobian == 1,
     }
 
-    # Per-step cost from two short programs (unroll 1 and 10, one 10-step sample more).
+    if not a.no_cost:
+        _cost_and_profile(a, plant, out)
+    _variants(a, plant, out)
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps(out, indent=1))
+        tp._say(f"wrote {a.out}")
+
+
+def _cost_and_profile(a, plant, out):
+    # Per-step cost from two short programs, one step apart in their loop body.
     short = {}
-    for u in (1, 10):
-        runner, _, _ = tp.main_pass(plant, a.batch, 0.02, u)
-        short[u] = cost(runner._main_fn)
-    per = {k: (short[10][k] - short[1][k]) / 9 / a.batch for k in ("flops", "bytes")}
+    for u in (1, 2):
+        short[u] = tp.main_pass(plant, a.batch, a.profile_duration, u)
+    costs = {u: cost(runner._main_fn) for u, (runner, _, _) in short.items()}
+    per = {k: (costs[2][k] - costs[1][k]) / a.batch for k in ("flops", "bytes")}
     out["per_rollout_step"] = per
     out["copy_bytes_per_s"] = bw = copy_bandwidth()
     floor = per["bytes"] / bw
@@ -138,7 +175,30 @@ def main(argv=None):
         f"copy {bw / 1e9:.0f} GB/s -> floor {floor * 1e9:.1f} ns/step "
         f"({1 / floor / 1e6:.1f} M steps/s)"
     )
+    runner, args, _ = short[1]
+    if a.hlo:
+        a.hlo.mkdir(parents=True, exist_ok=True)
+        (a.hlo / "main_pass.hlo.txt").write_text(runner._main_fn.as_text())
+    if not a.no_profile:
+        steps = runner.cfg.steps(plant.dt)
+        p = out["profile"] = profile(partial(runner._main_fn, *args), steps)
+        if p["kernels"] is None:
+            tp._say("profile: no device kernels in the trace (a CPU run)")
+        else:
+            ns = p["device_busy_s"] / steps / a.batch * 1e9
+            tp._say(
+                f"profile ({steps} steps): {p['kernels_per_step']:.1f} kernels/step "
+                f"({p['distinct_kernels']} distinct), device busy {p['device_busy_s']:.3f} s "
+                f"of {p['wall_s']:.3f} s wall = {ns:.1f} ns per rollout step"
+            )
+            for t in p["top_kernels"][:10]:
+                tp._say(f"   {t['time_s']:8.4f} s  {t['count']:>7}x  {t['name'][:80]}")
+        for t in p.get("top_hlo_ops", [])[:10]:
+            tp._say(f"   op {t['time_s']:8.4f} s  {t['count']:>7}x  {t['name'][:80]}")
 
+
+def _variants(a, plant, out):
+    per = out.get("per_rollout_step")
     out["variants"] = []
     for u in a.unroll:
         runner, args, compile_s = tp.main_pass(plant, a.batch, a.duration, u)
@@ -151,29 +211,16 @@ def main(argv=None):
             "run_s": run_s,
             "runs_s": runs,
             "steps_per_s": steps / run_s,
-            "achieved_bytes_per_s": per["bytes"] * steps / run_s,
         }
-        if not a.no_profile:
-            row["profile"] = profile(fn, runner.cfg.steps(plant.dt))
-        out["variants"].append(row)
-        tp._say(
+        line = (
             f"unroll {u:>2}: compile {compile_s:5.1f} s  run {run_s:.3f} s  "
-            f"{row['steps_per_s'] / 1e6:6.2f} M steps/s  "
-            f"{row['achieved_bytes_per_s'] / 1e9:.0f} GB/s of XLA's counted bytes"
+            f"{row['steps_per_s'] / 1e6:6.2f} M steps/s"
         )
-        if row.get("profile"):
-            p = row["profile"]
-            tp._say(
-                f"   {p['kernels_per_step']:.1f} kernels/step ({p['distinct_kernels']} distinct), "
-                f"device busy {p['device_busy_s']:.3f} s of {p['wall_s']:.3f} s wall"
-            )
-            for t in p["top"][:8]:
-                tp._say(f"   {t['time_s']:8.4f} s  {t['count']:>7}x  {t['name'][:70]}")
-
-    if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(out, indent=1))
-        tp._say(f"wrote {a.out}")
+        if per:
+            row["achieved_bytes_per_s"] = per["bytes"] * steps / run_s
+            line += f"  {row['achieved_bytes_per_s'] / 1e9:.0f} GB/s of XLA's counted bytes"
+        out["variants"].append(row)
+        tp._say(line)
 
 
 if __name__ == "__main__":

@@ -266,6 +266,11 @@ def main(argv=None):
     )
     ap.add_argument("--out", type=Path, help="write everything as JSON here")
     ap.add_argument(
+        "--update",
+        action="store_true",
+        help="keep the parts of an existing --out file (same device) that this run does not redo",
+    )
+    ap.add_argument(
         "--no-cache",
         action="store_true",
         help="skip the persistent compilation cache (honest compile times)",
@@ -298,6 +303,17 @@ def main(argv=None):
         },
         "duration_s": args.duration,
     }
+    if args.update and args.out and args.out.exists():
+        old = json.loads(args.out.read_text())
+        if old.get("device") != device.device_kind or old.get("duration_s") != args.duration:
+            ap.error(
+                f"--update: {args.out} holds {old.get('device')!r} at {old.get('duration_s')} s "
+                f"reaches, this run is {device.device_kind!r} at {args.duration} s; "
+                "write to another file"
+            )
+        kept = {k: old[k] for k in ("rows", "unroll", "baseline", "grad") if k in old}
+        result = {**kept, **result, "part_dates": old.get("part_dates", {})}
+    result.setdefault("part_dates", {})
 
     def save():
         if args.out:
@@ -308,15 +324,19 @@ def main(argv=None):
         sparse = {"auto": None, "dense": False, "sparse": True}[args.sparse]
         result["rows"] = time_rows(args.batch, args.duration, args.repeats, sparse, args.unroll)
         result["unroll"] = args.unroll
+        result["part_dates"]["rows"] = result["date"]
         save()
     if "baseline" in args.parts:
         result["baseline"] = time_baseline(args.baseline_batch, args.baseline_steps, args.duration)
-        if "rows" in result:
-            best = max(r["steps_per_s"] for r in result["rows"])
-            result["ratio_vs_baseline"] = best / result["baseline"]["steps_per_s"]
+        result["part_dates"]["baseline"] = result["date"]
+        save()
+    if {"rows", "baseline"} <= set(args.parts):  # the ratio only from one run on one host
+        best = max(r["steps_per_s"] for r in result["rows"])
+        result["ratio_vs_baseline"] = best / result["baseline"]["steps_per_s"]
         save()
     if "grad" in args.parts:
         result["grad"] = time_grads(args.grad_batch, args.duration, args.repeats, args.grad_sets)
+        result["part_dates"]["grad"] = result["date"]
         save()
 
     print(f"\n{device.device_kind}, {result['date']}, {args.duration:g} s reaches at 1 kHz")
