@@ -311,7 +311,10 @@ def main(argv=None):
                 f"reaches, this run is {device.device_kind!r} at {args.duration} s; "
                 "write to another file"
             )
-        kept = {k: old[k] for k in ("rows", "unroll", "baseline", "grad") if k in old}
+        keep = ["rows", "unroll", "baseline", "grad"]
+        if not {"rows", "baseline"} & set(args.parts):  # else the ratio must be remeasured
+            keep.append("ratio_vs_baseline")
+        kept = {k: old[k] for k in keep if k in old}
         result = {**kept, **result, "part_dates": old.get("part_dates", {})}
     result.setdefault("part_dates", {})
 
@@ -335,7 +338,10 @@ def main(argv=None):
         result["ratio_vs_baseline"] = best / result["baseline"]["steps_per_s"]
         save()
     if "grad" in args.parts:
-        result["grad"] = time_grads(args.grad_batch, args.duration, args.repeats, args.grad_sets)
+        new = time_grads(args.grad_batch, args.duration, args.repeats, args.grad_sets)
+        for entry in new.values():
+            entry["date"] = result["date"]
+        result["grad"] = {**result.get("grad", {}), **new}  # --update keeps the other sets
         result["part_dates"]["grad"] = result["date"]
         save()
 
