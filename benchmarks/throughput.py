@@ -1,11 +1,13 @@
 """Throughput of the full closed loop, against MuJoCo C, and the cost of its gradients.
 
-    python benchmarks/throughput.py [--batch 1 256 ...] [--baseline-batch 4096]
-        [--grad-batch 1024] [--parts rows baseline grad] [--out FILE.json]
+    python benchmarks/throughput.py [--batch 1 256 ... | --max-batch 131072]
+        [--baseline-batch 4096] [--grad-batch 1024] [--parts rows baseline grad]
+        [--out FILE.json [--update]]
 
 rows      the compiled chunk function ``absynth sweep`` runs (``sweep.Runner``'s
           main pass: rollout + metrics, gains and seeds batched), one compile per
-          batch size, then the median of ``--repeats`` runs after a warm-up,
+          batch size (default: powers of 2 from 1 up to ``--max-batch``, ending at
+          the first that does not fit), then the median of ``--repeats`` runs after a warm-up,
           each ended by ``block_until_ready``; compile time, run time, simulated
           steps/s, reaches/s and the device's peak memory.
 baseline  the same MJCF stepped by ``mujoco.batch.Batch`` on every host core,
@@ -109,9 +111,16 @@ def time_rows(batches, duration, repeats, sparse, unroll=1):
     plant = plant_lib.build_plant(sparse_inertia=sparse)
     rows = []
     for n in batches:
-        runner, args, compile_s = main_pass(plant, n, duration, unroll)
-        plan = runner.plan
-        run_s, runs = _median_time(partial(runner._main_fn, *args), repeats)
+        try:
+            runner, args, compile_s = main_pass(plant, n, duration, unroll)
+            plan = runner.plan
+            run_s, runs = _median_time(partial(runner._main_fn, *args), repeats)
+        except Exception as e:  # "up to the largest batch that fits"
+            if "RESOURCE_EXHAUSTED" not in str(e) and "out of memory" not in str(e).lower():
+                raise
+            _say(f"batch {n:>7}: does not fit in device memory; larger batches skipped")
+            rows.append({"batch": n, "out_of_memory": True})
+            break
         steps = plan.n_points * runner.cfg.steps(plant.dt)
         rows.append(
             {
@@ -236,7 +245,20 @@ def main(argv=None):
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 256], help="batch sizes")
+    ap.add_argument(
+        "--batch",
+        type=int,
+        nargs="+",
+        default=None,
+        help="batch sizes (default: powers of 2 from 1 to --max-batch)",
+    )
+    ap.add_argument(
+        "--max-batch",
+        type=int,
+        default=None,
+        help="largest default batch size (default: 131072 on a GPU, 1024 on a CPU; "
+        "sizes past the device's memory are reported as such and end the rows)",
+    )
     ap.add_argument("--duration", type=float, default=2.0, help="simulated time per reach [s]")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per size (median)")
     ap.add_argument(
@@ -315,7 +337,9 @@ def main(argv=None):
         if not {"rows", "baseline"} & set(args.parts):  # else the ratio must be remeasured
             keep.append("ratio_vs_baseline")
         kept = {k: old[k] for k in keep if k in old}
-        result = {**kept, **result, "part_dates": old.get("part_dates", {})}
+        dates = old.get("part_dates") or {}  # files written before part dates: the file's date
+        dates = {p: dates.get(p, old.get("date")) for p in ("rows", "baseline", "grad") if p in old}
+        result = {**kept, **result, "part_dates": dates}
     result.setdefault("part_dates", {})
 
     def save():
@@ -323,6 +347,9 @@ def main(argv=None):
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(result, indent=2) + "\n")
 
+    if args.batch is None:
+        top = args.max_batch or (131072 if device.platform == "gpu" else 1024)
+        args.batch = [2**i for i in range(top.bit_length()) if 2**i <= top]
     if "rows" in args.parts:
         sparse = {"auto": None, "dense": False, "sparse": True}[args.sparse]
         result["rows"] = time_rows(args.batch, args.duration, args.repeats, sparse, args.unroll)
@@ -334,7 +361,7 @@ def main(argv=None):
         result["part_dates"]["baseline"] = result["date"]
         save()
     if {"rows", "baseline"} <= set(args.parts):  # the ratio only from one run on one host
-        best = max(r["steps_per_s"] for r in result["rows"])
+        best = max(r.get("steps_per_s", 0.0) for r in result["rows"])
         result["ratio_vs_baseline"] = best / result["baseline"]["steps_per_s"]
         save()
     if "grad" in args.parts:
@@ -352,6 +379,9 @@ def main(argv=None):
             f"{'peak MiB':>9}"
         )
         for r in result["rows"]:
+            if r.get("out_of_memory"):
+                print(f"{r['batch']:>8}  does not fit in device memory")
+                continue
             peak = r["peak_memory_bytes"] / 2**20 if r["peak_memory_bytes"] else float("nan")
             print(
                 f"{r['batch']:>8} {r['compile_s']:>10.2f} {r['run_s']:>10.4f} "
