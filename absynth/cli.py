@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -287,8 +288,6 @@ def _add_out_and_set(p, default_out, set_help):
 
 def _run_dir(out, name):
     """``--out``, or results/<name>-<timestamp>."""
-    from pathlib import Path
-
     return Path(out or f"results/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
@@ -360,8 +359,6 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from pathlib import Path
-
     from absynth import config as config_lib
 
     if args.resume:
@@ -406,7 +403,6 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_tune(args) -> int:
-
     from absynth import config as config_lib
 
     spec = _load_spec(args.config, args.set)
@@ -427,8 +423,6 @@ def cmd_tune(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from pathlib import Path
-
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         raise UsageError(f"{run_dir}: no such run directory")
@@ -459,7 +453,6 @@ def choose_gl_backend():
 
 
 def cmd_paper(args) -> int:
-
     from absynth import config as config_lib
 
     run_dir = _run_dir(args.out, f"paper-{args.subject}")
@@ -477,7 +470,6 @@ def cmd_paper(args) -> int:
 
 def cmd_bench(args) -> int:
     import runpy
-    from pathlib import Path
 
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "throughput.py"
     if not script.is_file():

@@ -1,7 +1,7 @@
 """Where one closed-loop control step's time goes on a device, and what bounds it.
 
-    python benchmarks/profile_step.py [--batch 32768] [--unroll 1] [--duration 2.0]
-        [--no-profile] [--hlo DIR] [--out FILE.json]
+    python benchmarks/profile_step.py [--batch 32768] [--unroll 1 ...] [--duration 2.0]
+        [--profile-duration 0.1] [--no-profile | --no-cost] [--hlo DIR] [--out FILE.json]
 
 For the compiled main pass of ``absynth sweep`` (the function
 ``benchmarks/throughput.py`` times), at one batch size:
@@ -129,7 +129,7 @@ def main(argv=None):
     ap.add_argument("--no-cost", action="store_true", help="skip the cost analysis and the profile")
     ap.add_argument(
         "--sparse",
-        choices=["auto", "dense", "sparse"],
+        choices=list(tp.SPARSE_INERTIA),
         default="auto",
         help="inertia factorisation (default: the plant's choice)",
     )
@@ -141,8 +141,7 @@ def main(argv=None):
 
     from absynth import plant as plant_lib
 
-    sparse = {"auto": None, "dense": False, "sparse": True}[a.sparse]
-    plant = plant_lib.build_plant(sparse_inertia=sparse)
+    plant = plant_lib.build_plant(sparse_inertia=tp.SPARSE_INERTIA[a.sparse])
     out = {
         "device": jax.devices()[0].device_kind,
         "date": time.strftime("%Y-%m-%d"),

@@ -70,6 +70,10 @@ coordination = {coordination}
 """
 
 
+# --sparse: the inertia factorisation, as build_plant(sparse_inertia=...) takes it.
+SPARSE_INERTIA = {"auto": None, "dense": False, "sparse": True}
+
+
 def no_check(subject, offsets):
     return [""] * len(offsets)
 
@@ -279,7 +283,7 @@ def main(argv=None):
     )
     ap.add_argument(
         "--sparse",
-        choices=["auto", "dense", "sparse"],
+        choices=list(SPARSE_INERTIA),
         default="auto",
         help="inertia factorisation of the rows (default: the plant's choice)",
     )
@@ -351,7 +355,7 @@ def main(argv=None):
         top = args.max_batch or (131072 if device.platform == "gpu" else 1024)
         args.batch = [2**i for i in range(top.bit_length()) if 2**i <= top]
     if "rows" in args.parts:
-        sparse = {"auto": None, "dense": False, "sparse": True}[args.sparse]
+        sparse = SPARSE_INERTIA[args.sparse]
         result["rows"] = time_rows(args.batch, args.duration, args.repeats, sparse, args.unroll)
         result["unroll"] = args.unroll
         result["part_dates"]["rows"] = result["date"]
