@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from absynth import subject as subj
+from absynth.sim import subject as subj
 
 CONSTRAINT_HELP = (
     "constraint matrix C (l x 4), entries by ',' and rows by ';', joints in the seed's "
@@ -308,9 +308,10 @@ def cmd_simulate(args) -> int:
 
     import jax
 
-    from absynth import metrics, plant, rollout, runtime
+    from absynth import jaxenv
+    from absynth.sim import metrics, plant, rollout
 
-    runtime.enable_compilation_cache()
+    jaxenv.enable_compilation_cache()
     p = plant.build_plant()
     cfg = rollout.SimConfig(duration=args.duration)
     try:
@@ -331,7 +332,7 @@ def cmd_simulate(args) -> int:
 
     t0 = time.perf_counter()
     print(
-        f"compiling and running the reach on {runtime.device_summary()} "
+        f"compiling and running the reach on {jaxenv.device_summary()} "
         "(compilation is cached for later runs)...",
         file=sys.stderr,
     )
@@ -359,7 +360,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from absynth import config as config_lib
+    from absynth.study import config as config_lib
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -384,7 +385,8 @@ def cmd_sweep(args) -> int:
         spec = _load_spec(args.config, args.set)
         run_dir = _run_dir(args.out, spec.name)
 
-    from absynth import runtime, sweep
+    from absynth import jaxenv
+    from absynth.study import sweep
 
     if args.coordinator:
         if args.num_processes is None or args.process_id is None:
@@ -393,8 +395,8 @@ def cmd_sweep(args) -> int:
             raise UsageError(
                 f"--process-id {args.process_id}: must be in [0, {args.num_processes})"
             )
-        runtime.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
-    runtime.enable_compilation_cache()
+        jaxenv.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    jaxenv.enable_compilation_cache()
     try:
         sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run)
     except (config_lib.ConfigError, FileExistsError, FileNotFoundError) as e:
@@ -403,7 +405,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from absynth import config as config_lib
+    from absynth.study import config as config_lib
 
     spec = _load_spec(args.config, args.set)
     if spec.tune is None:
@@ -412,9 +414,10 @@ def cmd_tune(args) -> int:
             '[tune] free = ["controller.k", "controller.eps"]'
         )
     run_dir = _run_dir(args.out, spec.name)
-    from absynth import runtime, tune
+    from absynth import jaxenv
+    from absynth.study import tune
 
-    runtime.enable_compilation_cache()
+    jaxenv.enable_compilation_cache()
     try:
         tune.run(spec, run_dir)
     except (config_lib.ConfigError, FileExistsError) as e:
@@ -428,10 +431,10 @@ def cmd_report(args) -> int:
         raise UsageError(f"{run_dir}: no such run directory")
     if not args.no_render:
         choose_gl_backend()
-    from absynth import report
+    from absynth.report import page
 
     try:
-        index = report.write(run_dir, landscape=args.landscape, render=not args.no_render)
+        index = page.write(run_dir, landscape=args.landscape, render=not args.no_render)
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
     print(f"report: {index}")
@@ -453,14 +456,15 @@ def choose_gl_backend():
 
 
 def cmd_paper(args) -> int:
-    from absynth import config as config_lib
+    from absynth.study import config as config_lib
 
     run_dir = _run_dir(args.out, f"paper-{args.subject}")
     if not args.no_report:
         choose_gl_backend()
-    from absynth import paper, runtime
+    from absynth import jaxenv
+    from absynth.study import paper
 
-    runtime.enable_compilation_cache()
+    jaxenv.enable_compilation_cache()
     try:
         paper.run(args.subject, run_dir, args.set, report=not args.no_report)
     except (config_lib.ConfigError, FileExistsError) as e:
@@ -483,7 +487,7 @@ def cmd_bench(args) -> int:
 
 
 def _load_spec(path, overrides):
-    from absynth import config as config_lib
+    from absynth.study import config as config_lib
 
     try:
         return config_lib.load(path, overrides)

@@ -1,8 +1,8 @@
 """The baseline a user would write instead of absynth: MuJoCo C, batched, plus numpy.
 
-The same MJCF (``absynth.plant.compose``, the nominal subject) stepped by
+The same MJCF (``absynth.sim.plant.compose``, the nominal subject) stepped by
 ``mujoco.batch.Batch`` on every host core, with the same closed loop as
-``absynth.rollout`` (encoders, filtered velocity, constraint field, identified
+``absynth.sim.rollout`` (encoders, filtered velocity, constraint field, identified
 compensation, saturation, dry friction, end stops, cuffs, the reaching subject)
 ported to numpy, vectorised over the simulations. ``agreement`` checks that the
 port computes what the JAX rollout computes on a short, noise-free reach.
@@ -16,10 +16,10 @@ import mujoco
 import numpy as np
 from mujoco import batch as mj_batch
 
-from absynth import anthropometry
-from absynth import plant as plant_lib
-from absynth import subject as subj
-from absynth.plant import GRAVITY
+from absynth.sim import anthropometry
+from absynth.sim import plant as plant_lib
+from absynth.sim import subject as subj
+from absynth.sim.plant import GRAVITY
 
 
 class NumpyLoop:
@@ -236,7 +236,7 @@ def agreement(duration=0.3):
     import jax
     import jax.numpy as jnp
 
-    from absynth import rollout
+    from absynth.sim import rollout
 
     quiet = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0, aim_sd=0.0, duration_cv=0.0)
     with jax.enable_x64(True):

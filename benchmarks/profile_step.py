@@ -139,7 +139,7 @@ def main(argv=None):
 
     import mujoco
 
-    from absynth import plant as plant_lib
+    from absynth.sim import plant as plant_lib
 
     plant = plant_lib.build_plant(sparse_inertia=tp.SPARSE_INERTIA[a.sparse])
     out = {

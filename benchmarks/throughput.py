@@ -95,12 +95,11 @@ def _peak_memory():
 
 def main_pass(plant, n, duration, unroll=1):
     """The sweep's compiled main pass for ``n`` rollouts: (runner, its arguments, compile s)."""
-    from absynth import config, sweep
-    from absynth import plan as plan_lib
+    from absynth.study import config, grid, sweep
 
     n_k = min(n, 4)
     spec = config.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
-    plan = plan_lib.make_plan(spec, chunk_size=n, check=no_check)
+    plan = grid.make_plan(spec, chunk_size=n, check=no_check)
     runner = sweep.Runner(plan, plant, replace(sweep.sim_config(spec), unroll=unroll))
     ref = np.zeros((plan.n_points, runner.cfg.steps(plant.dt) // 10, 3), np.float32)
     t0 = time.perf_counter()
@@ -110,7 +109,7 @@ def main_pass(plant, n, duration, unroll=1):
 
 def time_rows(batches, duration, repeats, sparse, unroll=1):
     """The sweep's own compiled main pass, at each batch size."""
-    from absynth import plant as plant_lib
+    from absynth.sim import plant as plant_lib
 
     plant = plant_lib.build_plant(sparse_inertia=sparse)
     rows = []
@@ -148,8 +147,8 @@ def time_rows(batches, duration, repeats, sparse, unroll=1):
 def time_baseline(nsim, steps, duration):
     import mujoco_c_baseline as base
 
-    from absynth import plant as plant_lib
-    from absynth import rollout
+    from absynth.sim import plant as plant_lib
+    from absynth.sim import rollout
 
     agree = base.agreement(0.5)
     plant = plant_lib.build_plant(sparse_inertia=False)
@@ -185,7 +184,7 @@ GRAD_SETS = {
 
 def time_grads(n, duration, repeats, sets=("2", "6")):
     """Tuning loss vs its gradients (2 and 6 free scalars, forward and reverse)."""
-    from absynth import config, tune
+    from absynth.study import config, tune
 
     out = {}
     for label in sets:
@@ -305,10 +304,10 @@ def main(argv=None):
 
     import mujoco
 
-    from absynth import runtime
+    from absynth import jaxenv
 
     if not args.no_cache:
-        runtime.enable_compilation_cache()
+        jaxenv.enable_compilation_cache()
     device = jax.devices()[0]
     _say(
         f"device: {device.device_kind} ({device.platform}) x{len(jax.devices())}, "

@@ -9,14 +9,14 @@ CACHE = Path(
     os.environ.setdefault("ABSYNTH_JAX_CACHE", str(Path(__file__).parent.parent / ".jax_cache"))
 )
 
-from absynth import runtime  # noqa: E402
+from absynth import jaxenv  # noqa: E402
 
-runtime.enable_compilation_cache(CACHE)
+jaxenv.enable_compilation_cache(CACHE)
 
 
 @pytest.fixture(scope="session")
 def plant():
-    from absynth.plant import build_plant
+    from absynth.sim.plant import build_plant
 
     return build_plant()
 
@@ -56,7 +56,7 @@ def tiny_file(tmp_path_factory):
 @pytest.fixture(scope="session")
 def reference_run(tmp_path_factory):
     """A small uninterrupted sweep, in this process (shared by the sweep and report tests)."""
-    from absynth import config, sweep
+    from absynth.study import config, sweep
 
     out = tmp_path_factory.mktemp("runs") / "ref"
     sweep.run(config.loads(TINY_SWEEP), out)

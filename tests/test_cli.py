@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from absynth.metrics import METRIC_NAMES
+from absynth.sim.metrics import METRIC_NAMES
 
 
 def absynth(*args, timeout=600):

@@ -12,8 +12,8 @@ can hold the synergy, and the subject's strategy breaks down).
 import mujoco
 import numpy as np
 
-from absynth import plant as plant_lib
-from absynth.plant import ARM_PREFIX, SEED_JOINTS
+from absynth.sim import plant as plant_lib
+from absynth.sim.plant import ARM_PREFIX, SEED_JOINTS
 
 TOLERANCE = 0.01  # m
 SYNERGY_MARGIN = 0.05

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from absynth import figures
-from absynth.metrics import METRICS
+from absynth.report import figures
+from absynth.sim.metrics import METRICS
 
 KEY_METRICS = (
     "hand_path_dev_rms",
@@ -214,7 +214,7 @@ def _tune_figures(rep, landscape_dir):
 
 def loss_landscape(tune_dir, sweep_dir, notes):
     """The tuning loss over a sweep's (k, eps) grid, from the sweep's metrics."""
-    from absynth import config
+    from absynth.study import config
 
     spec = config.read_with_includes(tune_dir / "config.toml")
     weights = dict(config.LOSS_KEYS, **spec.get("tune", {}).get("loss", {}))
@@ -296,7 +296,7 @@ def render_strip(tr, point=0, frames=5, size=(360, 320)):
     """
     import mujoco
 
-    from absynth import plant as plant_lib
+    from absynth.sim import plant as plant_lib
 
     m = plant_lib.compose()
     lay = plant_lib.Layout.of(m)

@@ -12,8 +12,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from absynth.numerics import safe_div, safe_norm
-from absynth.rollout import Outcome, SimConfig
+from absynth.sim.numerics import safe_div, safe_norm
+from absynth.sim.rollout import Outcome, SimConfig
 
 
 class Metric(NamedTuple):

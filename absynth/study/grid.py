@@ -17,12 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from absynth import controller
-from absynth import subject as subj
-from absynth.config import SweepSpec
-from absynth.plant import Plant, PlantParams
-from absynth.rollout import Scenario
-from absynth.subject import SubjectParams
+from absynth.sim import controller
+from absynth.sim import subject as subj
+from absynth.sim.plant import Plant, PlantParams
+from absynth.sim.rollout import Scenario
+from absynth.sim.subject import SubjectParams
+from absynth.study.config import SweepSpec
 
 CONTROLLER_DEFAULTS = {
     "controller.k": 0.0,
@@ -239,7 +239,7 @@ def make_plan(spec: SweepSpec, chunk_size: int, n_devices: int = 1, check=None) 
     plan.shape = tuple(a.n for a in spec.axes) + (len(targets), spec.run["repetitions"])
     if spec.check_reachability:
         if check is None:
-            from absynth.workspace import check_targets as check
+            from absynth.study.reachability import check_targets as check
         keep = np.ones(len(targets), bool)
         reasons = [""] * len(targets)
         for s in plan.subjects():
@@ -249,7 +249,7 @@ def make_plan(spec: SweepSpec, chunk_size: int, n_devices: int = 1, check=None) 
         plan.dropped = [(targets[i].tolist(), reasons[i]) for i in np.flatnonzero(~keep)]
         plan.targets = targets[keep]
         if not keep.any():
-            from absynth.config import ConfigError
+            from absynth.study.config import ConfigError
 
             raise ConfigError(
                 "[targets]: no target is reachable: "

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth import controller
-from absynth.controller import field_torque, nonlinear_field_torque, projector
+from absynth.sim import controller
+from absynth.sim.controller import field_torque, nonlinear_field_torque, projector
 
 # float64 identities: relative error of the power identity.
 POWER_RTOL = 1e-10

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth import metrics, rollout
-from absynth import plant as plant_lib
+from absynth.sim import metrics, rollout
+from absynth.sim import plant as plant_lib
 
 # A short reach keeps the compile of the reverse pass small; float64 makes the
 # finite differences trustworthy. The encoder quantum is made negligible: a

@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from absynth import config
-from absynth import plan as plan_lib
-from absynth.config import ConfigError
+from absynth.study import config, grid
+from absynth.study.config import ConfigError
 
 
 def no_check(subject, offsets):
@@ -14,7 +13,7 @@ def no_check(subject, offsets):
 
 def make(text, overrides=(), chunk=4, devices=1):
     spec = config.loads(text, overrides)
-    return plan_lib.make_plan(spec, chunk, devices, check=no_check)
+    return grid.make_plan(spec, chunk, devices, check=no_check)
 
 
 BASE = """
@@ -108,8 +107,8 @@ def test_preset_axis_varies_only_the_fields_that_differ():
 
 
 def test_targets_grid_sample_and_default():
-    grid = make("[targets]\ngrid = { x = [0.0, 0.1, 2], y = [0.1, 0.3, 3], z = -0.2 }\n")
-    assert grid.targets.shape == (6, 3) and np.all(grid.targets[:, 2] == -0.2)
+    targets_grid = make("[targets]\ngrid = { x = [0.0, 0.1, 2], y = [0.1, 0.3, 3], z = -0.2 }\n")
+    assert targets_grid.targets.shape == (6, 3) and np.all(targets_grid.targets[:, 2] == -0.2)
     sample = make("[targets]\nsample = { n = 5, low = [0, 0.1, -0.3], high = [0.2, 0.4, 0] }\n")
     assert sample.targets.shape == (5, 3)
     default = make("")
@@ -118,7 +117,7 @@ def test_targets_grid_sample_and_default():
 
 def test_unreachable_targets_are_dropped_and_reported():
     spec = config.loads("[targets]\npoints = [[0.1, 0.3, -0.2], [0.6, 0.6, 0.6]]\n")
-    p = plan_lib.make_plan(spec, 4)  # the real check (MuJoCo C kinematics)
+    p = grid.make_plan(spec, 4)  # the real check (MuJoCo C kinematics)
     assert p.targets.shape == (1, 3)
     assert len(p.dropped) == 1 and p.dropped[0][0] == [0.6, 0.6, 0.6]
     assert p.dropped[0][1]  # a reason is given
@@ -214,6 +213,6 @@ class _FakePlant:
     """Just the defaults ``Plan.scenarios`` reads (no MuJoCo, no JAX)."""
 
     def __init__(self):
-        from absynth.plant import PlantParams
+        from absynth.sim.plant import PlantParams
 
         self.defaults = PlantParams(*([np.zeros(4)] * len(PlantParams._fields)))

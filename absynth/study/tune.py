@@ -42,14 +42,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from absynth import config as config_lib
-from absynth import controller, identify, metrics, optim, results, rollout
-from absynth import plan as plan_lib
-from absynth import plant as plant_lib
-from absynth import subject as subj
-from absynth.numerics import safe_div, safe_norm
-from absynth.progress import Progress
-from absynth.sweep import sim_config
+from absynth.sim import controller, metrics, rollout
+from absynth.sim import plant as plant_lib
+from absynth.sim import subject as subj
+from absynth.sim.numerics import safe_div, safe_norm
+from absynth.store import rundir
+from absynth.study import config as config_lib
+from absynth.study import grid, identify, optim
+from absynth.study.progress import Progress
+from absynth.study.sweep import sim_config
 
 TERMS = ("hand_path", "energy", "constraint", "coordination")
 # Forward mode up to this many free scalars (auto): on an H100 at 1,024 reaches, jacfwd
@@ -67,7 +68,7 @@ def start_values(spec) -> dict:
     """Free parameter -> start value (the fixed [controller] value, else the default)."""
     out = {}
     for key in spec.tune["free"]:
-        value = spec.fixed.get(key, plan_lib.CONTROLLER_DEFAULTS[key])
+        value = spec.fixed.get(key, grid.CONTROLLER_DEFAULTS[key])
         value = np.asarray(value, float)
         if key == "controller.C":
             value = value / np.linalg.norm(value, axis=1, keepdims=True)
@@ -103,7 +104,7 @@ class Problem:
         self.plant = plant or plant_lib.build_plant(dt=spec.sim["dt"])
         self.cfg = sim_config(spec)
         self.check = check
-        self.plan = plan_lib.make_plan(spec, chunk_size=10**9, check=check)
+        self.plan = grid.make_plan(spec, chunk_size=10**9, check=check)
         self.weights = spec.tune["loss"]
         self.theta0 = start_values(spec)
         lo = {_free_name(k): b[0] for k, b in spec.tune["bounds"].items()}
@@ -130,7 +131,7 @@ class Problem:
         """Host arrays of the batch (seeds resampled for ``step`` when asked)."""
         plan = plan or self.plan
         if step is not None and self.spec.tune["resample"]:
-            plan.seeds = plan_lib.seeds_for(
+            plan.seeds = grid.seeds_for(
                 (self.spec.run["seed"] * 1_000_003 + step + 1) % 2**32, self.spec.run["repetitions"]
             )
         sc, axes = plan.scenarios(np.arange(plan.n_points), self.plant)
@@ -164,7 +165,7 @@ class Problem:
         field0 = controller.FieldParams(
             k=np.float32(0.0),
             eps=np.float32(0.0),
-            C=np.asarray(plan_lib.CONTROLLER_DEFAULTS["controller.C"], np.float32),
+            C=np.asarray(grid.CONTROLLER_DEFAULTS["controller.C"], np.float32),
             alpha_max=np.float32(controller.ALPHA_MAX),
         )
         hand, div = transparent_fn(_f32(sc._replace(field=field0)))
@@ -184,7 +185,7 @@ class Problem:
             else:
                 v = jnp.asarray(
                     self.spec.fixed.get(
-                        f"controller.{name}", plan_lib.CONTROLLER_DEFAULTS[f"controller.{name}"]
+                        f"controller.{name}", grid.CONTROLLER_DEFAULTS[f"controller.{name}"]
                     ),
                     jnp.float32,
                 )
@@ -279,19 +280,19 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
     """Tune, log, evaluate on held-out seeds and targets; returns run_dir."""
     if spec.tune is None:
         raise config_lib.ConfigError("this config has no [tune] section: nothing is free")
-    results.prepare_run_dir(Path(run_dir), resume=False)
+    rundir.prepare_run_dir(Path(run_dir), resume=False)
     run_dir = Path(run_dir)
     problem = Problem(spec, check=check)
     t = spec.tune
-    manifest = results.new_manifest("tune", spec)
+    manifest = rundir.new_manifest("tune", spec)
     manifest.update(
         gradient=problem.mode,
         free=t["free"],
         batch=problem.plan.n_points,
         dropped_targets=[{"offset": o, "reason": r} for o, r in problem.plan.dropped],
     )
-    results.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
-    results.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
+    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(
         f"tuning {', '.join(t['free'])} ({problem.n_free} scalars, {problem.mode} mode) over "
         f"{problem.plan.n_points} reaches, {t['steps']} steps",
@@ -355,9 +356,9 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
         step_s_median=float(np.median(steady)), total_s=float(sum(r["time_s"] for r in rows))
     )
     final = {n: np.asarray(v, float) for n, v in theta.items()}
-    results.atomic_write_text(run_dir / "tuned.toml", tuned_toml(spec, final))
+    rundir.atomic_write_text(run_dir / "tuned.toml", tuned_toml(spec, final))
     holdout = evaluate_holdout(problem, spec, problem.theta0, final)
-    results.atomic_write_json(run_dir / "holdout.json", holdout)
+    rundir.atomic_write_json(run_dir / "holdout.json", holdout)
     final_loss, _ = problem.evaluate(
         {n: jnp.asarray(v, jnp.float32) for n, v in final.items()}, sc, axes, refs
     )
@@ -368,7 +369,7 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
         tuned=param_columns(final),
         rejected_steps=sum(1 - r["accepted"] for r in rows),
     )
-    results.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(summary(rows, holdout, run_dir), file=stream)
     return run_dir
 
@@ -378,7 +379,7 @@ def _write_log(path, rows):
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
     writer.writeheader()
     writer.writerows(rows)
-    results.atomic_write_text(path, buf.getvalue())
+    rundir.atomic_write_text(path, buf.getvalue())
 
 
 def tuned_toml(spec, theta) -> str:
@@ -404,7 +405,7 @@ def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
     if h["points"] is not None:
         effective["targets"] = {"points": h["points"]}
     held = config_lib.resolve(effective)
-    plan = plan_lib.make_plan(held, chunk_size=10**9, check=problem.check)
+    plan = grid.make_plan(held, chunk_size=10**9, check=problem.check)
     sc, axes = plan.scenarios(np.arange(plan.n_points), problem.plant)
     refs = problem.references(sc, axes)
     out = {

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from absynth import anthropometry
-from absynth import plant as plant_lib
+from absynth.sim import anthropometry
+from absynth.sim import plant as plant_lib
 
 # MJX (float64) against MuJoCo C after a few hundred steps from the same state.
 MJX_VS_C_ATOL = 1e-8

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth import config, optim, tune
+from absynth.study import config, optim, tune
 
 TINY = """
 [run]

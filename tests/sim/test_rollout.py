@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth import metrics, rollout
-from absynth import subject as subj
+from absynth.sim import metrics, rollout
+from absynth.sim import subject as subj
 
 MODIFIED_C = jnp.array([[0.0, 1.0, 0.0, 3.0]])  # the seed's non-natural coupling
 # float32 rollouts, batched against unbatched: the same arithmetic, regrouped by XLA;

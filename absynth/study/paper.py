@@ -26,12 +26,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from absynth import config as config_lib
-from absynth import controller, identify, metrics, results, rollout
-from absynth import plan as plan_lib
-from absynth import plant as plant_lib
-from absynth import subject as subj
-from absynth.sweep import FLOAT_METRICS, sim_config
+from absynth.sim import controller, metrics, rollout
+from absynth.sim import plant as plant_lib
+from absynth.sim import subject as subj
+from absynth.store import rundir
+from absynth.study import config as config_lib
+from absynth.study import grid, identify
+from absynth.study.sweep import FLOAT_METRICS, sim_config
 
 MODIFIED_C = [[0.0, 1.0, 0.0, 3.0]]
 HEALTHY_C = subj.SEED_NATURAL_SYNERGY[None].tolist()
@@ -87,18 +88,18 @@ def protocol_spec(subject_name, overrides=()):
 
 def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=True) -> Path:
     spec = protocol_spec(subject_name, overrides)
-    results.prepare_run_dir(Path(run_dir), resume=False)
+    rundir.prepare_run_dir(Path(run_dir), resume=False)
     run_dir = Path(run_dir)
     p = plant_lib.build_plant(dt=spec.sim["dt"])
     cfg = sim_config(spec)
     rec = dataclasses.replace(cfg, record=True)
-    plan = plan_lib.make_plan(spec, chunk_size=10**9)
+    plan = grid.make_plan(spec, chunk_size=10**9)
     sc, axes = plan.scenarios(np.arange(plan.n_points), p)
     n = plan.n_points
-    manifest = results.new_manifest("paper", spec)
+    manifest = rundir.new_manifest("paper", spec)
     manifest.update(subject=subject_name, pointings_per_mode=n)
-    results.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
-    results.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
+    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
 
     run_axes = axes._replace(field=controller.FieldParams(None, None, None, None))
     simulate = jax.jit(jax.vmap(lambda s: rollout.rollout(p, rec, s), in_axes=(run_axes,)))
@@ -132,9 +133,9 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=Tru
         # (it ran with no field, so any C: the residual is recomputed from its sums).
         values[name]["constraint_residual"] = residual_for(C, outs[name].sums)
     ds = dataset(protocol, values, plan, spec)
-    results.atomic_write_bytes(run_dir / "metrics.nc", ds.to_netcdf(engine=results.NETCDF_ENGINE))
+    rundir.atomic_write_bytes(run_dir / "metrics.nc", ds.to_netcdf(engine=rundir.NETCDF_ENGINE))
     tr = traces(protocol, outs, rec, p.dt)
-    results.atomic_write_bytes(run_dir / "traces.nc", tr.to_netcdf(engine=results.NETCDF_ENGINE))
+    rundir.atomic_write_bytes(run_dir / "traces.nc", tr.to_netcdf(engine=rundir.NETCDF_ENGINE))
     covs = {name: pooled_covariance(outs[name].sums) for name, *_ in protocol}
     per_pointing = {name: pointing_covariances(outs[name].sums) for name, *_ in protocol}
     ident = {
@@ -144,22 +145,22 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=Tru
         "pca_unexplained_share": pca_unexplained,
         "pairwise_by_mode": {m: identify.pairwise(c) for m, c in covs.items()},
     }
-    results.atomic_write_json(run_dir / "identification.json", ident)
+    rundir.atomic_write_json(run_dir / "identification.json", ident)
     table = claims(protocol, values, covs, per_pointing, best, subject_name)
     text = claims_markdown(table, protocol, ident, subject_name, n)
     if subject_name == "patient":
         text += patient_predictions(protocol, values, covs, outs)
-    results.atomic_write_text(run_dir / "claims.md", text)
+    rundir.atomic_write_text(run_dir / "claims.md", text)
     manifest.update(
         status="complete",
         identified_C=identified_C,
         pca_C=pca_C.tolist(),
         verdicts={c["claim"]: c["verdict"] for c in table},
     )
-    results.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(text, file=stream)
     if report:
-        from absynth import report as report_lib
+        from absynth.report import page as report_lib
 
         index = report_lib.write(run_dir)
         print(f"report: {index}", file=stream)

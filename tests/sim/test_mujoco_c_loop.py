@@ -8,7 +8,7 @@ float64 and without noise they must give the same reach.
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
 import mujoco_c_baseline  # noqa: E402
 

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from absynth import subject as subj
+from absynth.sim import subject as subj
 
 
 class ConfigError(ValueError):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from absynth import paper
-from absynth.config import ConfigError
+from absynth.study import paper
+from absynth.study.config import ConfigError
 
 
 @pytest.fixture(scope="module")

@@ -30,13 +30,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from absynth import anthropometry, controller, lowlevel
-from absynth import plant as plant_lib
-from absynth import subject as subj
-from absynth.controller import FieldParams
-from absynth.numerics import safe_norm, soft_limit_torque
-from absynth.plant import Plant, PlantParams
-from absynth.subject import SubjectParams
+from absynth.sim import anthropometry, controller, exo_loop
+from absynth.sim import plant as plant_lib
+from absynth.sim import subject as subj
+from absynth.sim.controller import FieldParams
+from absynth.sim.numerics import safe_norm, soft_limit_torque
+from absynth.sim.plant import Plant, PlantParams
+from absynth.sim.subject import SubjectParams
 
 
 @dataclass(frozen=True)
@@ -148,7 +148,7 @@ class Outcome(NamedTuple):
 class _Carry(NamedTuple):
     qpos: jax.Array  # the physical state; everything else in mjx.Data is derived
     qvel: jax.Array
-    estimator: lowlevel.Estimator
+    estimator: exo_loop.Estimator
     subject: subj.SubjectState
     sums: ReachSums
     step: jax.Array
@@ -203,18 +203,18 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
 
         # Exo: sensors, field, compensation, motor.
         q_e, v_e = d.qpos[lay.exo_qpos], d.qvel[lay.exo_dof]
-        est = lowlevel.estimate_velocity(
+        est = exo_loop.estimate_velocity(
             c.estimator, q_e, pp.encoder_resolution, pp.velocity_filter_hz, dt
         )
         tau_c, capped = controller.projected_field_torque(est.qdot, P, fp.k, fp.eps, fp.alpha_max)
-        tau_g, tau_f = lowlevel.compensation(
+        tau_g, tau_f = exo_loop.compensation(
             plant_lib.exo_gravity_torque(m, d, lay),
             est.qdot,
             pp.exo_damping,
             pp.gravity_id_error,
             pp.friction_id_error,
         )
-        tau_m = lowlevel.motor_torque(tau_g, tau_f, tau_c, pp.torque_limit)
+        tau_m = exo_loop.motor_torque(tau_g, tau_f, tau_c, pp.torque_limit)
         tau_exo = (
             tau_m
             + plant_lib.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
@@ -343,7 +343,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
     carry = _Carry(
         qpos=d0.qpos,
         qvel=d0.qvel,
-        estimator=lowlevel.initial_estimator(q0, pp.encoder_resolution),
+        estimator=exo_loop.initial_estimator(q0, pp.encoder_resolution),
         subject=subj.initial_state(J0, cfg.delay_buffer(dt)),
         sums=ReachSums(
             steps=zero,

@@ -26,11 +26,12 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from absynth import config as config_lib
-from absynth import metrics, results, rollout
-from absynth import plan as plan_lib
-from absynth import plant as plant_lib
-from absynth.progress import Progress
+from absynth.sim import metrics, rollout
+from absynth.sim import plant as plant_lib
+from absynth.store import rundir
+from absynth.study import config as config_lib
+from absynth.study import grid
+from absynth.study.progress import Progress
 
 FLOAT_METRICS = [m for m in metrics.METRIC_NAMES if m not in ("diverged", "diverged_step")]
 
@@ -53,7 +54,7 @@ def chunk_size_for(spec, devices) -> int:
 
 def build_plan(spec, devices=None, check=None):
     devices = devices or jax.devices()
-    return plan_lib.make_plan(spec, chunk_size_for(spec, devices), len(devices), check=check)
+    return grid.make_plan(spec, chunk_size_for(spec, devices), len(devices), check=check)
 
 
 def describe(plan, plant) -> str:
@@ -214,10 +215,10 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
     writer = jax.process_index() == 0
     run_dir = Path(run_dir)
     if writer:
-        results.prepare_run_dir(run_dir, resume)
+        rundir.prepare_run_dir(run_dir, resume)
     config_hash = spec.config_hash()
     if resume:
-        manifest = results.read_manifest(run_dir) if writer else {"config_hash": config_hash}
+        manifest = rundir.read_manifest(run_dir) if writer else {"config_hash": config_hash}
         if manifest["config_hash"] != config_hash:
             raise config_lib.ConfigError(
                 f"{run_dir}: its config (hash {manifest['config_hash']}) differs from this one "
@@ -226,7 +227,7 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
         manifest["status"] = "running"
         manifest.setdefault("resumed", []).append(time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     else:
-        manifest = results.new_manifest("sweep", spec, devices, config_hash)
+        manifest = rundir.new_manifest("sweep", spec, devices, config_hash)
     manifest.update(
         rollouts=plan.n_points,
         references=plan.n_refs,
@@ -235,9 +236,9 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
         dropped_targets=[{"offset": t, "reason": r} for t, r in plan.dropped],
     )
     if writer:
-        results.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
-        results.atomic_write_json(run_dir / "plan.json", plan_summary(plan))
-        results.atomic_write_json(run_dir / "manifest.json", manifest)
+        rundir.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
+        rundir.atomic_write_json(run_dir / "plan.json", plan_summary(plan))
+        rundir.atomic_write_json(run_dir / "manifest.json", manifest)
 
     runner = Runner(plan, plant, cfg, devices)
     t_start = time.perf_counter()
@@ -246,24 +247,24 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
         _main_pass(runner, plan, run_dir, writer, ref_hand, stream)
         ds = merge(plan, run_dir, ref_diverged)
         if writer:
-            results.atomic_write_bytes(
-                run_dir / "metrics.nc", ds.to_netcdf(engine=results.NETCDF_ENGINE)
+            rundir.atomic_write_bytes(
+                run_dir / "metrics.nc", ds.to_netcdf(engine=rundir.NETCDF_ENGINE)
             )
         selected = select_trace_points(plan)
         if len(selected):
             tr, hand, window = runner.traces(selected)
             if writer:
-                results.atomic_write_bytes(
+                rundir.atomic_write_bytes(
                     run_dir / "traces.nc",
                     traces_dataset(plan, selected, tr, hand, window, plant.dt, cfg).to_netcdf(
-                        engine=results.NETCDF_ENGINE
+                        engine=rundir.NETCDF_ENGINE
                     ),
                 )
     except BaseException as e:
         manifest["status"] = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
         manifest["error"] = repr(e)[:500]
         if writer:
-            results.atomic_write_json(run_dir / "manifest.json", manifest)
+            rundir.atomic_write_json(run_dir / "manifest.json", manifest)
         raise
     wall = time.perf_counter() - t_start
     compile_total = sum(runner.compile_s.values())
@@ -282,7 +283,7 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
     if "peak_bytes_in_use" in mem:
         manifest["peak_device_memory_bytes"] = mem["peak_bytes_in_use"]
     if writer:
-        results.atomic_write_json(run_dir / "manifest.json", manifest)
+        rundir.atomic_write_json(run_dir / "manifest.json", manifest)
         print(summary(ds, manifest, run_dir), file=stream)
     return run_dir / "metrics.nc"
 
@@ -292,7 +293,7 @@ def _todo(run_dir, kind, n_chunks, writer):
     todo = np.zeros(n_chunks, bool)
     if writer:
         todo = np.array(
-            [not results.chunk_path(run_dir, kind, i).exists() for i in range(n_chunks)], bool
+            [not rundir.chunk_path(run_dir, kind, i).exists() for i in range(n_chunks)], bool
         )
     if jax.process_count() > 1:
         todo = np.asarray(multihost_utils.broadcast_one_to_all(todo))
@@ -311,14 +312,14 @@ def _reference_pass(runner, plan, run_dir, writer, stream):
     )
     diverged = np.zeros(plan.n_refs, bool)
     for i, (start, stop) in enumerate(chunks):
-        path = results.chunk_path(run_dir, "ref", i)
+        path = rundir.chunk_path(run_dir, "ref", i)
         if i in todo:
             h, dv = runner.references(runner._padded(start, stop, size))
             part = {"hand": h[: stop - start], "diverged": dv[: stop - start]}
             if writer:
-                results.atomic_write_npz(path, part)
+                rundir.atomic_write_npz(path, part)
         elif writer:
-            part = results.load_npz(path)
+            part = rundir.load_npz(path)
         else:
             continue  # filled in by process 0's broadcast below
         hand[start:stop], diverged[start:stop] = part["hand"], part["diverged"]
@@ -345,8 +346,8 @@ def _main_pass(runner, plan, run_dir, writer, ref_hand, stream):
         flat = runner._padded(start, stop, size)
         out = runner.main(flat, ref_hand[plan.ref_index(flat)])
         if writer:
-            results.atomic_write_npz(
-                results.chunk_path(run_dir, "chunk", i),
+            rundir.atomic_write_npz(
+                rundir.chunk_path(run_dir, "chunk", i),
                 {k: v[: stop - start] for k, v in out.items()},
             )
         progress.update(stop - start)
@@ -391,7 +392,7 @@ def merge(plan, run_dir, ref_diverged):
     import xarray as xr
 
     parts = [
-        results.load_npz(results.chunk_path(run_dir, "chunk", i))
+        rundir.load_npz(rundir.chunk_path(run_dir, "chunk", i))
         for i in range(len(plan.chunks(plan.n_points)))
     ]
     data = {
@@ -420,7 +421,7 @@ def merge(plan, run_dir, ref_diverged):
         "title": f"absynth sweep {plan.spec.name}",
         "config_hash": plan.spec.config_hash(),
         "config": json.dumps(plan.spec.effective, sort_keys=True),
-        "absynth_version": results.versions()["absynth"],
+        "absynth_version": rundir.versions()["absynth"],
         "note": "float metrics of diverged rollouts are NaN (excluded from aggregates)",
     }
     return ds

@@ -13,7 +13,7 @@ matplotlib.use("Agg")  # headless; must precede pyplot
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from absynth.metrics import METRICS  # noqa: E402
+from absynth.sim.metrics import METRICS  # noqa: E402
 
 JOINTS = ("q1 abduction", "q2 int. rotation", "q3 flexion", "q4 elbow")
 PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))

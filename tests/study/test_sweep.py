@@ -17,7 +17,7 @@ import numpy as np
 import xarray as xr
 from conftest import TINY_SWEEP as TINY
 
-from absynth import metrics
+from absynth.sim import metrics
 
 
 def _env(**extra):
@@ -99,14 +99,14 @@ def test_kill_9_then_resume_gives_the_uninterrupted_dataset(reference_run, tiny_
     # Die by SIGKILL right after the third chunk file of the main pass is on disk.
     driver = textwrap.dedent(f"""
         import os, signal, sys
-        from absynth import results
-        write, n = results.atomic_write_npz, [0]
+        from absynth.store import rundir
+        write, n = rundir.atomic_write_npz, [0]
         def dying_write(path, arrays):
             write(path, arrays)
             n[0] += path.name.startswith("chunk-")
             if n[0] == 3:
                 os.kill(os.getpid(), signal.SIGKILL)
-        results.atomic_write_npz = dying_write
+        rundir.atomic_write_npz = dying_write
         from absynth.cli import main
         sys.exit(main(["sweep", {str(tiny_file)!r}, "--out", {str(out)!r}]))
     """)

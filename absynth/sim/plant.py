@@ -33,7 +33,7 @@ with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp
     from mujoco.mjx._src import forward as mjx_forward
     from mujoco.mjx._src import smooth as mjx_smooth
 
-from absynth import anthropometry
+from absynth.sim import anthropometry
 
 SEED_JOINTS = ("abduction", "rotation", "flexion", "elbow")
 EXO_PREFIX, ARM_PREFIX = "exo_", "arm_"
@@ -53,7 +53,7 @@ def model_path(name: str):
     try:
         return resources.files("absynth.models") / name
     except ModuleNotFoundError:  # a source checkout on the path, not installed
-        return Path(__file__).resolve().parents[1] / "models" / name
+        return Path(__file__).resolve().parents[2] / "models" / name
 
 
 class PlantParams(NamedTuple):

@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from absynth.numerics import det3, safe_norm, spd_solve
+from absynth.sim.numerics import det3, safe_norm, spd_solve
 
 # Below this |c . n| (unit synergy row against the unit null direction) the synergy
 # can no longer be held by null-space motion; the correction fades out smoothly.

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from absynth import figures, report
-from absynth.metrics import METRIC_NAMES, METRICS
+from absynth.report import figures, page
+from absynth.sim.metrics import METRIC_NAMES, METRICS
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -101,19 +101,19 @@ def synthetic_tune(path, steps=12):
 
 
 def _check_page(run_dir, index):
-    page = index.read_text()
+    text = index.read_text()
     pngs = sorted(p.name for p in (run_dir / "report").glob("*.png"))
     assert pngs
     for name in pngs:
         data = (run_dir / "report" / name).read_bytes()
         assert data[:8] == PNG_SIGNATURE, name
         assert 5_000 < len(data) < 3_000_000, (name, len(data))
-        assert f"src='{name}'" in page, f"{name} not on the page"
+        assert f"src='{name}'" in text, f"{name} not on the page"
     for svg in (run_dir / "report").glob("*.svg"):
-        assert svg.read_text().lstrip().startswith("<?xml") and f"href='{svg.name}'" in page
-    linked = set(re.findall(r"src='([^']+)'", page))
+        assert svg.read_text().lstrip().startswith("<?xml") and f"href='{svg.name}'" in text
+    linked = set(re.findall(r"src='([^']+)'", text))
     assert linked == set(pngs), "the page links a figure that does not exist"
-    return page, pngs
+    return text, pngs
 
 
 def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
@@ -122,7 +122,7 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
     synthetic_sweep(run)
     synthetic_traces(run)
     synthetic_tune(run)
-    page, pngs = _check_page(run, report.write(run, landscape=run))
+    html_text, pngs = _check_page(run, page.write(run, landscape=run))
     floats = [m for m in METRIC_NAMES if m not in ("diverged", "diverged_step")]
     for metric in floats:
         assert f"map_{metric}.png" in pngs
@@ -140,9 +140,9 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
         "tune_trajectory.png",
     ):
         assert name in pngs, name
-    assert "no filmstrip: MuJoCo has no offscreen renderer" in page
-    assert "over the loss evaluated from the metrics of the sweep" in page
-    assert "<th>metric</th>" in page and "hand_path_dev_rms" in page
+    assert "no filmstrip: MuJoCo has no offscreen renderer" in html_text
+    assert "over the loss evaluated from the metrics of the sweep" in html_text
+    assert "<th>metric</th>" in html_text and "hand_path_dev_rms" in html_text
 
 
 def test_pareto_front_is_the_set_of_non_dominated_points():
@@ -151,9 +151,9 @@ def test_pareto_front_is_the_set_of_non_dominated_points():
 
 
 def test_real_sweep_report(reference_run):
-    page, pngs = _check_page(reference_run, report.write(reference_run, render=False))
+    html_text, pngs = _check_page(reference_run, page.write(reference_run, render=False))
     assert "map_constraint_residual.png" in pngs and "coordination_0.png" in pngs
-    assert "k=1 eps=0" in page  # conditions are labelled by their coordinates
+    assert "k=1 eps=0" in html_text  # conditions are labelled by their coordinates
 
 
 def _gl_library():
@@ -184,8 +184,8 @@ def test_filmstrip_is_rendered_where_mujoco_can_render(reference_run, tmp_path):
         timeout=600,
     )
     assert r.returncode == 0, r.stderr
-    page, pngs = _check_page(run, run / "report" / "index.html")
-    assert "filmstrip.png" in pngs, page
+    html_text, pngs = _check_page(run, run / "report" / "index.html")
+    assert "filmstrip.png" in pngs, html_text
 
 
 def test_projection_puts_the_look_at_point_in_the_middle():
@@ -196,7 +196,7 @@ def test_projection_puts_the_look_at_point_in_the_middle():
         frustum_near, frustum_center, frustum_width = 0.1, 0.0, 0.0
         frustum_bottom, frustum_top = -0.05, 0.05
 
-    u, v = report.project(Cam, [0.0, 0.0, 0.0], 320, 240)
+    u, v = page.project(Cam, [0.0, 0.0, 0.0], 320, 240)
     assert (u, v) == pytest.approx((160.0, 120.0))
-    u, v = report.project(Cam, [0.1, 0.0, 0.1], 320, 240)
+    u, v = page.project(Cam, [0.1, 0.0, 0.1], 320, 240)
     assert u > 160 and v < 120  # right is forward x up = +x; rows count downwards

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from absynth.numerics import straight_through
+from absynth.sim.numerics import straight_through
 
 
 class Estimator(NamedTuple):
