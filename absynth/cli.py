@@ -73,8 +73,15 @@ def _check_range(value, flag, low=None, high=None, allowed=""):
         raise UsageError(f"{flag} {value:g}: must be {allowed}")
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad flags get one line that names them and points to --help (exit status 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="absynth",
         description="Differentiable batch simulation of the ABLE exoskeleton's "
         "constraint-field controller (Crocher, Sahbani & Morel) on a reaching subject.",
@@ -110,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--C", default="0,0.75,0,1", help=CONSTRAINT_HELP)
     sim.add_argument(
         "--target",
-        default=",".join(f"{v:g}" for v in subj.SEED_TARGET),
+        default=",".join(f"{v:g}" for v in subj.PAPER_TARGET),
         help="target relative to the start point, x forward, y left, z up [m] "
         "(default: the seed's, 0.1,0.3,-0.2)",
     )
@@ -306,46 +313,32 @@ def cmd_simulate(args) -> int:
             file=sys.stderr,
         )
 
-    import jax
-
     from absynth import jaxenv
-    from absynth.sim import metrics, plant, rollout
+    from absynth.sim import metrics
+    from absynth.sim.plant import DEFAULT_DT
+    from absynth.sim.rollout import SimConfig
+    from absynth.study import single
 
-    jaxenv.enable_compilation_cache()
-    p = plant.build_plant()
-    cfg = rollout.SimConfig(duration=args.duration)
     try:
-        cfg.steps(p.dt)
+        SimConfig(duration=args.duration).steps(DEFAULT_DT)
     except ValueError as e:
         raise UsageError(f"--duration {args.duration:g}: {e}") from None
-
-    def simulate(sc):
-        out = rollout.rollout(p, cfg, sc)
-        return out
-
-    run = jax.jit(simulate)
-    preset = subj.PRESETS[args.subject]()
-    controlled = rollout.make_scenario(
-        p, k=args.k, eps=args.eps, C=C, subject=preset, target=target, seed=args.seed
-    )
-    transparent = controlled._replace(field=controlled.field._replace(k=controlled.field.k * 0))
-
-    t0 = time.perf_counter()
+    jaxenv.enable_compilation_cache()
     print(
         f"compiling and running the reach on {jaxenv.device_summary()} "
         "(compilation is cached for later runs)...",
         file=sys.stderr,
     )
-    ref = jax.block_until_ready(run(transparent))
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(run(controlled))
-    t2 = time.perf_counter()
-    ref_metrics = metrics.reach_metrics(ref, ref.hand, cfg, p.dt)
-    out_metrics = metrics.reach_metrics(out, ref.hand, cfg, p.dt)
-    print(
-        f"transparent reach {t1 - t0:.1f} s (with compilation), controlled reach {t2 - t1:.2f} s",
-        file=sys.stderr,
+    ref_metrics, out_metrics, seconds = single.simulate(
+        args.subject,
+        k=args.k,
+        eps=args.eps,
+        C=C,
+        target=target,
+        seed=args.seed,
+        duration=args.duration,
     )
+    print(f"both reaches in {seconds:.1f} s (compiling included)", file=sys.stderr)
 
     values = {name: _plain(out_metrics[name]) for name in metrics.METRIC_NAMES}
     if args.json:
@@ -386,6 +379,7 @@ def cmd_sweep(args) -> int:
         run_dir = _run_dir(args.out, spec.name)
 
     from absynth import jaxenv
+    from absynth.store import rundir
     from absynth.study import sweep
 
     if args.coordinator:
@@ -399,7 +393,7 @@ def cmd_sweep(args) -> int:
     jaxenv.enable_compilation_cache()
     try:
         sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run)
-    except (config_lib.ConfigError, FileExistsError, FileNotFoundError) as e:
+    except (config_lib.ConfigError, FileExistsError, FileNotFoundError, rundir.RunLocked) as e:
         raise UsageError(str(e)) from None
     return 0
 
@@ -434,7 +428,15 @@ def cmd_report(args) -> int:
     from absynth.report import page
 
     try:
-        index = page.write(run_dir, landscape=args.landscape, render=not args.no_render)
+        if args.landscape:
+            from absynth.study import config as config_lib
+            from absynth.study import tune
+
+            try:
+                tune.write_landscape(run_dir, Path(args.landscape))
+            except config_lib.ConfigError as e:
+                raise UsageError(str(e)) from None
+        index = page.write(run_dir, render=not args.no_render)
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
     print(f"report: {index}")

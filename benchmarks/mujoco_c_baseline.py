@@ -35,7 +35,7 @@ class NumpyLoop:
         nthread=0,
         subject=None,
         plant_params=None,
-        target=subj.SEED_TARGET,
+        target=subj.PAPER_TARGET,
         seed=0,
         noise=True,
     ):

@@ -164,7 +164,7 @@ def _cost_and_profile(a, plant, out):
     short = {}
     for u in (1, 2):
         short[u] = tp.main_pass(plant, a.batch, a.profile_duration, u)
-    costs = {u: cost(runner._main_fn) for u, (runner, _, _) in short.items()}
+    costs = {u: cost(mp.fn) for u, mp in short.items()}
     per = {k: (costs[2][k] - costs[1][k]) / a.batch for k in ("flops", "bytes")}
     out["per_rollout_step"] = per
     out["copy_bytes_per_s"] = bw = copy_bandwidth()
@@ -174,13 +174,13 @@ def _cost_and_profile(a, plant, out):
         f"copy {bw / 1e9:.0f} GB/s -> floor {floor * 1e9:.1f} ns/step "
         f"({1 / floor / 1e6:.1f} M steps/s)"
     )
-    runner, args, _ = short[1]
+    mp = short[1]
     if a.hlo:
         a.hlo.mkdir(parents=True, exist_ok=True)
-        (a.hlo / "main_pass.hlo.txt").write_text(runner._main_fn.as_text())
+        (a.hlo / "main_pass.hlo.txt").write_text(mp.fn.as_text())
     if not a.no_profile:
-        steps = runner.cfg.steps(plant.dt)
-        p = out["profile"] = profile(partial(runner._main_fn, *args), steps)
+        steps = mp.cfg.steps(plant.dt)
+        p = out["profile"] = profile(partial(mp.fn, *mp.args), steps)
         if p["kernels"] is None:
             tp._say("profile: no device kernels in the trace (a CPU run)")
         else:
@@ -200,10 +200,10 @@ def _variants(a, plant, out):
     per = out.get("per_rollout_step")
     out["variants"] = []
     for u in a.unroll:
-        runner, args, compile_s = tp.main_pass(plant, a.batch, a.duration, u)
-        fn = partial(runner._main_fn, *args)
-        run_s, runs = tp._median_time(fn, a.repeats)
-        steps = a.batch * runner.cfg.steps(plant.dt)
+        mp = tp.main_pass(plant, a.batch, a.duration, u)
+        compile_s = mp.compile_s
+        run_s, runs = tp._median_time(partial(mp.fn, *mp.args), a.repeats)
+        steps = a.batch * mp.cfg.steps(plant.dt)
         row = {
             "unroll": u,
             "compile_s": compile_s,

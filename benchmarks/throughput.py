@@ -4,7 +4,7 @@
         [--baseline-batch 4096] [--grad-batch 1024] [--parts rows baseline grad]
         [--out FILE.json [--update]]
 
-rows      the compiled chunk function ``absynth sweep`` runs (``sweep.Runner``'s
+rows      the compiled chunk function ``absynth sweep`` runs (the batch engine's
           main pass: rollout + metrics, gains and seeds batched), one compile per
           batch size (default: powers of 2 from 1 up to ``--max-batch``, ending at
           the first that does not fit), then the median of ``--repeats`` runs after a warm-up,
@@ -32,6 +32,7 @@ import time
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -93,18 +94,31 @@ def _peak_memory():
     return stats.get("peak_bytes_in_use")
 
 
-def main_pass(plant, n, duration, unroll=1):
-    """The sweep's compiled main pass for ``n`` rollouts: (runner, its arguments, compile s)."""
-    from absynth.study import config, grid, sweep
+class MainPass(NamedTuple):
+    """The sweep's compiled main pass at one batch size, ready to call: ``fn(*args)``."""
+
+    fn: object
+    args: tuple
+    compile_s: float
+    cfg: object
+    plan: object
+
+
+def main_pass(plant, n, duration, unroll=1) -> MainPass:
+    """The sweep's compiled main pass (the batch engine's metrics program) for ``n`` rollouts."""
+    from absynth.sim import batch
+    from absynth.study import config, grid
 
     n_k = min(n, 4)
     spec = config.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
-    plan = grid.make_plan(spec, chunk_size=n, check=no_check)
-    runner = sweep.Runner(plan, plant, replace(sweep.sim_config(spec), unroll=unroll))
-    ref = np.zeros((plan.n_points, runner.cfg.steps(plant.dt) // 10, 3), np.float32)
+    plan = grid.make_plan(spec, check=no_check)
+    cfg = replace(config.sim_config(spec), unroll=unroll)
+    engine = batch.Engine(plant, cfg, log=None)
+    ref = np.zeros((plan.n_points, cfg.steps(plant.dt) // cfg.decimation, 3), np.float32)
+    sc, axes = plan.scenarios(np.arange(plan.n_points), plant)
     t0 = time.perf_counter()
-    args = runner._main_args(np.arange(plan.n_points), ref)
-    return runner, args, time.perf_counter() - t0
+    fn, args, _ = engine._prepare("metrics", sc, axes, (ref,), None)
+    return MainPass(fn, args, time.perf_counter() - t0, cfg, plan)
 
 
 def time_rows(batches, duration, repeats, sparse, unroll=1):
@@ -115,16 +129,16 @@ def time_rows(batches, duration, repeats, sparse, unroll=1):
     rows = []
     for n in batches:
         try:
-            runner, args, compile_s = main_pass(plant, n, duration, unroll)
-            plan = runner.plan
-            run_s, runs = _median_time(partial(runner._main_fn, *args), repeats)
+            mp = main_pass(plant, n, duration, unroll)
+            plan, compile_s = mp.plan, mp.compile_s
+            run_s, runs = _median_time(partial(mp.fn, *mp.args), repeats)
         except Exception as e:  # "up to the largest batch that fits"
             if "RESOURCE_EXHAUSTED" not in str(e) and "out of memory" not in str(e).lower():
                 raise
             _say(f"batch {n:>7}: does not fit in device memory; larger batches skipped")
             rows.append({"batch": n, "out_of_memory": True})
             break
-        steps = plan.n_points * runner.cfg.steps(plant.dt)
+        steps = plan.n_points * mp.cfg.steps(plant.dt)
         rows.append(
             {
                 "batch": plan.n_points,
@@ -184,6 +198,7 @@ GRAD_SETS = {
 
 def time_grads(n, duration, repeats, sets=("2", "6")):
     """Tuning loss vs its gradients (2 and 6 free scalars, forward and reverse)."""
+    from absynth.sim import batch
     from absynth.study import config, tune
 
     out = {}
@@ -205,8 +220,8 @@ def time_grads(n, duration, repeats, sets=("2", "6")):
             theta = {k: np.asarray(v, np.float32) for k, v in problem.theta0.items()}
             if "loss_s" not in entry:
                 problem.evaluate(theta, sc, axes, refs)
-                fn = problem._fns[("eval", tune._axes_key(axes))]
-                mem = _memory(fn, theta, tune._f32(sc), refs)
+                fn = problem._fns[("eval", batch.axes_key(axes))]
+                mem = _memory(fn, theta, batch.host_floats(sc), refs)
                 entry["loss_s"], _ = _median_time(
                     partial(problem.evaluate, theta, sc, axes, refs), repeats
                 )
@@ -214,8 +229,8 @@ def time_grads(n, duration, repeats, sets=("2", "6")):
             t0 = time.perf_counter()
             jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
             compile_s = time.perf_counter() - t0
-            fn = problem._fns[("grad", mode, tune._axes_key(axes))]
-            mem = _memory(fn, theta, tune._f32(sc), refs)
+            fn = problem._fns[("grad", mode, batch.axes_key(axes))]
+            mem = _memory(fn, theta, batch.host_floats(sc), refs)
             run_s, _ = _median_time(partial(problem.value_and_grad, theta, sc, axes, refs), repeats)
             steps = problem.cfg.steps(problem.plant.dt)
             entry[mode] = {

@@ -53,8 +53,22 @@ class Report:
         self.items.append((section, png, caption, svg))
 
 
-def write(run_dir, landscape=None, render=True) -> Path:
-    """Write ``run_dir/report/`` and return the path of its index.html."""
+INPUTS = ("metrics.nc", "traces.nc", "tune_log.csv")
+
+
+def write(run_dir, render=True) -> Path:
+    """Write ``run_dir/report/`` and return the path of its index.html.
+
+    Raises ``FileNotFoundError`` (and writes nothing) where the directory holds
+    nothing to draw: no metrics.nc, traces.nc or tune_log.csv.
+    """
+    run_dir = Path(run_dir)
+    if not any((run_dir / name).is_file() for name in INPUTS):
+        status = (_read_json(run_dir / "manifest.json") or {}).get("status")
+        why = f" (its manifest says the run is {status!r})" if status else ""
+        raise FileNotFoundError(
+            f"{run_dir}: nothing to report{why}; a run directory holds one of {', '.join(INPUTS)}"
+        )
     rep = Report(run_dir)
     manifest = _read_json(rep.run_dir / "manifest.json") or {}
     table = {}
@@ -67,11 +81,7 @@ def write(run_dir, landscape=None, render=True) -> Path:
         if render:
             _filmstrip(rep, tr, manifest)
     if (rep.run_dir / "tune_log.csv").exists():
-        _tune_figures(rep, landscape)
-    if not rep.items:
-        raise FileNotFoundError(
-            f"{rep.run_dir}: no metrics.nc, traces.nc or tune_log.csv to report on"
-        )
+        _tune_figures(rep)
     extra = _read_text(rep.run_dir / "claims.md")
     index = rep.out / "index.html"
     index.write_text(_html(rep, manifest, table, extra))
@@ -189,7 +199,7 @@ def _trace_figures(rep, tr):
     )
 
 
-def _tune_figures(rep, landscape_dir):
+def _tune_figures(rep):
     with open(rep.run_dir / "tune_log.csv") as f:
         log = list(csv.DictReader(f))
     rep.add(
@@ -200,43 +210,19 @@ def _tune_figures(rep, landscape_dir):
         kind="tune_curves",
     )
     if "controller.k" in log[0] and "controller.eps" in log[0]:
-        landscape = None
-        if landscape_dir is not None:
-            landscape = loss_landscape(rep.run_dir, Path(landscape_dir), rep.notes)
+        landscape, source = None, None
+        path = rep.run_dir / "landscape.nc"
+        if path.exists():
+            ds = _open(path)
+            landscape = ds["k"].values, ds["eps"].values, ds["loss"].transpose("k", "eps").values
+            source = ds.attrs.get("sweep", "a sweep")
         caption = "The path of (k, eps) while tuning"
         caption += (
-            f", over the loss evaluated from the metrics of the sweep in {landscape_dir}."
+            f", over the loss evaluated from the metrics of the sweep in {source}."
             if landscape is not None
             else " (absynth report DIR --landscape SWEEP_DIR draws it over a sweep's loss)."
         )
         rep.add("tuning", "tune_trajectory", figures.tune_trajectory(log, landscape), caption)
-
-
-def loss_landscape(tune_dir, sweep_dir, notes):
-    """The tuning loss over a sweep's (k, eps) grid, from the sweep's metrics."""
-    from absynth.study import config
-
-    spec = config.read_with_includes(tune_dir / "config.toml")
-    weights = dict(config.LOSS_KEYS, **spec.get("tune", {}).get("loss", {}))
-    if weights.get("coordination"):
-        notes.append("no landscape: the coordination term needs covariances a sweep does not keep")
-        return None
-    path = sweep_dir / "metrics.nc"
-    if not path.exists():
-        notes.append(f"no landscape: {path} does not exist")
-        return None
-    ds = _open(path)
-    if not {"k", "eps"} <= set(ds.dims):
-        notes.append(f"no landscape: {path} has no k x eps grid")
-        return None
-    excess = np.maximum(ds["constraint_residual"] - weights["residual_target"], 0.0)
-    loss = (
-        weights["hand_path"] * ds["hand_path_dev_rms"] ** 2
-        + weights["energy"] * -ds["energy"]
-        + weights["constraint"] * excess**2
-    )
-    loss = loss.mean([d for d in loss.dims if d not in ("k", "eps")], skipna=True)
-    return ds["k"].values, ds["eps"].values, loss.transpose("k", "eps").values
 
 
 # --- the filmstrip ----------------------------------------------------------

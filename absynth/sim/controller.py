@@ -35,6 +35,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from absynth.sim.params import Info, check_table
+
 # Default cap on alpha. The identity is exact while the velocity is within
 # atan(sqrt(10)) = 72.5 deg of the constraint-satisfying subspace.
 ALPHA_MAX = 10.0
@@ -54,6 +56,15 @@ class FieldParams(NamedTuple):
     eps: jax.Array
     C: jax.Array
     alpha_max: jax.Array
+
+
+FIELD_INFO = {
+    "k": Info("N m s/rad", 0.0, 1e3, "field gain (0: transparent)"),
+    "eps": Info("-", 0.0, 1.0, "non-dissipative share"),
+    "C": Info("-", help="constraint C qdot = 0, joints q1..q4 in the seed's order", shape="matrix"),
+    "alpha_max": Info("-", 0.0, 1e6, "cap on the modulation alpha", open_low=True),
+}
+check_table(FIELD_INFO, FieldParams._fields, "FieldParams")
 
 
 def projector(C: jax.Array) -> jax.Array:

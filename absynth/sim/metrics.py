@@ -10,7 +10,9 @@ The reaching phase is the planned duration of the trial plus
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from absynth.sim.numerics import safe_div, safe_norm
 from absynth.sim.rollout import Outcome, SimConfig
@@ -101,8 +103,7 @@ def reach_metrics(out: Outcome, reference_hand, cfg: SimConfig, dt: float) -> di
     hand_rms = jnp.sqrt(safe_div(jnp.sum(in_reach * dev**2), jnp.sum(in_reach)))
 
     i, j = (p - 1 for p in cfg.coupling_pair)
-    mean = s.qdot_sum / n
-    cov = s.qdot_outer / n - jnp.outer(mean, mean)
+    cov = velocity_covariance(s)
     slope = safe_div(cov[i, j], cov[i, i])
     r2 = safe_div(cov[i, j] ** 2, cov[i, i] * cov[j, j])
 
@@ -129,12 +130,26 @@ def reach_metrics(out: Outcome, reference_hand, cfg: SimConfig, dt: float) -> di
     }
 
 
-def joint_velocity_covariance(out: Outcome):
-    """(4, 4) covariance of the exo joint velocities over the reaching phase.
+def velocity_covariance(sums):
+    """(..., 4, 4) covariance of the exo joint velocities over the reaching phase.
 
-    The sufficient statistic for identifying a coupling from a transparent-mode
-    reach: pairwise regressions and PCA (seed section III-B).
+    The sufficient statistic for identifying a coupling (pairwise regressions and
+    PCA, seed section III-B). Broadcasts over leading batch axes; numpy sums give
+    a numpy result, JAX sums a JAX one. Pool several reaches by summing their
+    ``ReachSums`` leaves first (the seed's regressions pool every sample of a mode).
     """
-    n = jnp.maximum(out.sums.steps, 1.0)
-    mean = out.sums.qdot_sum / n
-    return out.sums.qdot_outer / n - jnp.outer(mean, mean)
+    xp = jnp if isinstance(sums.steps, jax.Array) else np
+    n = xp.maximum(sums.steps, 1.0)[..., None]
+    mean = sums.qdot_sum / n
+    return sums.qdot_outer / n[..., None] - mean[..., :, None] * mean[..., None, :]
+
+
+def normalized_covariance(sums):
+    """``velocity_covariance / its trace``: the shape of the coordination, not its speed."""
+    cov = velocity_covariance(sums)
+    return safe_div(cov, jnp.trace(cov, axis1=-2, axis2=-1)[..., None, None])
+
+
+def pooled(sums):
+    """The sums of several reaches (leading axis) as one reach's (numpy)."""
+    return type(sums)(*(np.asarray(x).sum(0) for x in sums))

@@ -34,8 +34,9 @@ with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp
     from mujoco.mjx._src import smooth as mjx_smooth
 
 from absynth.sim import anthropometry
+from absynth.sim.params import Info, check_table
 
-SEED_JOINTS = ("abduction", "rotation", "flexion", "elbow")
+PAPER_JOINTS = ("abduction", "rotation", "flexion", "elbow")
 EXO_PREFIX, ARM_PREFIX = "exo_", "arm_"
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
@@ -43,6 +44,8 @@ GRAVITY = np.array([0.0, 0.0, -9.81])
 # proximal joint: upper-arm cuff above the elbow, wrist cuff at the wrist.
 CUFF_UPPER_FRACTION = 0.75
 CUFF_WRIST_FRACTION = 0.95
+# Control and integration period [s]: the seed's 1 kHz low-level loop.
+DEFAULT_DT = 0.001
 # Centres of mass of ABLE's adjustable tubes, as fractions of the tube length.
 EXO_UPPER_COM_FRACTION = 0.5
 EXO_FOREARM_COM_FRACTION = 0.4
@@ -92,6 +95,24 @@ class PlantParams(NamedTuple):
     limit_width: jax.Array
 
 
+PLANT_INFO = {
+    "gravity_id_error": Info("-", -1.0, 1.0, "relative error of the identified gravity"),
+    "friction_id_error": Info("-", -1.0, 1.0, "relative error of the identified friction"),
+    "exo_damping": Info("N m s/rad", 0.0, 10.0, "true viscous friction", shape=(4,)),
+    "dry_friction": Info("N m", 0.0, 10.0, "uncompensated Coulomb friction", shape=(4,)),
+    "dry_friction_speed": Info("rad/s", 0.0, 1.0, "dry-friction smoothing speed", open_low=True),
+    "torque_limit": Info("N m", 0.0, 500.0, "motor saturation", open_low=True, shape=(4,)),
+    "cuff_stiffness": Info("N/m", 0.0, 1e5, "translational cuff stiffness", open_low=True),
+    "cuff_damping": Info("N s/m", 0.0, 1e3, "translational cuff damping"),
+    "misalignment": Info("m", -0.1, 0.1, "human minus exo shoulder centre", shape=(3,)),
+    "encoder_resolution": Info("rad", 0.0, 0.01, "encoder quantum", open_low=True),
+    "velocity_filter_hz": Info("Hz", 0.0, 500.0, "velocity filter cut-off", open_low=True),
+    "limit_stiffness": Info("N m/rad", 0.0, 1000.0, "joint-limit penalty stiffness"),
+    "limit_width": Info("rad", 0.0, 0.5, "joint-limit penalty onset", open_low=True),
+}
+check_table(PLANT_INFO, PlantParams._fields, "PlantParams")
+
+
 @dataclass(frozen=True)
 class Layout:
     """Static indices into the composed model (numpy, never traced)."""
@@ -113,10 +134,10 @@ class Layout:
         def jid(name):
             return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
 
-        exo_jnt = np.array([jid(EXO_PREFIX + j) for j in SEED_JOINTS])
-        arm_jnt = np.array([jid(ARM_PREFIX + j) for j in SEED_JOINTS])
+        exo_jnt = np.array([jid(EXO_PREFIX + j) for j in PAPER_JOINTS])
+        arm_jnt = np.array([jid(ARM_PREFIX + j) for j in PAPER_JOINTS])
         if (exo_jnt < 0).any() or (arm_jnt < 0).any():
-            raise ValueError("composed model lacks one of the joints " + ", ".join(SEED_JOINTS))
+            raise ValueError("composed model lacks one of the joints " + ", ".join(PAPER_JOINTS))
         body = {m.body(i).name: i for i in range(m.nbody)}
         site = {m.site(i).name: i for i in range(m.nsite)}
 
@@ -234,7 +255,7 @@ class Plant:
         return float(self.mj_model.opt.timestep)
 
 
-def build_plant(dt: float = 0.001, sparse_inertia=None) -> Plant:
+def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
     """Compose the nominal subject's model, put it on the device, read defaults.
 
     Args:

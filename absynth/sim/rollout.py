@@ -29,12 +29,14 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from absynth.sim import anthropometry, controller, exo_loop
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.controller import FieldParams
 from absynth.sim.numerics import safe_norm, soft_limit_torque
+from absynth.sim.params import Info
 from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.subject import SubjectParams
 
@@ -80,6 +82,29 @@ class SimConfig:
 
     def delay_buffer(self, dt: float) -> int:
         return round(self.max_delay / dt) + 1
+
+    def sample_times(self, dt: float, n_samples: int):
+        """Instants of the 100 Hz samples [s]: sample j at j * decimation * dt."""
+        return np.arange(n_samples) * self.decimation * dt
+
+
+# The settings a sweep's [sim] table may change (the rest are fixed by design).
+SIM_INFO = {
+    "duration": Info("s", 0.01, 60.0, "simulated time per reach"),
+    "max_delay": Info("s", 0.0, 0.3, "longest feedback delay any point uses"),
+    "reach_margin": Info(
+        "s", 0.0, 5.0, "time after the planned duration counted as the reaching phase"
+    ),
+    "speed_threshold": Info("m/s", 0.0, 1.0, "hand speed that marks movement", open_low=True),
+    "coupling_pair": Info("-", 1, 4, "joints (1-based) of coupling_slope/_r2", shape=(2,)),
+}
+
+
+# The controller's defaults, the one place they are set: transparent (k = 0), the
+# seed's identified natural coupling C = [0 0.75 0 1], alpha capped at ALPHA_MAX.
+FIELD_DEFAULTS = FieldParams(
+    k=0.0, eps=0.0, C=subj.PAPER_NATURAL_SYNERGY[None].tolist(), alpha_max=controller.ALPHA_MAX
+)
 
 
 class Scenario(NamedTuple):
@@ -134,6 +159,25 @@ class Trace(NamedTuple):
     power: jax.Array  # tau_c . qdot [W]
 
 
+TRACE_UNITS = {
+    "q": "rad",
+    "qdot": "rad/s",
+    "qdot_est": "rad/s",
+    "tau_c": "N m",
+    "tau_m": "N m",
+    "tau_h": "N m",
+    "arm_q": "rad",
+    "arm_qdot": "rad/s",
+    "hand_vel": "m/s",
+    "wrist": "m",
+    "plan": "m",
+    "cuff_force_upper": "N",
+    "cuff_force_wrist": "N",
+    "power": "W",
+}
+assert tuple(TRACE_UNITS) == Trace._fields
+
+
 class Outcome(NamedTuple):
     """What one rollout returns."""
 
@@ -161,12 +205,27 @@ def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
         return _rollout(plant, cfg, sc)
 
 
-def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
-    dt = plant.dt
-    n_steps = cfg.steps(dt)
-    lay = plant.layout
-    pp, sp, fp = sc.plant, sc.subject, sc.field
+CUFFS = (("exo_cuff_upper", "arm_cuff_upper"), ("exo_cuff_wrist", "arm_cuff_wrist"))
 
+
+class _Reach(NamedTuple):
+    """Per-rollout constants, computed once before the scan."""
+
+    model: object  # the subject's mjx.Model
+    d0: object  # mjx.Data at the start posture
+    P: jax.Array  # (4, 4) projector of the field's C
+    cuff_rest: tuple  # per cuff: (3,) arm site offset in the exo site's frame at the start [m]
+    start: jax.Array  # (3,) start point [m]
+    target: jax.Array  # (3,) target point [m]
+    plan: subj.ReachPlan
+    window: jax.Array  # length of the reaching phase [s]
+    noise_key: jax.Array
+
+
+def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
+    """The subject's model, the start state, the projector, cuff rest offsets, the plan."""
+    lay = plant.layout
+    pp, sp = sc.plant, sc.subject
     seg = anthropometry.segments(sp.height, sp.mass, sp.female)
     m = plant_lib.subject_model(
         plant,
@@ -178,157 +237,252 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
     )
     q0 = sp.start_posture
     d0 = plant_lib.evaluate(m, plant_lib.initial_data(plant, q0, q0))
-    dtype = d0.qpos.dtype
-
-    # Per-rollout constants: projector, cuff rest offsets (cuffs are strapped at
-    # the start posture, so a misaligned shoulder pre-loads nothing), the plan.
-    P = controller.projector(fp.C)
-    cuffs = (("exo_cuff_upper", "arm_cuff_upper"), ("exo_cuff_wrist", "arm_cuff_wrist"))
-    rest = [
+    # Cuffs are strapped at the start posture, so a misaligned shoulder pre-loads nothing.
+    rest = tuple(
         d0.site_xmat[lay.site[e]].T @ (d0.site_xpos[lay.site[a]] - d0.site_xpos[lay.site[e]])
-        for e, a in cuffs
-    ]
+        for e, a in CUFFS
+    )
     start = d0.site_xpos[lay.site["arm_pointer"]]
     target = start + sc.target
-    key = jax.random.PRNGKey(sc.seed)
-    plan_key, noise_key = jax.random.split(key)
+    plan_key, noise_key = jax.random.split(jax.random.PRNGKey(sc.seed))
     plan = subj.draw_plan(sp, start, target, plan_key)
-    window = plan.duration + cfg.reach_margin
-    J0 = plant_lib.site_jacobian(plant, d0, "arm_pointer")
+    return _Reach(
+        model=m,
+        d0=d0,
+        P=controller.projector(sc.field.C),
+        cuff_rest=rest,
+        start=start,
+        target=target,
+        plan=plan,
+        window=plan.duration + cfg.reach_margin,
+        noise_key=noise_key,
+    )
+
+
+def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
+    """Encoders and velocity estimate, the field, compensation, motor, friction, end stops.
+
+    Returns ``(tau_exo, tau_c, tau_m, capped, estimate)``: the exo's joint torque
+    before the cuffs [N m], the field's and the motor's, whether alpha was capped.
+    """
+    lay, pp, fp, dt = plant.layout, sc.plant, sc.field, plant.dt
+    q_e, v_e = d.qpos[lay.exo_qpos], d.qvel[lay.exo_dof]
+    est = exo_loop.estimate_velocity(
+        estimator, q_e, pp.encoder_resolution, pp.velocity_filter_hz, dt
+    )
+    tau_c, capped = controller.projected_field_torque(est.qdot, r.P, fp.k, fp.eps, fp.alpha_max)
+    tau_g, tau_f = exo_loop.compensation(
+        plant_lib.exo_gravity_torque(r.model, d, lay),
+        est.qdot,
+        pp.exo_damping,
+        pp.gravity_id_error,
+        pp.friction_id_error,
+    )
+    tau_m = exo_loop.motor_torque(tau_g, tau_f, tau_c, pp.torque_limit)
+    tau_exo = (
+        tau_m
+        + plant_lib.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
+        + soft_limit_torque(
+            q_e, plant.exo_range[:, 0], plant.exo_range[:, 1], pp.limit_stiffness, pp.limit_width
+        )
+    )
+    return tau_exo, tau_c, tau_m, capped, est
+
+
+def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
+    """Cuff spring-dampers: ``(tau_arm_cuffs, tau_exo, forces)``, forces on the arm [N]."""
+    lay = plant.layout
+    v_a, v_e = d.qvel[lay.arm_dof], d.qvel[lay.exo_dof]
+    tau_arm = jnp.zeros(4, d.qpos.dtype)
+    forces = []
+    for (exo_site, arm_site), r0 in zip(CUFFS, r.cuff_rest):
+        p_exo = d.site_xpos[lay.site[exo_site]] + d.site_xmat[lay.site[exo_site]] @ r0
+        J_exo = plant_lib.site_jacobian(plant, d, exo_site, p_exo)
+        p_arm = d.site_xpos[lay.site[arm_site]]
+        J_arm = plant_lib.site_jacobian(plant, d, arm_site)
+        f = plant_lib.cuff_force(
+            p_arm, J_arm @ v_a, p_exo, J_exo @ v_e, pp.cuff_stiffness, pp.cuff_damping
+        )
+        tau_arm = tau_arm + J_arm.T @ f
+        tau_exo = tau_exo - J_exo.T @ f
+        forces.append(f)
+    return tau_arm, tau_exo, forces
+
+
+def _arm_state(plant: Plant, r: _Reach, d) -> subj.ArmState:
+    """What the subject's controller acts on: the arm's state, Jacobian and inertias."""
+    lay = plant.layout
+    M = plant_lib.mass_matrix(r.model, d)
+    return subj.ArmState(
+        q=d.qpos[lay.arm_qpos],
+        qdot=d.qvel[lay.arm_dof],
+        hand=d.site_xpos[lay.site["arm_pointer"]],
+        jacobian=plant_lib.site_jacobian(plant, d, "arm_pointer"),
+        inertia=M[lay.arm_dof][:, lay.arm_dof],
+        exo_inertia=M[lay.exo_dof][:, lay.exo_dof],
+        bias=d.qfrc_bias[lay.arm_dof],
+    )
+
+
+def _integrate(plant: Plant, r: _Reach, d, c: "_Carry", tau_exo, tau_arm, cfg: SimConfig):
+    """One semi-implicit Euler step; a rollout that leaves the plausible range is frozen.
+
+    Returns ``(qpos, qvel, bad)``: the next state (the last finite one once
+    diverged, so NaN never propagates) and whether this step diverged.
+    """
+    lay = plant.layout
+    qfrc = jnp.zeros(lay.nv, d.qpos.dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
+    d_next = plant_lib.advance(r.model, d, qfrc)
+    qpos, qvel = d_next.qpos, d_next.qvel
+    bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
+        jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
+    )
+    frozen = c.sums.diverged | bad
+    return jnp.where(frozen, c.qpos, qpos), jnp.where(frozen, c.qvel, qvel), bad
+
+
+def _accumulate(
+    s: ReachSums,
+    *,
+    w,
+    t,
+    step,
+    dt,
+    v_e,
+    est_qdot,
+    tau_c,
+    tau_h,
+    forces,
+    hand,
+    speed,
+    x_plan,
+    capped,
+    bad,
+    P,
+    fp,
+    cfg,
+) -> ReachSums:
+    """The reaching phase's reductions after one step (``w``: 1 inside it, else 0)."""
+    power = controller.field_power(tau_c, v_e)
+    moving = (speed > cfg.speed_threshold) & ~s.diverged
+    return ReachSums(
+        steps=s.steps + w,
+        energy=s.energy + w * power * dt,
+        energy_measured=s.energy_measured + w * controller.field_power(tau_c, est_qdot) * dt,
+        violation_sq=s.violation_sq + w * jnp.sum((P @ v_e) ** 2),
+        speed_sq=s.speed_sq + w * jnp.sum(v_e**2),
+        qdot_sum=s.qdot_sum + w * v_e,
+        qdot_outer=s.qdot_outer + w * jnp.outer(v_e, v_e),
+        cuff_upper=s.cuff_upper + w * safe_norm(forces[0]),
+        cuff_wrist=s.cuff_wrist + w * safe_norm(forces[1]),
+        effort=s.effort + w * jnp.sum(tau_h**2) * dt,
+        plan_dev_sq=s.plan_dev_sq + w * jnp.sum((hand - x_plan) ** 2),
+        capped_steps=s.capped_steps + w * (capped & (fp.k > 0)),
+        peak_speed=jnp.where(s.diverged, s.peak_speed, jnp.maximum(s.peak_speed, speed)),
+        onset_time=jnp.where(moving & (s.onset_time < 0), t, s.onset_time),
+        last_moving_time=jnp.where(moving, t, s.last_moving_time),
+        end_position=jnp.where(moving, hand, s.end_position),
+        diverged=s.diverged | bad,
+        diverged_step=jnp.where(bad & ~s.diverged, step, s.diverged_step),
+    )
+
+
+def _initial_sums(dtype, start) -> ReachSums:
+    zero = jnp.zeros((), dtype)
+    return ReachSums(
+        steps=zero,
+        energy=zero,
+        energy_measured=zero,
+        violation_sq=zero,
+        speed_sq=zero,
+        qdot_sum=jnp.zeros(4, dtype),
+        qdot_outer=jnp.zeros((4, 4), dtype),
+        cuff_upper=zero,
+        cuff_wrist=zero,
+        effort=zero,
+        plan_dev_sq=zero,
+        capped_steps=zero,
+        peak_speed=zero,
+        onset_time=-jnp.ones((), dtype),
+        last_moving_time=-jnp.ones((), dtype),
+        end_position=start,
+        diverged=jnp.zeros((), bool),
+        diverged_step=-jnp.ones((), jnp.int32),
+    )
+
+
+def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
+    dt = plant.dt
+    n_steps = cfg.steps(dt)
+    lay = plant.layout
+    pp, sp = sc.plant, sc.subject
+    r = _reach(plant, cfg, sc)
 
     def control_step(c: _Carry, _):
-        d = plant_lib.evaluate(m, plant.data.replace(qpos=c.qpos, qvel=c.qvel))
+        d = plant_lib.evaluate(r.model, plant.data.replace(qpos=c.qpos, qvel=c.qvel))
         t = c.step * dt
-        in_reach = (t < window) & ~c.sums.diverged
-
-        # Exo: sensors, field, compensation, motor.
-        q_e, v_e = d.qpos[lay.exo_qpos], d.qvel[lay.exo_dof]
-        est = exo_loop.estimate_velocity(
-            c.estimator, q_e, pp.encoder_resolution, pp.velocity_filter_hz, dt
-        )
-        tau_c, capped = controller.projected_field_torque(est.qdot, P, fp.k, fp.eps, fp.alpha_max)
-        tau_g, tau_f = exo_loop.compensation(
-            plant_lib.exo_gravity_torque(m, d, lay),
-            est.qdot,
-            pp.exo_damping,
-            pp.gravity_id_error,
-            pp.friction_id_error,
-        )
-        tau_m = exo_loop.motor_torque(tau_g, tau_f, tau_c, pp.torque_limit)
-        tau_exo = (
-            tau_m
-            + plant_lib.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
-            + soft_limit_torque(
-                q_e,
-                plant.exo_range[:, 0],
-                plant.exo_range[:, 1],
-                pp.limit_stiffness,
-                pp.limit_width,
-            )
-        )
-
-        # Cuffs.
-        q_a, v_a = d.qpos[lay.arm_qpos], d.qvel[lay.arm_dof]
-        tau_arm_cuffs = jnp.zeros(4, dtype)
-        forces = []
-        for (exo_site, arm_site), r0 in zip(cuffs, rest):
-            p_exo = d.site_xpos[lay.site[exo_site]] + d.site_xmat[lay.site[exo_site]] @ r0
-            J_exo = plant_lib.site_jacobian(plant, d, exo_site, p_exo)
-            p_arm = d.site_xpos[lay.site[arm_site]]
-            J_arm = plant_lib.site_jacobian(plant, d, arm_site)
-            f = plant_lib.cuff_force(
-                p_arm, J_arm @ v_a, p_exo, J_exo @ v_e, pp.cuff_stiffness, pp.cuff_damping
-            )
-            tau_arm_cuffs = tau_arm_cuffs + J_arm.T @ f
-            tau_exo = tau_exo - J_exo.T @ f
-            forces.append(f)
-
-        # Subject.
-        M = plant_lib.mass_matrix(m, d)
-        arm = subj.ArmState(
-            q=q_a,
-            qdot=v_a,
-            hand=d.site_xpos[lay.site["arm_pointer"]],
-            jacobian=plant_lib.site_jacobian(plant, d, "arm_pointer"),
-            inertia=M[lay.arm_dof][:, lay.arm_dof],
-            exo_inertia=M[lay.exo_dof][:, lay.exo_dof],
-            bias=d.qfrc_bias[lay.arm_dof],
-        )
+        in_reach = (t < r.window) & ~c.sums.diverged
+        tau_exo, tau_c, tau_m, capped, est = _exo(plant, r, d, c.estimator, sc)
+        tau_arm_cuffs, tau_exo, forces = _cuffs(plant, r, d, tau_exo, pp)
+        arm = _arm_state(plant, r, d)
         tau_h, subject_state = subj.muscle_torque(
-            sp, plan, c.subject, arm, t, c.step, noise_key, dt
+            sp, r.plan, c.subject, arm, t, c.step, r.noise_key, dt
         )
         tau_arm = (
             tau_h
             + tau_arm_cuffs
             + soft_limit_torque(
-                q_a,
+                arm.q,
                 plant.arm_range[:, 0],
                 plant.arm_range[:, 1],
                 pp.limit_stiffness,
                 pp.limit_width,
             )
         )
+        qpos, qvel, bad = _integrate(plant, r, d, c, tau_exo, tau_arm, cfg)
 
-        qfrc = jnp.zeros(lay.nv, dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
-        d_next = plant_lib.advance(m, d, qfrc)
-        qpos, qvel = d_next.qpos, d_next.qvel
-
-        bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
-            jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
-        )
-        newly = bad & ~c.sums.diverged
-        # Freeze a diverged rollout at its last finite state: NaN never propagates.
-        frozen = c.sums.diverged | bad
-        qpos, qvel = jnp.where(frozen, c.qpos, qpos), jnp.where(frozen, c.qvel, qvel)
-
-        hand_vel = arm.jacobian @ v_a
-        speed = safe_norm(hand_vel)
-        x_plan, _, _ = subj.min_jerk(plan, t)
-        power = controller.field_power(tau_c, v_e)
-        w = in_reach.astype(dtype)
-        moving = (speed > cfg.speed_threshold) & ~c.sums.diverged
-        s = c.sums
-        sums = ReachSums(
-            steps=s.steps + w,
-            energy=s.energy + w * power * dt,
-            energy_measured=s.energy_measured + w * controller.field_power(tau_c, est.qdot) * dt,
-            violation_sq=s.violation_sq + w * jnp.sum((P @ v_e) ** 2),
-            speed_sq=s.speed_sq + w * jnp.sum(v_e**2),
-            qdot_sum=s.qdot_sum + w * v_e,
-            qdot_outer=s.qdot_outer + w * jnp.outer(v_e, v_e),
-            cuff_upper=s.cuff_upper + w * safe_norm(forces[0]),
-            cuff_wrist=s.cuff_wrist + w * safe_norm(forces[1]),
-            effort=s.effort + w * jnp.sum(tau_h**2) * dt,
-            plan_dev_sq=s.plan_dev_sq + w * jnp.sum((arm.hand - x_plan) ** 2),
-            capped_steps=s.capped_steps + w * (capped & (fp.k > 0)),
-            peak_speed=jnp.where(c.sums.diverged, s.peak_speed, jnp.maximum(s.peak_speed, speed)),
-            onset_time=jnp.where(moving & (s.onset_time < 0), t, s.onset_time),
-            last_moving_time=jnp.where(moving, t, s.last_moving_time),
-            end_position=jnp.where(moving, arm.hand, s.end_position),
-            diverged=s.diverged | bad,
-            diverged_step=jnp.where(newly, c.step, s.diverged_step),
+        v_e = d.qvel[lay.exo_dof]
+        hand_vel = arm.jacobian @ arm.qdot
+        x_plan, _, _ = subj.min_jerk(r.plan, t)
+        sums = _accumulate(
+            c.sums,
+            w=in_reach.astype(d.qpos.dtype),
+            t=t,
+            step=c.step,
+            dt=dt,
+            v_e=v_e,
+            est_qdot=est.qdot,
+            tau_c=tau_c,
+            tau_h=tau_h,
+            forces=forces,
+            hand=arm.hand,
+            speed=safe_norm(hand_vel),
+            x_plan=x_plan,
+            capped=capped,
+            bad=bad,
+            P=r.P,
+            fp=sc.field,
+            cfg=cfg,
         )
         out = arm.hand
         if cfg.record:
-            out = (
-                arm.hand,
-                Trace(
-                    q=q_e,
-                    qdot=v_e,
-                    qdot_est=est.qdot,
-                    tau_c=tau_c,
-                    tau_m=tau_m,
-                    tau_h=tau_h,
-                    arm_q=q_a,
-                    arm_qdot=v_a,
-                    hand_vel=hand_vel,
-                    wrist=d.site_xpos[lay.site["arm_wrist"]],
-                    plan=x_plan,
-                    cuff_force_upper=forces[0],
-                    cuff_force_wrist=forces[1],
-                    power=power,
-                ),
+            trace = Trace(
+                q=d.qpos[lay.exo_qpos],
+                qdot=v_e,
+                qdot_est=est.qdot,
+                tau_c=tau_c,
+                tau_m=tau_m,
+                tau_h=tau_h,
+                arm_q=arm.q,
+                arm_qdot=arm.qdot,
+                hand_vel=hand_vel,
+                wrist=d.site_xpos[lay.site["arm_wrist"]],
+                plan=x_plan,
+                cuff_force_upper=forces[0],
+                cuff_force_wrist=forces[1],
+                power=controller.field_power(tau_c, v_e),
             )
+            out = (arm.hand, trace)
         carry = _Carry(
             qpos=qpos, qvel=qvel, estimator=est, subject=subject_state, sums=sums, step=c.step + 1
         )
@@ -339,51 +493,38 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
         c, outs = jax.lax.scan(control_step, c, None, length=cfg.decimation, unroll=cfg.unroll)
         return c, jax.tree_util.tree_map(lambda x: x[0], outs)
 
-    zero = jnp.zeros((), dtype)
+    q0 = sp.start_posture
+    J0 = plant_lib.site_jacobian(plant, r.d0, "arm_pointer")
     carry = _Carry(
-        qpos=d0.qpos,
-        qvel=d0.qvel,
+        qpos=r.d0.qpos,
+        qvel=r.d0.qvel,
         estimator=exo_loop.initial_estimator(q0, pp.encoder_resolution),
         subject=subj.initial_state(J0, cfg.delay_buffer(dt)),
-        sums=ReachSums(
-            steps=zero,
-            energy=zero,
-            energy_measured=zero,
-            violation_sq=zero,
-            speed_sq=zero,
-            qdot_sum=jnp.zeros(4, dtype),
-            qdot_outer=jnp.zeros((4, 4), dtype),
-            cuff_upper=zero,
-            cuff_wrist=zero,
-            effort=zero,
-            plan_dev_sq=zero,
-            capped_steps=zero,
-            peak_speed=zero,
-            onset_time=-jnp.ones((), dtype),
-            last_moving_time=-jnp.ones((), dtype),
-            end_position=start,
-            diverged=jnp.zeros((), bool),
-            diverged_step=-jnp.ones((), jnp.int32),
-        ),
+        sums=_initial_sums(r.d0.qpos.dtype, r.start),
         step=jnp.zeros((), jnp.int32),
     )
     carry, outs = jax.lax.scan(sample, carry, None, length=n_steps // cfg.decimation)
     hand, trace = outs if cfg.record else (outs, None)
     return Outcome(
-        sums=carry.sums, hand=hand, start=start, target=target, reach_window=window, trace=trace
+        sums=carry.sums,
+        hand=hand,
+        start=r.start,
+        target=r.target,
+        reach_window=r.window,
+        trace=trace,
     )
 
 
 def make_scenario(
     plant: Plant,
     *,
-    k=0.0,
-    eps=0.0,
-    C=subj.SEED_NATURAL_SYNERGY[None],
-    alpha_max=controller.ALPHA_MAX,
+    k=FIELD_DEFAULTS.k,
+    eps=FIELD_DEFAULTS.eps,
+    C=FIELD_DEFAULTS.C,
+    alpha_max=FIELD_DEFAULTS.alpha_max,
     subject: SubjectParams | None = None,
     plant_params: PlantParams | None = None,
-    target=subj.SEED_TARGET,
+    target=subj.PAPER_TARGET,
     seed=0,
 ) -> Scenario:
     """A ``Scenario`` of arrays in JAX's default float type, from defaults and overrides.

@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from absynth.sim.numerics import det3, safe_norm, spd_solve
+from absynth.sim.params import Info, check_table
 
 # Below this |c . n| (unit synergy row against the unit null direction) the synergy
 # can no longer be held by null-space motion; the correction fades out smoothly.
@@ -106,13 +107,38 @@ class SubjectParams(NamedTuple):
     joint_damping: jax.Array
 
 
+SUBJECT_INFO = {
+    "height": Info("m", 1.0, 2.3, "stature"),
+    "mass": Info("kg", 30.0, 200.0, "body mass"),
+    "female": Info("-", 0.0, 1.0, "de Leva table: 0 male, 1 female"),
+    "pointer_length": Info("m", 0.0, 0.4, "rod tip beyond the wrist"),
+    "start_posture": Info("rad", -3.2, 3.2, "joint angles at the start point", shape=(4,)),
+    "movement_time": Info("s", 0.2, 10.0, "planned reach duration"),
+    "duration_cv": Info("-", 0.0, 0.5, "trial-to-trial variability of the duration"),
+    "aim_sd": Info("m", 0.0, 0.05, "trial-to-trial scatter of the aim point"),
+    "synergy": Info("-", -100.0, 100.0, "natural coupling row c (c . qdot = 0)", shape=(4,)),
+    "synergy_stiffness": Info("N m/rad", 0.0, 100.0, "null-space stiffness toward the synergy"),
+    "synergy_damping": Info("N m s/rad", 0.0, 20.0, "null-space damping toward the synergy"),
+    "hand_stiffness": Info("N/m", 0.0, 5000.0, "task-space stiffness toward the plan"),
+    "hand_damping": Info("N s/m", 0.0, 500.0, "task-space damping toward the plan"),
+    "internal_model_error": Info("-", -0.9, 1.0, "relative error of the internal arm model"),
+    "exo_adaptation": Info("-", 0.0, 1.0, "share of the exo's inertia in the internal model"),
+    "noise_sd": Info("-", 0.0, 1.0, "signal-dependent motor noise"),
+    "noise_floor": Info("N m", 0.0, 5.0, "constant motor noise"),
+    "noise_time_constant": Info("s", 0.001, 1.0, "correlation time of the noise"),
+    "feedback_delay": Info("s", 0.0, 0.3, "must not exceed sim.max_delay"),
+    "joint_damping": Info("N m s/rad", 0.0, 5.0, "passive joint damping of the arm"),
+}
+check_table(SUBJECT_INFO, SubjectParams._fields, "SubjectParams")
+
+
 # The seed's start point: beside the torso, elbow flexed, forearm forward.
 SEED_START_POSTURE = np.array([0.4, -0.4, -0.2, 1.6])
 # The seed's target, relative to the start point: ~20 cm under, 30 cm to the
 # left, in front of the subject (x forward, y left, z up) [m].
-SEED_TARGET = np.array([0.10, 0.30, -0.20])
+PAPER_TARGET = np.array([0.10, 0.30, -0.20])
 # The seed's identified natural coupling, C = [0 0.75 0 1].
-SEED_NATURAL_SYNERGY = np.array([0.0, 0.75, 0.0, 1.0])
+PAPER_NATURAL_SYNERGY = np.array([0.0, 0.75, 0.0, 1.0])
 
 
 def healthy() -> SubjectParams:
@@ -126,7 +152,7 @@ def healthy() -> SubjectParams:
         movement_time=1.0,
         duration_cv=0.05,
         aim_sd=0.005,
-        synergy=SEED_NATURAL_SYNERGY.copy(),
+        synergy=PAPER_NATURAL_SYNERGY.copy(),
         synergy_stiffness=1.5,
         synergy_damping=0.3,
         hand_stiffness=300.0,
@@ -164,7 +190,7 @@ def patient() -> SubjectParams:
 PRESETS = {"healthy": healthy, "patient": patient}
 
 
-class Plan(NamedTuple):
+class ReachPlan(NamedTuple):
     """One trial's plan: min-jerk from ``start`` to ``aim`` in ``duration``."""
 
     start: jax.Array  # (3,) [m]
@@ -172,16 +198,16 @@ class Plan(NamedTuple):
     duration: jax.Array  # [s]
 
 
-def draw_plan(subject: SubjectParams, start, target, key) -> Plan:
+def draw_plan(subject: SubjectParams, start, target, key) -> ReachPlan:
     """The trial's plan, with duration and aim drawn from ``key``."""
     k_duration, k_aim = jax.random.split(key)
     z = jax.random.normal(k_duration, dtype=start.dtype)
     duration = subject.movement_time * jnp.exp(subject.duration_cv * z)
     aim = target + subject.aim_sd * jax.random.normal(k_aim, (3,), dtype=start.dtype)
-    return Plan(start=start, aim=aim, duration=duration)
+    return ReachPlan(start=start, aim=aim, duration=duration)
 
 
-def min_jerk(plan: Plan, t):
+def min_jerk(plan: ReachPlan, t):
     """Planned hand position [m], velocity [m/s], acceleration [m/s^2] at time t [s]."""
     s = jnp.clip(t / plan.duration, 0.0, 1.0)
     shape = 10 * s**3 - 15 * s**4 + 6 * s**5
@@ -241,7 +267,7 @@ def synergy_error(subject: SubjectParams, q, qdot):
 
 def muscle_torque(
     subject: SubjectParams,
-    plan: Plan,
+    plan: ReachPlan,
     state: SubjectState,
     arm: ArmState,
     t,

@@ -11,22 +11,30 @@ none, and a resumed run picks up from the chunks that exist.
     DIR/chunks/chunk-NNNNN.npz  metrics of each finished chunk
     DIR/metrics.nc        the merged dataset (xarray, netCDF)
     DIR/traces.nc         100 Hz traces of the points [traces] asks for
+    DIR/.lock             held (flock) by the process writing the run
+
+A chunk is trusted only after a verified load (``load_chunk``): every array
+present, read whole (the zip's CRC-32 checked), of the chunk's length. A file
+that fails is recomputed, never merged.
 """
 
+import contextlib
+import fcntl
 import io
 import json
 import os
 import platform
 import subprocess
+import sys
 import tempfile
 import time
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 import absynth
-
-NETCDF_ENGINE = "scipy"  # netCDF3 through scipy: no HDF5 library needed
 
 
 def atomic_write_bytes(path: Path, data: bytes):
@@ -76,6 +84,63 @@ def chunk_path(run_dir: Path, kind: str, i: int) -> Path:
 def load_npz(path: Path) -> dict:
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
+
+
+def load_chunk(path: Path, keys, rows: int, log=sys.stderr) -> dict | None:
+    """A chunk file's arrays if it is whole and as expected, else None (recompute it).
+
+    Args:
+      path: the chunk file.
+      keys: the arrays it must hold.
+      rows: the leading length each must have (the chunk's rollouts).
+    """
+    if not path.is_file():
+        return None
+    try:
+        arrays = load_npz(path)  # reads every member: a bad CRC-32 raises here
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        why = f"unreadable ({type(e).__name__}: {e})"
+    else:
+        missing = set(keys) - set(arrays)
+        short = [k for k in keys if k in arrays and len(arrays[k]) != rows]
+        if not missing and not short:
+            return arrays
+        why = f"missing {sorted(missing)}" if missing else f"{short[0]} has the wrong length"
+    if log is not None:
+        print(f"{path}: {why}; recomputing it", file=log)
+    return None
+
+
+class RunLocked(RuntimeError):
+    """Another process holds the run directory."""
+
+
+@contextlib.contextmanager
+def lock(run_dir: Path):
+    """Hold ``DIR/.lock`` while writing the run; a second writer gets ``RunLocked``.
+
+    An advisory ``flock``: the kernel releases it when the holder exits, even by
+    kill -9, so a killed run never leaves a stale lock behind.
+    """
+    path = run_dir / ".lock"
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise RunLocked(
+                f"{run_dir}: {holder} is writing this run directory; wait for it to "
+                "finish (or stop it) before resuming"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"process {os.getpid()} on {platform.node()}")
+        f.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def versions() -> dict:
@@ -131,11 +196,15 @@ def new_manifest(kind: str, spec, devices=None, config_hash: str | None = None) 
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "versions": versions(),
         "git": git_commit(),
-        "devices": [f"{d.device_kind} ({d.platform}:{d.id})" for d in devices],
+        "devices": device_names(devices),
         "seed": spec.run["seed"],
         "config_hash": config_hash or spec.config_hash(),
         "timings": {},
     }
+
+
+def device_names(devices) -> list:
+    return [f"{d.device_kind} ({d.platform}:{d.id})" for d in devices]
 
 
 def read_manifest(run_dir: Path) -> dict:

@@ -21,171 +21,33 @@ l x 4 matrix and an axis as a list of matrices. Axes combine as a full grid;
 ``[[zip]] keys = [...]`` makes axes of equal length vary together.
 """
 
-import difflib
+import dataclasses
 import hashlib
 import json
-import math
 import re
 import tomllib
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
-from absynth.sim import subject as subj
-
-
-class ConfigError(ValueError):
-    """A bad sweep configuration; the message names the key, the value and what is allowed."""
+from absynth.study import targets as targets_lib
+from absynth.study import tune_config
+from absynth.study.schema import (  # noqa: F401 - ConfigError and SCHEMA are this module's API too
+    DEFAULT_RUN,
+    DEFAULT_SIM,
+    SCHEMA,
+    SECTIONS,
+    TRACE_KEYS,
+    ConfigError,
+    Param,
+    _is_int,
+    _is_number,
+    _stable_hash,
+    _unknown,
+)
 
 
 @dataclass(frozen=True)
-class Param:
-    """One configurable parameter."""
-
-    shape: Any  # () | (n,) | "matrix" | "str" | "int" | "bool"
-    low: float = -math.inf
-    high: float = math.inf
-    unit: str = "-"
-    help: str = ""
-    choices: tuple = ()
-    open_low: bool = False  # low excluded
-    sweepable: bool = True
-
-    def allowed(self) -> str:
-        if self.choices:
-            return "one of " + ", ".join(repr(c) for c in self.choices)
-        if self.shape == "bool":
-            return "true or false"
-        if self.shape == "str":
-            return "a string"
-        if self.shape == "matrix":
-            return "an l x 4 matrix of full row rank, 1 <= l < 4"
-        lo = "(" if self.open_low else "["
-        bounds = f"{lo}{self.low:g}, {self.high:g}]"
-        kind = {"int": "an integer", "matrix": "an l x 4 matrix of full row rank, 1 <= l < 4"}
-        what = kind.get(self.shape, "a number" if self.shape == () else f"{self.shape[0]} numbers")
-        return f"{what} in {bounds}" + ("" if self.unit == "-" else f" {self.unit}")
-
-
-def _p(shape=(), low=-math.inf, high=math.inf, unit="-", help="", **kw):
-    return Param(shape=shape, low=low, high=high, unit=unit, help=help, **kw)
-
-
-SCHEMA = {
-    "run": {
-        "name": _p("str", help="run name (letters, digits, - and _)", sweepable=False),
-        "seed": _p(
-            "int",
-            0,
-            2**32 - 1,
-            help="seed of noise, random axes and sampled targets",
-            sweepable=False,
-        ),
-        "repetitions": _p(
-            "int", 1, 10**6, help="noise seeds per point (the rep dimension)", sweepable=False
-        ),
-        "chunk_size": _p(
-            "int",
-            1,
-            10**7,
-            help="rollouts per device per compiled batch (default 256 on a CPU, 8192 on a GPU)",
-            sweepable=False,
-        ),
-    },
-    "sim": {
-        "duration": _p((), 0.01, 60.0, "s", "simulated time per reach", sweepable=False),
-        "dt": _p((), 1e-4, 5e-3, "s", "control and integration period", sweepable=False),
-        "max_delay": _p(
-            (), 0.0, 0.3, "s", "longest feedback delay any point uses", sweepable=False
-        ),
-        "reach_margin": _p(
-            (),
-            0.0,
-            5.0,
-            "s",
-            "time after the planned duration counted as the reaching phase",
-            sweepable=False,
-        ),
-        "speed_threshold": _p(
-            (), 0.0, 1.0, "m/s", "hand speed that marks movement", open_low=True, sweepable=False
-        ),
-        "coupling_pair": _p(
-            (2,), 1, 4, help="joints (1-based) of coupling_slope/_r2", sweepable=False
-        ),
-    },
-    "controller": {
-        "k": _p((), 0.0, 1e3, "N m s/rad", "field gain (0: transparent)"),
-        "eps": _p((), 0.0, 1.0, "-", "non-dissipative share"),
-        "C": _p("matrix", help="constraint C qdot = 0, joints q1..q4 in the seed's order"),
-        "alpha_max": _p((), 0.0, 1e6, "-", "cap on the modulation alpha", open_low=True),
-    },
-    "subject": {
-        "preset": _p("str", help="base subject", choices=tuple(sorted(subj.PRESETS))),
-        "sex": _p("str", help="de Leva table", choices=("male", "female")),
-        "height": _p((), 1.0, 2.3, "m"),
-        "mass": _p((), 30.0, 200.0, "kg"),
-        "pointer_length": _p((), 0.0, 0.4, "m", "rod tip beyond the wrist"),
-        "start_posture": _p((4,), -3.2, 3.2, "rad", "joint angles at the start point"),
-        "movement_time": _p((), 0.2, 10.0, "s", "planned reach duration"),
-        "duration_cv": _p((), 0.0, 0.5, "-", "trial-to-trial variability of the duration"),
-        "aim_sd": _p((), 0.0, 0.05, "m", "trial-to-trial scatter of the aim point"),
-        "synergy": _p((4,), -100.0, 100.0, "-", "natural coupling row c (c . qdot = 0)"),
-        "synergy_stiffness": _p((), 0.0, 100.0, "N m/rad"),
-        "synergy_damping": _p((), 0.0, 20.0, "N m s/rad"),
-        "hand_stiffness": _p((), 0.0, 5000.0, "N/m"),
-        "hand_damping": _p((), 0.0, 500.0, "N s/m"),
-        "internal_model_error": _p((), -0.9, 1.0, "-"),
-        "exo_adaptation": _p((), 0.0, 1.0, "-", "share of the exo's inertia in the internal model"),
-        "noise_sd": _p((), 0.0, 1.0, "-", "signal-dependent motor noise"),
-        "noise_floor": _p((), 0.0, 5.0, "N m"),
-        "noise_time_constant": _p((), 0.001, 1.0, "s"),
-        "feedback_delay": _p((), 0.0, 0.3, "s", "must not exceed sim.max_delay"),
-        "joint_damping": _p((), 0.0, 5.0, "N m s/rad"),
-    },
-    "plant": {
-        "gravity_id_error": _p((), -1.0, 1.0, "-", "relative error of the identified gravity"),
-        "friction_id_error": _p((), -1.0, 1.0, "-", "relative error of the identified friction"),
-        "exo_damping": _p((4,), 0.0, 10.0, "N m s/rad", "true viscous friction"),
-        "dry_friction": _p((4,), 0.0, 10.0, "N m", "uncompensated Coulomb friction"),
-        "dry_friction_speed": _p((), 0.0, 1.0, "rad/s", open_low=True),
-        "torque_limit": _p((4,), 0.0, 500.0, "N m", open_low=True),
-        "cuff_stiffness": _p((), 0.0, 1e5, "N/m", open_low=True),
-        "cuff_damping": _p((), 0.0, 1e3, "N s/m"),
-        "misalignment": _p((3,), -0.1, 0.1, "m", "human minus exo shoulder centre"),
-        "encoder_resolution": _p((), 0.0, 0.01, "rad", open_low=True),
-        "velocity_filter_hz": _p((), 0.0, 500.0, "Hz", open_low=True),
-        "limit_stiffness": _p((), 0.0, 1000.0, "N m/rad"),
-        "limit_width": _p((), 0.0, 0.5, "rad", open_low=True),
-    },
-}
-SECTIONS = (
-    "include",
-    "run",
-    "sim",
-    "controller",
-    "subject",
-    "plant",
-    "targets",
-    "zip",
-    "traces",
-    "tune",
-)
-TARGET_KEYS = ("points", "grid", "sample", "check_reachability")
-TRACE_KEYS = ("match", "limit")
-
-DEFAULT_RUN = {"name": "sweep", "seed": 0, "repetitions": 1}
-DEFAULT_SIM = {
-    "duration": 2.0,
-    "dt": 0.001,
-    "max_delay": 0.0,
-    "reach_margin": 0.25,
-    "speed_threshold": 0.05,
-    "coupling_pair": [2, 4],
-}
-
-
-@dataclass
 class Axis:
     """One dimension of the sweep grid; several keys when they are zipped."""
 
@@ -202,7 +64,7 @@ class Axis:
         return all(k.startswith("controller.") for k in self.keys)
 
 
-@dataclass
+@dataclass(frozen=True)
 class SweepSpec:
     """A validated sweep: fixed values, axes, targets and settings."""
 
@@ -366,9 +228,9 @@ def resolve(raw: dict) -> SweepSpec:
         )
 
     axes = _zip(axes, raw.get("zip", []))
-    _unique_dims(axes)
+    axes = _unique_dims(axes)
     targets_cfg = _table(raw, "targets")
-    targets, check = _targets(targets_cfg, rng_seed)
+    targets, check = targets_lib.parse(targets_cfg, rng_seed)
     traces = _table(raw, "traces")
     for key in traces:
         if key not in TRACE_KEYS:
@@ -378,7 +240,7 @@ def resolve(raw: dict) -> SweepSpec:
         raise ConfigError(f"traces.match = {traces['match']!r}: a table of dimension = value(s)")
     if not isinstance(traces["limit"], int) or traces["limit"] < 1:
         raise ConfigError(f"traces.limit = {traces['limit']!r}: a positive integer")
-    tune = _tune(raw["tune"], axes) if "tune" in raw else None
+    tune = tune_config.parse(raw["tune"], axes) if "tune" in raw else None
     effective = {k: v for k, v in raw.items()}
     return SweepSpec(
         effective=effective,
@@ -398,12 +260,6 @@ def _table(raw, section):
     if not isinstance(value, dict):
         raise ConfigError(f"[{section}] must be a table, got {value!r}")
     return value
-
-
-def _unknown(key, allowed, what="key"):
-    close = difflib.get_close_matches(key, allowed, n=1)
-    hint = f" (did you mean {close[0]}?)" if close else ""
-    return f"{key}: unknown {what}{hint}; allowed: {', '.join(allowed)}"
 
 
 def _check_static(section, key, value):
@@ -483,18 +339,6 @@ def _axis_values(key, spec, value, seed):
             raise ConfigError(f"{key} = []: an axis needs at least one value")
         return list(value)
     raise ConfigError(f"{key} = {value!r}: must be {spec.allowed()}, or a list of those (an axis)")
-
-
-def _stable_hash(text):
-    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
-
-
-def _is_number(x):
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _is_int(x):
-    return isinstance(x, int) and not isinstance(x, bool)
 
 
 def _check_value(key, spec: Param, value):
@@ -602,223 +446,13 @@ def _zip(axes, groups):
 
 
 def _unique_dims(axes):
-    seen = {}
+    """The axes with unique dimension names: a clash of last parts takes the full keys."""
+    out, seen = [], set()
     for a in axes:
         if a.dim in seen or a.dim in ("target", "rep"):
-            # a clash of last parts: fall back to the full keys
-            a.dim = "_".join(k.replace(".", "_") for k in a.keys)
-        seen[a.dim] = a
-
-
-def _targets(cfg, seed):
-    for key in cfg:
-        if key not in TARGET_KEYS:
-            raise ConfigError(_unknown(f"targets.{key}", [f"targets.{k}" for k in TARGET_KEYS]))
-    check = cfg.get("check_reachability", True)
-    if not isinstance(check, bool):
-        raise ConfigError(f"targets.check_reachability = {check!r}: true or false")
-    given = [k for k in ("points", "grid", "sample") if k in cfg]
-    if len(given) > 1:
-        raise ConfigError(f"[targets]: give one of points, grid, sample, not {', '.join(given)}")
-    if not given:
-        return np.array([subj.SEED_TARGET]), check
-    kind = given[0]
-    value = cfg[kind]
-    if kind == "points":
-        if not (
-            isinstance(value, list)
-            and value
-            and all(
-                isinstance(p, list) and len(p) == 3 and all(_is_number(x) for x in p) for p in value
-            )
-        ):
-            raise ConfigError(
-                f"targets.points = {value!r}: a list of [x, y, z] offsets from the start point [m]"
-            )
-        pts = np.array(value, dtype=float)
-    elif kind == "grid":
-        if not (isinstance(value, dict) and set(value) == {"x", "y", "z"}):
-            raise ConfigError(
-                f"targets.grid = {value!r}: needs x, y, z, each [start, stop, "
-                "count] or one number [m]"
-            )
-        ranges = []
-        for ax in "xyz":
-            r = value[ax]
-            if _is_number(r):
-                ranges.append(np.array([float(r)]))
-            elif (
-                isinstance(r, list)
-                and len(r) == 3
-                and _is_int(r[2])
-                and r[2] >= 1
-                and all(_is_number(v) for v in r[:2])
-            ):
-                ranges.append(np.linspace(r[0], r[1], r[2]))
-            else:
-                raise ConfigError(f"targets.grid.{ax} = {r!r}: [start, stop, count] or a number")
-        pts = np.stack(np.meshgrid(*ranges, indexing="ij"), axis=-1).reshape(-1, 3)
-    else:
-        if not (
-            isinstance(value, dict)
-            and set(value) == {"n", "low", "high"}
-            and _is_int(value["n"])
-            and value["n"] >= 1
-            and all(
-                isinstance(value[b], list)
-                and len(value[b]) == 3
-                and all(_is_number(v) for v in value[b])
-                for b in ("low", "high")
-            )
-        ):
-            raise ConfigError(
-                f"targets.sample = {value!r}: {{ n = N, low = [x, y, z], high = [x, y, z] }}"
-            )
-        rng = np.random.default_rng(np.random.SeedSequence([seed, _stable_hash("targets")]))
-        pts = rng.uniform(value["low"], value["high"], (value["n"], 3))
-    if np.abs(pts).max() > 1.5:
-        raise ConfigError(
-            f"targets.{kind}: offsets are in metres from the start point; "
-            f"{np.abs(pts).max():g} m is beyond any arm"
-        )
-    return pts, check
-
-
-# --- tuning -----------------------------------------------------------------
-
-FREE_PARAMS = {  # free parameter -> default bounds
-    "controller.k": (0.0, 5.0),
-    "controller.eps": (0.0, 1.0),
-    "controller.C": (-1.0, 1.0),
-    "controller.alpha_max": (1.0, 100.0),
-}
-TUNE_KEYS = (
-    "free",
-    "bounds",
-    "steps",
-    "learning_rate",
-    "schedule",
-    "gradient",
-    "resample",
-    "loss",
-    "holdout",
-)
-LOSS_KEYS = {
-    "hand_path": 1e4,
-    "energy": 10.0,
-    "constraint": 100.0,
-    "residual_target": 0.0,
-    "coordination": 0.0,
-    "coordination_reference": "healthy",
-}
-HOLDOUT_KEYS = ("repetitions", "seed", "points")
-_TUNE_ALLOWED = {
-    "steps": ("an integer in [1, 100000]", lambda v: _is_int(v) and 1 <= v <= 100000, 50),
-    "learning_rate": ("a number in (0, 10]", lambda v: _is_number(v) and 0 < v <= 10, 0.05),
-    "schedule": (
-        "'constant', 'cosine' or 'exponential'",
-        lambda v: v in ("constant", "cosine", "exponential"),
-        "cosine",
-    ),
-    "gradient": (
-        "'auto', 'forward' or 'reverse'",
-        lambda v: v in ("auto", "forward", "reverse"),
-        "auto",
-    ),
-    "resample": ("true or false", lambda v: isinstance(v, bool), False),
-}
-
-
-def _tune(raw, axes):
-    """Validate ``[tune]``; the start values come from ``[controller]``."""
-    if not isinstance(raw, dict):
-        raise ConfigError(f"[tune] must be a table, got {raw!r}")
-    for key in raw:
-        if key not in TUNE_KEYS:
-            raise ConfigError(_unknown(f"tune.{key}", [f"tune.{k}" for k in TUNE_KEYS]))
-    controller_axes = [k for a in axes for k in a.keys if k.startswith("controller.")]
-    if controller_axes:
-        raise ConfigError(
-            f"{controller_axes[0]}: a tuning run starts from fixed controller "
-            "values; give one value (the start), not an axis"
-        )
-    free = raw.get("free", ["controller.k", "controller.eps"])
-    if not (
-        isinstance(free, list)
-        and free
-        and all(f in FREE_PARAMS for f in free)
-        and len(set(free)) == len(free)
-    ):
-        raise ConfigError(
-            f"tune.free = {free!r}: a list of distinct parameters from {', '.join(FREE_PARAMS)}"
-        )
-    bounds = {k: list(FREE_PARAMS[k]) for k in free}
-    given = raw.get("bounds", {})
-    if not isinstance(given, dict):
-        raise ConfigError(f"tune.bounds = {given!r}: a table of parameter = [low, high]")
-    for key, b in given.items():
-        if key not in free:
-            raise ConfigError(f"tune.bounds.{key}: not a free parameter ({', '.join(free)})")
-        if not (
-            isinstance(b, list) and len(b) == 2 and all(_is_number(x) for x in b) and b[0] < b[1]
-        ):
-            raise ConfigError(f"tune.bounds.{key} = {b!r}: [low, high] with low < high")
-        spec = SCHEMA["controller"][key.split(".")[1]]
-        if key != "controller.C" and (b[0] < spec.low or b[1] > spec.high):
-            raise ConfigError(
-                f"tune.bounds.{key} = {b!r}: must lie in [{spec.low:g}, {spec.high:g}]"
-            )
-        bounds[key] = [float(b[0]), float(b[1])]
-    out = {"free": free, "bounds": bounds}
-    for key, (allowed, ok, default) in _TUNE_ALLOWED.items():
-        value = raw.get(key, default)
-        if not ok(value):
-            raise ConfigError(f"tune.{key} = {value!r}: must be {allowed}")
-        out[key] = value
-    loss = dict(LOSS_KEYS)
-    given = raw.get("loss", {})
-    if not isinstance(given, dict):
-        raise ConfigError(f"tune.loss = {given!r}: a table of weights")
-    for key, value in given.items():
-        if key not in LOSS_KEYS:
-            raise ConfigError(_unknown(f"tune.loss.{key}", [f"tune.loss.{k}" for k in LOSS_KEYS]))
-        if key == "coordination_reference":
-            if value not in subj.PRESETS:
-                raise ConfigError(
-                    f"tune.loss.{key} = {value!r}: one of {', '.join(sorted(subj.PRESETS))}"
-                )
-        elif not (_is_number(value) and value >= 0):
-            raise ConfigError(f"tune.loss.{key} = {value!r}: a number >= 0")
-        loss[key] = value
-    if not any(loss[k] for k in ("hand_path", "energy", "constraint", "coordination")):
-        raise ConfigError("tune.loss: every weight is 0; nothing to minimise")
-    if "controller.C" in free and loss["constraint"] and not loss["coordination"]:
-        raise ConfigError(
-            "tune.free frees controller.C under a constraint penalty alone: a "
-            "free C can always be chosen to be 'met'; weight "
-            "tune.loss.coordination instead"
-        )
-    out["loss"] = loss
-    holdout = raw.get("holdout", {})
-    if not isinstance(holdout, dict):
-        raise ConfigError(f"tune.holdout = {holdout!r}: a table")
-    for key in holdout:
-        if key not in HOLDOUT_KEYS:
-            raise ConfigError(
-                _unknown(f"tune.holdout.{key}", [f"tune.holdout.{k}" for k in HOLDOUT_KEYS])
-            )
-    out["holdout"] = {
-        "repetitions": holdout.get("repetitions", 4),
-        "seed": holdout.get("seed", 1_000_003),
-        "points": holdout.get("points"),
-    }
-    if not (_is_int(out["holdout"]["repetitions"]) and out["holdout"]["repetitions"] >= 0):
-        raise ConfigError(
-            f"tune.holdout.repetitions = {out['holdout']['repetitions']!r}: an integer >= 0 "
-            "(0: no held-out evaluation)"
-        )
-    if not (_is_int(out["holdout"]["seed"]) and 0 <= out["holdout"]["seed"] < 2**32):
-        raise ConfigError(f"tune.holdout.seed = {out['holdout']['seed']!r}: an integer seed")
+            a = dataclasses.replace(a, dim="_".join(k.replace(".", "_") for k in a.keys))
+        seen.add(a.dim)
+        out.append(a)
     return out
 
 
@@ -853,3 +487,17 @@ def _toml_value(v):
     if isinstance(v, dict):
         return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
     raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def sim_config(spec: "SweepSpec"):
+    """The rollout's static settings from a spec's ``[sim]`` table."""
+    from absynth.sim.rollout import SimConfig
+
+    s = spec.sim
+    return SimConfig(
+        duration=s["duration"],
+        max_delay=s["max_delay"],
+        reach_margin=s["reach_margin"],
+        speed_threshold=s["speed_threshold"],
+        coupling_pair=tuple(s["coupling_pair"]),
+    )

@@ -13,6 +13,7 @@ gains, subject or plant see the same noise realisation (common random numbers),
 which keeps comparisons across any axis paired.
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,19 +21,14 @@ import numpy as np
 from absynth.sim import controller
 from absynth.sim import subject as subj
 from absynth.sim.plant import Plant, PlantParams
-from absynth.sim.rollout import Scenario
+from absynth.sim.rollout import FIELD_DEFAULTS, Scenario
 from absynth.sim.subject import SubjectParams
 from absynth.study.config import SweepSpec
 
-CONTROLLER_DEFAULTS = {
-    "controller.k": 0.0,
-    "controller.eps": 0.0,
-    "controller.C": subj.SEED_NATURAL_SYNERGY[None].tolist(),
-    "controller.alpha_max": controller.ALPHA_MAX,
-}
+CONTROLLER_DEFAULTS = {f"controller.{k}": v for k, v in FIELD_DEFAULTS._asdict().items()}
 
 
-@dataclass
+@dataclass(frozen=True)
 class Plan:
     spec: SweepSpec
     dims: tuple  # dimension names, rep last
@@ -42,8 +38,6 @@ class Plan:
     dropped: list  # (offset, reason) of unreachable targets
     seeds: np.ndarray  # (reps,) noise seed per rep
     ref_dims: tuple  # positions in dims of the reference grid (non-controller + target + rep)
-    chunk_size: int  # rollouts per device in one compiled batch (at most)
-    n_devices: int = 1
 
     @property
     def n_points(self) -> int:
@@ -56,21 +50,6 @@ class Plan:
     @property
     def n_refs(self) -> int:
         return int(np.prod(self.ref_shape))
-
-    def chunk_len(self, n_items) -> int:
-        """Batch length of a pass over ``n_items``.
-
-        Each device gets ``min(chunk_size, n_items)`` lanes whatever the number
-        of devices, so every device runs the same program on 1 or N devices and
-        the results are identical (XLA's arithmetic may differ between batch
-        shapes, never between devices running one shape).
-        """
-        return min(self.chunk_size, n_items) * self.n_devices
-
-    def chunks(self, n_items):
-        """(start, stop) ranges of ``chunk_len(n_items)`` over ``n_items``."""
-        size = self.chunk_len(n_items)
-        return [(s, min(s + size, n_items)) for s in range(0, n_items, size)]
 
     def ref_index(self, flat):
         """Reference point of each of the given points."""
@@ -203,6 +182,52 @@ class Plan:
         return out
 
 
+def coordinates(plan):
+    """xarray coordinates of the plan's dimensions."""
+    coords = {}
+    for a in plan.axes:
+        scalar_single = len(a.keys) == 1 and np.ndim(a.values[a.keys[0]][0]) == 0
+        if scalar_single:
+            coords[a.dim] = (a.dim, np.asarray(a.values[a.keys[0]]))
+            continue
+        coords[a.dim] = (a.dim, np.arange(a.n))
+        for key in a.keys:
+            name = key.split(".")[1]
+            name = f"{name}_value" if name == a.dim else name
+            vals = np.asarray(a.values[key])
+            extra = tuple(f"{name}_{i}" for i in range(vals.ndim - 1))
+            if key == "controller.C":
+                extra = ("C_row", "joint")[-(vals.ndim - 1) :] if vals.ndim == 3 else extra
+            coords[name] = ((a.dim,) + extra, vals)
+    coords["target"] = ("target", np.arange(len(plan.targets)))
+    for i, ax in enumerate("xyz"):
+        coords[f"target_{ax}"] = ("target", plan.targets[:, i])
+    coords["rep"] = ("rep", np.arange(plan.shape[-1]))
+    coords["seed"] = ("rep", plan.seeds.astype(np.int32))
+    return coords
+
+
+def condition_labels(plan, flat):
+    """A readable label per point from its coordinates (rep left out: pointings pool)."""
+    coords = coordinates(plan)
+    idx = np.unravel_index(flat, plan.shape)
+    labels = []
+    for p in range(len(flat)):
+        parts = []
+        for pos, dim in enumerate(plan.dims[:-1]):
+            i = idx[pos][p]
+            if dim == "C" and "C_value" in coords:
+                rows = np.asarray(coords["C_value"][1][i]).round(3)
+                parts.append("C=[" + "; ".join(" ".join(f"{v:g}" for v in r) for r in rows) + "]")
+            elif dim == "target" and plan.shape[pos] == 1:
+                continue
+            else:
+                v = np.asarray(coords[dim][1])[i]
+                parts.append(f"{dim}={v:g}" if v.dtype.kind == "f" else f"{dim}={v}")
+        labels.append(" ".join(parts) or "all")
+    return np.array(labels)
+
+
 def seeds_for(run_seed: int, reps: int) -> np.ndarray:
     """31-bit noise seed of each rep (splitmix64 of run seed and rep)."""
     x = (np.uint64(run_seed) << np.uint64(32)) + np.arange(reps, dtype=np.uint64)
@@ -214,50 +239,59 @@ def seeds_for(run_seed: int, reps: int) -> np.ndarray:
     return (x & np.uint64(0x7FFFFFFF)).astype(np.int64)
 
 
-def make_plan(spec: SweepSpec, chunk_size: int, n_devices: int = 1, check=None) -> Plan:
+def chunk_ranges(n_items: int, per_device: int, n_devices: int = 1):
+    """``(size, [(start, stop), ...])``: the chunks of a pass over ``n_items``.
+
+    Each device gets ``min(per_device, n_items)`` lanes whatever the number of
+    devices, so every device runs the same program on 1 or N devices and the
+    results are identical (XLA's arithmetic may differ between batch shapes,
+    never between devices running one shape). ``size`` is the compiled batch
+    length; the last chunk is padded to it.
+    """
+    size = min(per_device, n_items) * n_devices
+    return size, [(s, min(s + size, n_items)) for s in range(0, n_items, size)]
+
+
+def make_plan(spec: SweepSpec, check=None) -> Plan:
     """The sweep's grid, with unreachable targets dropped (and reported).
 
     Args:
       spec: the validated sweep.
-      chunk_size: rollouts per device in one compiled batch.
-      n_devices: devices the batch axis is sharded over.
-      check: ``f(subject, offsets) -> reasons``; default ``workspace.check_targets``.
+      check: ``f(subject, offsets) -> reasons``; default ``reachability.check_targets``.
     """
     targets = np.asarray(spec.targets, float)
+    n_axes = len(spec.axes)
     plan = Plan(
         spec=spec,
         dims=tuple(a.dim for a in spec.axes) + ("target", "rep"),
-        shape=(),
-        axes=list(spec.axes),
+        shape=tuple(a.n for a in spec.axes) + (len(targets), spec.run["repetitions"]),
+        axes=tuple(spec.axes),
         targets=targets,
-        dropped=[],
+        dropped=(),
         seeds=seeds_for(spec.run["seed"], spec.run["repetitions"]),
-        ref_dims=(),
-        chunk_size=chunk_size,
-        n_devices=n_devices,
+        ref_dims=tuple(i for i, a in enumerate(spec.axes) if not a.controller_only)
+        + (n_axes, n_axes + 1),
     )
-    plan.shape = tuple(a.n for a in spec.axes) + (len(targets), spec.run["repetitions"])
-    if spec.check_reachability:
-        if check is None:
-            from absynth.study.reachability import check_targets as check
-        keep = np.ones(len(targets), bool)
-        reasons = [""] * len(targets)
-        for s in plan.subjects():
-            for i, r in enumerate(check(s, targets)):
-                if r and keep[i]:
-                    keep[i], reasons[i] = False, r
-        plan.dropped = [(targets[i].tolist(), reasons[i]) for i in np.flatnonzero(~keep)]
-        plan.targets = targets[keep]
-        if not keep.any():
-            from absynth.study.config import ConfigError
+    if not spec.check_reachability:
+        return plan
+    if check is None:
+        from absynth.study.reachability import check_targets as check
+    keep = np.ones(len(targets), bool)
+    reasons = [""] * len(targets)
+    for s in plan.subjects():
+        for i, r in enumerate(check(s, targets)):
+            if r and keep[i]:
+                keep[i], reasons[i] = False, r
+    dropped = tuple((targets[i].tolist(), reasons[i]) for i in np.flatnonzero(~keep))
+    if not keep.any():
+        from absynth.study.config import ConfigError
 
-            raise ConfigError(
-                "[targets]: no target is reachable: "
-                + "; ".join(f"{t} {r}" for t, r in plan.dropped[:5])
-            )
-        plan.shape = plan.shape[:-2] + (len(plan.targets), plan.shape[-1])
-    plan.ref_dims = tuple(i for i, a in enumerate(plan.axes) if not a.controller_only) + (
-        len(plan.axes),
-        len(plan.axes) + 1,
+        raise ConfigError(
+            "[targets]: no target is reachable: " + "; ".join(f"{t} {r}" for t, r in dropped[:5])
+        )
+    return dataclasses.replace(
+        plan,
+        targets=targets[keep],
+        dropped=dropped,
+        shape=plan.shape[:-2] + (int(keep.sum()), plan.shape[-1]),
     )
-    return plan

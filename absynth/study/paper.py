@@ -17,25 +17,23 @@ for. ``claims.md`` sets each claim of the seed's section III-C beside the
 simulated numbers, with a verdict computed from them and the test used.
 """
 
-import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from absynth.sim import controller, metrics, rollout
+from absynth.sim import batch, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
-from absynth.store import rundir
+from absynth.store import datasets, rundir
 from absynth.study import config as config_lib
 from absynth.study import grid, identify
-from absynth.study.sweep import FLOAT_METRICS, sim_config
+from absynth.study.config import sim_config
 
 MODIFIED_C = [[0.0, 1.0, 0.0, 3.0]]
-HEALTHY_C = subj.SEED_NATURAL_SYNERGY[None].tolist()
+HEALTHY_C = subj.PAPER_NATURAL_SYNERGY[None].tolist()
 # Thresholds of the verdicts: stated here, used by the code, printed in claims.md.
 SIGNIFICANCE = 0.05  # paired tests
 ROUGHLY_UNCHANGED = 0.25  # |slope change| / (|slope| + 0.1) for the other joint pairs
@@ -73,7 +71,7 @@ def protocol_spec(subject_name, overrides=()):
     raw = {
         "run": {"name": f"paper_{subject_name}", "seed": 0, "repetitions": 8},
         "subject": {"preset": subject_name},
-        "targets": {"points": [subj.SEED_TARGET.tolist()]},
+        "targets": {"points": [subj.PAPER_TARGET.tolist()]},
     }
     spec = config_lib.resolve(config_lib.apply_overrides(raw, overrides))
     if spec.axes:
@@ -92,8 +90,7 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=Tru
     run_dir = Path(run_dir)
     p = plant_lib.build_plant(dt=spec.sim["dt"])
     cfg = sim_config(spec)
-    rec = dataclasses.replace(cfg, record=True)
-    plan = grid.make_plan(spec, chunk_size=10**9)
+    plan = grid.make_plan(spec)
     sc, axes = plan.scenarios(np.arange(plan.n_points), p)
     n = plan.n_points
     manifest = rundir.new_manifest("paper", spec)
@@ -101,43 +98,35 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=Tru
     rundir.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
 
-    run_axes = axes._replace(field=controller.FieldParams(None, None, None, None))
-    simulate = jax.jit(jax.vmap(lambda s: rollout.rollout(p, rec, s), in_axes=(run_axes,)))
-    score = jax.jit(jax.vmap(lambda o, r: metrics.reach_metrics(o, r, rec, p.dt)))
-    floats = jnp.result_type(float)
+    engine = batch.Engine(p, cfg, jax.devices()[:1], log=None)
 
-    def field(k, eps, C):
-        return controller.FieldParams(
-            k=np.asarray(k, floats),
-            eps=np.asarray(eps, floats),
-            C=np.asarray(C, floats),
-            alpha_max=np.asarray(controller.ALPHA_MAX, floats),
-        )
+    def simulate(k, eps, C):
+        return engine.run("outcome", *batch.with_field(sc, axes, batch.field(k, eps, C)))
 
     print(f"the seed's protocol, {subject_name} subject, {n} pointings per mode", file=stream)
-    outs = {"mode 1": simulate(_f(sc._replace(field=field(0.0, 0.0, HEALTHY_C))))}
-    cov1 = pooled_covariance(outs["mode 1"].sums)
+    outs = {"mode 1": simulate(0.0, 0.0, HEALTHY_C)}
+    cov1 = metrics.velocity_covariance(metrics.pooled(outs["mode 1"].sums))
     pairs = identify.pairwise(cov1)
     best = identify.most_linear_pair(cov1)
     pca_C, pca_unexplained = identify.pca_constraint(cov1, rows=1)
     identified_C = [best["C"]]
     protocol = modes(identified_C, pca_C.tolist(), subject_name)
     for name, _, k, eps, C in protocol[1:]:
-        outs[name] = simulate(_f(sc._replace(field=field(k, eps, C))))
+        outs[name] = simulate(k, eps, C)
         print(f"  {name} done", file=stream)
     ref = outs["mode 1"].hand
     values = {}
     for name, _, _, _, C in protocol:
-        values[name] = {key: np.asarray(v) for key, v in score(outs[name], ref).items()}
+        values[name] = engine.score(outs[name], ref)
         # Every mode's residual against its own C; mode 1's against the identified one
         # (it ran with no field, so any C: the residual is recomputed from its sums).
         values[name]["constraint_residual"] = residual_for(C, outs[name].sums)
     ds = dataset(protocol, values, plan, spec)
-    rundir.atomic_write_bytes(run_dir / "metrics.nc", ds.to_netcdf(engine=rundir.NETCDF_ENGINE))
-    tr = traces(protocol, outs, rec, p.dt)
-    rundir.atomic_write_bytes(run_dir / "traces.nc", tr.to_netcdf(engine=rundir.NETCDF_ENGINE))
-    covs = {name: pooled_covariance(outs[name].sums) for name, *_ in protocol}
-    per_pointing = {name: pointing_covariances(outs[name].sums) for name, *_ in protocol}
+    rundir.atomic_write_bytes(run_dir / "metrics.nc", datasets.to_netcdf(ds))
+    tr = traces(protocol, outs, cfg, p.dt)
+    rundir.atomic_write_bytes(run_dir / "traces.nc", datasets.to_netcdf(tr))
+    covs = {m: metrics.velocity_covariance(metrics.pooled(outs[m].sums)) for m, *_ in protocol}
+    per_pointing = {m: metrics.velocity_covariance(outs[m].sums) for m, *_ in protocol}
     ident = {
         "pairwise_mode_1": pairs,
         "most_linear_pair": best,
@@ -167,28 +156,6 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr, report=Tru
     return run_dir
 
 
-def _f(tree):
-    floats = jnp.result_type(float)
-    return jax.tree_util.tree_map(
-        lambda x: np.asarray(x, floats) if np.asarray(x).dtype == np.float64 else x, tree
-    )
-
-
-def pooled_covariance(sums):
-    """Joint-velocity covariance of all pointings' reaching phases together (the seed's
-    regressions pool every recorded sample of a mode)."""
-    n = float(np.sum(sums.steps))
-    mean = np.asarray(sums.qdot_sum).sum(0) / n
-    return np.asarray(sums.qdot_outer).sum(0) / n - np.outer(mean, mean)
-
-
-def pointing_covariances(sums):
-    """(n, 4, 4) joint-velocity covariance of each pointing's reaching phase."""
-    n = np.maximum(np.asarray(sums.steps), 1.0)[:, None]
-    mean = np.asarray(sums.qdot_sum) / n
-    return np.asarray(sums.qdot_outer) / n[..., None] - mean[:, :, None] * mean[:, None, :]
-
-
 def residual_for(C, sums):
     """constraint_residual of each pointing against C: sqrt(tr(P O) / tr(O)), O = sum qdot qdot^T.
 
@@ -201,76 +168,47 @@ def residual_for(C, sums):
 
 
 def dataset(protocol, values, plan, spec):
-    import xarray as xr
-
     names = [m[0] for m in protocol]
-    ds = xr.Dataset(
-        coords={
-            "mode": ("mode", np.array(names)),
-            "mode_description": ("mode", np.array([m[1] for m in protocol])),
-            "k": ("mode", np.array([m[2] for m in protocol], float)),
-            "eps": ("mode", np.array([m[3] for m in protocol], float)),
-            "C_value": (
-                ("mode", "C_row", "joint"),
-                np.array([np.asarray(m[4], float) for m in protocol]),
-            ),
-            "rep": ("rep", np.arange(plan.n_points)),
-            "seed": ("rep", plan.seeds.astype(np.int32)),
-        }
-    )
-    for name in metrics.METRIC_NAMES:
-        stack = np.stack([values[m][name] for m in names])
-        if name in FLOAT_METRICS:
-            bad = np.stack([values[m]["diverged"] for m in names]).astype(bool)
-            stack = np.where(bad, np.nan, stack).astype(np.float32)
-        elif name == "diverged":
-            stack = stack.astype(bool)
-        else:
-            stack = stack.astype(np.int32)
-        ds[name] = (
-            ("mode", "rep"),
-            stack,
-            {"units": metrics.METRICS[name].unit, "description": metrics.METRICS[name].description},
-        )
-    ds.attrs = {
+    coords = {
+        "mode": ("mode", np.array(names)),
+        "mode_description": ("mode", np.array([m[1] for m in protocol])),
+        "k": ("mode", np.array([m[2] for m in protocol], float)),
+        "eps": ("mode", np.array([m[3] for m in protocol], float)),
+        "C_value": (
+            ("mode", "C_row", "joint"),
+            np.array([np.asarray(m[4], float) for m in protocol]),
+        ),
+        "rep": ("rep", np.arange(plan.n_points)),
+        "seed": ("rep", plan.seeds.astype(np.int32)),
+    }
+    data = {k: np.stack([values[m][k] for m in names]) for k in metrics.METRIC_NAMES}
+    attrs = {
         "title": f"absynth paper {spec.name}",
         "config_hash": spec.config_hash(),
         "config": json.dumps(spec.effective, sort_keys=True),
     }
-    return ds
+    excluded = data["diverged"].astype(bool)
+    return datasets.metrics_dataset(("mode", "rep"), coords, data, excluded, attrs)
 
 
 def traces(protocol, outs, cfg, dt):
-    import xarray as xr
-
     names = [m[0] for m in protocol]
-    first = outs[names[0]]
-    n, samples = first.hand.shape[:2]
-    labels = np.repeat([f"{m[0]}: {m[1]}" for m in protocol], n)
-    ds = xr.Dataset(
-        coords={
-            "point": np.arange(len(names) * n),
-            "time": np.arange(samples) * cfg.decimation * dt,
-            "mode": ("point", np.repeat(names, n)),
-            "rep": ("point", np.tile(np.arange(n), len(names))),
-            "condition": ("point", labels),
-        }
+    n, samples = outs[names[0]].hand.shape[:2]
+    coords = {
+        "mode": ("point", np.repeat(names, n)),
+        "rep": ("point", np.tile(np.arange(n), len(names))),
+        "condition": ("point", np.repeat([f"{m[0]}: {m[1]}" for m in protocol], n)),
+    }
+    stacked = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *(outs[m] for m in names))
+    return datasets.traces_dataset(
+        coords,
+        stacked.trace,
+        stacked.hand,
+        stacked.reach_window,
+        {"title": "absynth paper traces"},
+        time=cfg.sample_times(dt, samples),
+        rate_hz=1.0 / (cfg.decimation * dt),
     )
-    for field_name in rollout.Trace._fields:
-        stack = np.concatenate([np.asarray(getattr(outs[m].trace, field_name)) for m in names])
-        dims = ("point", "time") + {3: ("joint",) if stack.shape[-1] == 4 else ("xyz",)}.get(
-            stack.ndim, ()
-        )
-        ds[field_name] = (dims, stack.astype(np.float32))
-    ds["hand"] = (
-        ("point", "time", "xyz"),
-        np.concatenate([np.asarray(outs[m].hand) for m in names]).astype(np.float32),
-    )
-    ds["reach_window"] = (
-        "point",
-        np.concatenate([np.asarray(outs[m].reach_window) for m in names]).astype(np.float32),
-    )
-    return ds
 
 
 # --- the claims -------------------------------------------------------------

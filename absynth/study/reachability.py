@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from absynth.sim import plant as plant_lib
-from absynth.sim.plant import ARM_PREFIX, SEED_JOINTS
+from absynth.sim.plant import ARM_PREFIX, PAPER_JOINTS
 
 TOLERANCE = 0.01  # m
 SYNERGY_MARGIN = 0.05
@@ -35,7 +35,7 @@ def check_targets(subject, offsets):
         subject.height, subject.mass, subject.female, pointer_length=subject.pointer_length
     )
     d = mujoco.MjData(m)
-    jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ARM_PREFIX + j) for j in SEED_JOINTS]
+    jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ARM_PREFIX + j) for j in PAPER_JOINTS]
     qadr, dadr = m.jnt_qposadr[jnt], m.jnt_dofadr[jnt]
     lo, hi = m.jnt_range[jnt, 0] + RANGE_MARGIN, m.jnt_range[jnt, 1] - RANGE_MARGIN
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "arm_pointer")

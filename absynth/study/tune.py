@@ -31,6 +31,7 @@ size is halved and the step retried on the next batch.
 """
 
 import csv
+import dataclasses
 import io
 import json
 import sys
@@ -42,15 +43,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from absynth.sim import controller, metrics, rollout
+from absynth.sim import batch, controller, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
-from absynth.sim.numerics import safe_div, safe_norm
-from absynth.store import rundir
+from absynth.sim.numerics import safe_norm
+from absynth.store import datasets, rundir
 from absynth.study import config as config_lib
-from absynth.study import grid, identify, optim
+from absynth.study import grid, identify, optim, tune_config
+from absynth.study.config import sim_config
 from absynth.study.progress import Progress
-from absynth.study.sweep import sim_config
 
 TERMS = ("hand_path", "energy", "constraint", "coordination")
 # Forward mode up to this many free scalars (auto): on an H100 at 1,024 reaches, jacfwd
@@ -89,13 +90,6 @@ def param_columns(theta) -> dict:
     return cols
 
 
-def normalized_covariance(sums):
-    n = jnp.maximum(sums.steps, 1.0)
-    mean = sums.qdot_sum / n
-    cov = sums.qdot_outer / n - jnp.outer(mean, mean)
-    return safe_div(cov, jnp.trace(cov))
-
-
 class Problem:
     """The tuning problem of one config: batch, references, loss and its gradient."""
 
@@ -103,8 +97,9 @@ class Problem:
         self.spec = spec
         self.plant = plant or plant_lib.build_plant(dt=spec.sim["dt"])
         self.cfg = sim_config(spec)
+        self.engine = batch.Engine(self.plant, self.cfg, jax.devices()[:1])
         self.check = check
-        self.plan = grid.make_plan(spec, chunk_size=10**9, check=check)
+        self.plan = grid.make_plan(spec, check=check)
         self.weights = spec.tune["loss"]
         self.theta0 = start_values(spec)
         lo = {_free_name(k): b[0] for k, b in spec.tune["bounds"].items()}
@@ -131,46 +126,23 @@ class Problem:
         """Host arrays of the batch (seeds resampled for ``step`` when asked)."""
         plan = plan or self.plan
         if step is not None and self.spec.tune["resample"]:
-            plan.seeds = grid.seeds_for(
+            seeds = grid.seeds_for(
                 (self.spec.run["seed"] * 1_000_003 + step + 1) % 2**32, self.spec.run["repetitions"]
             )
-        sc, axes = plan.scenarios(np.arange(plan.n_points), self.plant)
-        return sc, axes
+            plan = dataclasses.replace(plan, seeds=seeds)
+        return plan.scenarios(np.arange(plan.n_points), self.plant)
 
     def references(self, sc, axes):
         """Transparent hand paths of the batch and the reference subject's covariances."""
-        key = ("ref", _axes_key(axes))
-        if key not in self._fns:
-            field_axes = controller.FieldParams(None, None, None, None)
-            ref_axes = axes._replace(field=field_axes)
-            healthy_axes = ref_axes._replace(
-                subject=jax.tree_util.tree_map(
-                    lambda _: None, axes.subject, is_leaf=lambda x: x is None
-                )
-            )
-
-            def transparent(s):
-                out = rollout.rollout(self.plant, self.cfg, s)
-                return out.hand, out.sums.diverged
-
-            def reference_subject(s):
-                out = rollout.rollout(self.plant, self.cfg, s)
-                return normalized_covariance(out.sums), out.sums.diverged
-
-            self._fns[key] = (
-                jax.jit(jax.vmap(transparent, in_axes=(ref_axes,))),
-                jax.jit(jax.vmap(reference_subject, in_axes=(healthy_axes,))),
-            )
-        transparent_fn, reference_fn = self._fns[key]
-        field0 = controller.FieldParams(
-            k=np.float32(0.0),
-            eps=np.float32(0.0),
-            C=np.asarray(grid.CONTROLLER_DEFAULTS["controller.C"], np.float32),
-            alpha_max=np.float32(controller.ALPHA_MAX),
-        )
-        hand, div = transparent_fn(_f32(sc._replace(field=field0)))
+        hand, div = self.engine.run("reference", *batch.transparent(sc, axes))
+        ref_sc, ref_axes = batch.transparent(sc, axes)
         ref_subject = subj.PRESETS[self.weights["coordination_reference"]]()
-        cov, div2 = reference_fn(_f32(sc._replace(field=field0, subject=ref_subject)))
+        unbatched = jax.tree_util.tree_map(lambda _: None, axes.subject, is_leaf=_none)
+        _, cov, div2 = self.engine.run(
+            "covariance",
+            ref_sc._replace(subject=ref_subject),
+            ref_axes._replace(subject=unbatched),
+        )
         return {"hand": hand, "cov": cov, "bad": div | div2}
 
     # --- loss ------------------------------------------------------------
@@ -196,13 +168,12 @@ class Problem:
         """``(total, terms)``: the batch-mean loss and each weighted term."""
         w = self.weights
         sc = sc._replace(field=self._field(theta))
-        run_axes = axes._replace(field=controller.FieldParams(None, None, None, None))
+        run_axes = axes._replace(field=batch.UNBATCHED_FIELD)
 
-        def one(s, ref_hand, ref_cov):
-            out = rollout.rollout(self.plant, self.cfg, s)
+        def one(out, ref_hand, ref_cov):
             m = metrics.reach_metrics(out, ref_hand, self.cfg, self.plant.dt)
             excess = jnp.maximum(m["constraint_residual"] - w["residual_target"], 0.0)
-            coord = jnp.sum((normalized_covariance(out.sums) - ref_cov) ** 2)
+            coord = jnp.sum((metrics.normalized_covariance(out.sums) - ref_cov) ** 2)
             terms = {
                 "hand_path": w["hand_path"] * m["hand_path_dev_rms"] ** 2,
                 "energy": w["energy"] * -m["energy"],
@@ -211,14 +182,15 @@ class Problem:
             }
             return terms, m["diverged"]
 
-        terms, diverged = jax.vmap(one, in_axes=(run_axes, 0, 0))(sc, refs["hand"], refs["cov"])
+        f = batch.vmapped(self.plant, self.cfg, run_axes, one)
+        terms, diverged = f(sc, refs["hand"], refs["cov"])
         keep = ~(diverged | refs["bad"])
         count = jnp.maximum(jnp.sum(keep), 1)
         means = {k: jnp.sum(jnp.where(keep, v, 0.0)) / count for k, v in terms.items()}
         return sum(means.values()), means | {"diverged": jnp.sum(~keep)}
 
     def value_and_grad(self, theta, sc, axes, refs):
-        key = ("grad", self.mode, _axes_key(axes))
+        key = ("grad", self.mode, batch.axes_key(axes))
         if key not in self._fns:
             if self.mode == "reverse":
 
@@ -240,27 +212,20 @@ class Problem:
                     return total, terms, unravel(jac)
 
             self._fns[key] = jax.jit(fn)
-        return self._fns[key](theta, _f32(sc), refs)
+        return self._fns[key](theta, batch.host_floats(sc), refs)
 
     def evaluate(self, theta, sc, axes, refs):
-        key = ("eval", _axes_key(axes))
+        key = ("eval", batch.axes_key(axes))
         if key not in self._fns:
             self._fns[key] = jax.jit(lambda t, s, r: self.loss(t, s, axes, r))
-        return self._fns[key](theta, _f32(sc), refs)
+        return self._fns[key](theta, batch.host_floats(sc), refs)
 
 
-def _axes_key(axes):
-    return tuple(jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
+def _none(x):
+    return x is None
 
 
-def _f32(tree):
-    floats = jnp.result_type(float)
-    return jax.tree_util.tree_map(
-        lambda x: np.asarray(x, floats) if np.asarray(x).dtype == np.float64 else x, tree
-    )
-
-
-def project(theta, lower, upper):
+def project_to_bounds(theta, lower, upper):
     """Clip into the bounds; renormalise the rows of C."""
     out = {n: np.clip(np.asarray(v, float), lower[n], upper[n]) for n, v in theta.items()}
     if "C" in out:
@@ -330,7 +295,7 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
                 {n: jnp.asarray(v, jnp.float32) for n, v in problem.lower.items()},
                 {n: jnp.asarray(v, jnp.float32) for n, v in problem.upper.items()},
             )
-            candidate = project(
+            candidate = project_to_bounds(
                 {n: np.asarray(v) for n, v in new.items()}, problem.lower, problem.upper
             )
             accepted = acceptable(candidate)
@@ -405,7 +370,7 @@ def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
     if h["points"] is not None:
         effective["targets"] = {"points": h["points"]}
     held = config_lib.resolve(effective)
-    plan = grid.make_plan(held, chunk_size=10**9, check=problem.check)
+    plan = grid.make_plan(held, check=problem.check)
     sc, axes = plan.scenarios(np.arange(plan.n_points), problem.plant)
     refs = problem.references(sc, axes)
     out = {
@@ -430,24 +395,19 @@ def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
 def coordination_report(problem, sc, axes, theta) -> dict:
     """Couplings identified (pairwise regression, PCA) from mean joint-velocity covariances."""
     field = problem._field({n: jnp.asarray(v, jnp.float32) for n, v in theta.items()})
-    run_axes = axes._replace(field=controller.FieldParams(None, None, None, None))
-    cfg, plant = problem.cfg, problem.plant
-
-    def cov(s):
-        return metrics.joint_velocity_covariance(rollout.rollout(plant, cfg, s))
-
-    f = jax.jit(jax.vmap(cov, in_axes=(run_axes,)))
-    zero = field._replace(k=jnp.float32(0.0))
+    tuned = batch.field(*(np.asarray(v, float) for v in field))
     ref_name = problem.weights["coordination_reference"]
-    subject_none = jax.tree_util.tree_map(lambda _: None, axes.subject, is_leaf=lambda x: x is None)
-    f_ref = jax.jit(jax.vmap(cov, in_axes=(run_axes._replace(subject=subject_none),)))
-    sets = {
-        "subject_transparent": np.asarray(f(_f32(sc._replace(field=zero)))).mean(0),
-        "subject_tuned_field": np.asarray(f(_f32(sc._replace(field=field)))).mean(0),
-        f"{ref_name}_transparent": np.asarray(
-            f_ref(_f32(sc._replace(field=zero, subject=subj.PRESETS[ref_name]())))
-        ).mean(0),
+    off_sc, off_axes = batch.transparent(sc, axes)
+    unbatched = jax.tree_util.tree_map(lambda _: None, axes.subject, is_leaf=_none)
+    runs = {
+        "subject_transparent": (off_sc, off_axes),
+        "subject_tuned_field": batch.with_field(sc, axes, tuned),
+        f"{ref_name}_transparent": (
+            off_sc._replace(subject=subj.PRESETS[ref_name]()),
+            off_axes._replace(subject=unbatched),
+        ),
     }
+    sets = {name: problem.engine.run("covariance", *args)[0].mean(0) for name, args in runs.items()}
     report = {"tuned_C": np.asarray(field.C).tolist()}
     for name, c in sets.items():
         best = identify.most_linear_pair(c)
@@ -477,3 +437,45 @@ def summary(rows, holdout, run_dir) -> str:
     lines.append("tuned: " + ", ".join(f"{k} = {v:.4g}" for k, v in t["params"].items()))
     lines.append(f"results: {run_dir}/tune_log.csv, {run_dir}/tuned.toml")
     return "\n".join(lines)
+
+
+def loss_of_metrics(ds, weights):
+    """The tuning loss of every point of a sweep's metrics (the coordination term aside)."""
+    excess = np.maximum(ds["constraint_residual"] - weights["residual_target"], 0.0)
+    return (
+        weights["hand_path"] * ds["hand_path_dev_rms"] ** 2
+        + weights["energy"] * -ds["energy"]
+        + weights["constraint"] * excess**2
+    )
+
+
+def write_landscape(tune_dir: Path, sweep_dir: Path) -> Path:
+    """``tune_dir/landscape.nc``: a tune run's loss over a sweep's (k, eps) grid.
+
+    The report draws the gains' path over it. Raises ``ConfigError`` naming what
+    is missing when the sweep cannot give that loss.
+    """
+    import xarray as xr
+
+    tune_dir, sweep_dir = Path(tune_dir), Path(sweep_dir)
+    if not (tune_dir / "tune_log.csv").is_file():
+        raise config_lib.ConfigError(f"{tune_dir}: not a tune run (no tune_log.csv)")
+    spec = config_lib.read_with_includes(tune_dir / "config.toml")
+    weights = dict(tune_config.LOSS_KEYS, **spec.get("tune", {}).get("loss", {}))
+    if weights.get("coordination"):
+        raise config_lib.ConfigError(
+            f"--landscape: {tune_dir} weights the coordination term, which needs "
+            "covariances a sweep does not keep"
+        )
+    path = sweep_dir / "metrics.nc"
+    if not path.is_file():
+        raise config_lib.ConfigError(f"--landscape {sweep_dir}: no metrics.nc there")
+    with xr.open_dataset(path, engine=datasets.NETCDF_ENGINE) as ds:
+        ds = ds.load()
+    if not {"k", "eps"} <= set(ds.dims):
+        raise config_lib.ConfigError(f"--landscape {sweep_dir}: its metrics have no k x eps grid")
+    loss = loss_of_metrics(ds, weights)
+    loss = loss.mean([d for d in loss.dims if d not in ("k", "eps")], skipna=True)
+    out = xr.Dataset({"loss": loss.transpose("k", "eps")}, attrs={"sweep": str(sweep_dir)})
+    rundir.atomic_write_bytes(tune_dir / "landscape.nc", datasets.to_netcdf(out))
+    return tune_dir / "landscape.nc"

@@ -10,6 +10,7 @@ import xarray as xr
 
 from absynth.report import figures, page
 from absynth.sim.metrics import METRIC_NAMES, METRICS
+from absynth.study import tune
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -122,7 +123,8 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
     synthetic_sweep(run)
     synthetic_traces(run)
     synthetic_tune(run)
-    html_text, pngs = _check_page(run, page.write(run, landscape=run))
+    tune.write_landscape(run, run)  # what `absynth report DIR --landscape SWEEP_DIR` does first
+    html_text, pngs = _check_page(run, page.write(run))
     floats = [m for m in METRIC_NAMES if m not in ("diverged", "diverged_step")]
     for metric in floats:
         assert f"map_{metric}.png" in pngs

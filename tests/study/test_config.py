@@ -11,9 +11,8 @@ def no_check(subject, offsets):
     return [""] * len(offsets)
 
 
-def make(text, overrides=(), chunk=4, devices=1):
-    spec = config.loads(text, overrides)
-    return grid.make_plan(spec, chunk, devices, check=no_check)
+def make(text, overrides=()):
+    return grid.make_plan(config.loads(text, overrides), check=no_check)
 
 
 BASE = """
@@ -117,7 +116,7 @@ def test_targets_grid_sample_and_default():
 
 def test_unreachable_targets_are_dropped_and_reported():
     spec = config.loads("[targets]\npoints = [[0.1, 0.3, -0.2], [0.6, 0.6, 0.6]]\n")
-    p = grid.make_plan(spec, 4)  # the real check (MuJoCo C kinematics)
+    p = grid.make_plan(spec)  # the real check (MuJoCo C kinematics)
     assert p.targets.shape == (1, 3)
     assert len(p.dropped) == 1 and p.dropped[0][0] == [0.6, 0.6, 0.6]
     assert p.dropped[0][1]  # a reason is given
@@ -139,12 +138,11 @@ def test_effective_config_round_trips_through_toml():
 
 
 def test_chunking_pads_nothing_more_than_the_devices_need():
-    p = make(BASE, chunk=10)
-    chunks = p.chunks(p.n_points)
-    assert chunks[0] == (0, 10) and chunks[-1] == (90, 96) and len(chunks) == 10
-    two = make(BASE, chunk=10, devices=2)
-    assert two.chunk_len(two.n_points) == 20  # 10 per device
-    assert two.chunk_len(3) == 6  # each device the same 3-lane program as on one device
+    p = make(BASE)
+    size, chunks = grid.chunk_ranges(p.n_points, 10)
+    assert size == 10 and chunks[0] == (0, 10) and chunks[-1] == (90, 96) and len(chunks) == 10
+    assert grid.chunk_ranges(p.n_points, 10, 2)[0] == 20  # 10 per device
+    assert grid.chunk_ranges(3, 10, 2)[0] == 6  # each device the 3-lane program of one device
 
 
 @pytest.mark.parametrize(

@@ -54,7 +54,7 @@ def test_dataset_is_labelled_by_every_axis_with_units(reference_run):
     assert manifest["status"] == "complete" and manifest["rollouts"] == 32
     assert manifest["references"] == 8  # cuff_damping x target x rep, not once per gain point
     assert {"jax", "mujoco", "mujoco_mjx", "absynth"} <= set(manifest["versions"])
-    assert set(manifest["timings"]["compile_s"]) >= {"reference", "main"}
+    assert set(manifest["timings"]["compile_s"]) >= {"reference", "metrics", "traces"}
     assert (reference_run / "config.toml").is_file() and (reference_run / "plan.json").is_file()
 
 

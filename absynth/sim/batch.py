@@ -1,0 +1,229 @@
+"""The batch engine: one compiled, vmapped, sharded pass over many rollouts.
+
+Every command that simulates (sweep, tune, paper, simulate) runs its reaches
+through an ``Engine``: a scenario tree of host arrays and its vmap ``in_axes``
+(0 for a leaf that varies across the batch, None for one that does not) go in;
+the engine casts floats to JAX's default float type once, pads the batch to a
+multiple of the device count, shards the batch axis over the devices (``Mesh`` +
+``NamedSharding``; unbatched leaves are replicated), compiles each program once
+per batch shape and ``in_axes`` and returns host numpy arrays of the real
+points only.
+
+A program is a rollout followed by a reduction of its ``Outcome`` (the
+``PROGRAMS`` below): the transparent reference's hand path, the metrics against
+a reference, the 100 Hz traces, the joint-velocity covariance, or the whole
+outcome. ``vmapped`` is the same batch as a pure function, for code that
+differentiates through it (``absynth tune``).
+
+With ``jax.distributed`` initialised, the mesh spans every process's devices and
+each result is gathered to every process.
+"""
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from absynth.sim import metrics, rollout
+from absynth.sim.controller import FieldParams
+from absynth.sim.plant import Plant
+from absynth.sim.rollout import Scenario, SimConfig
+
+
+class Program(NamedTuple):
+    """What a batch computes from each rollout."""
+
+    record: bool  # whether the rollout keeps its 100 Hz traces
+    reduce: Callable  # (outcome, *extras, cfg, dt) -> pytree of per-rollout arrays
+
+
+PROGRAMS = {
+    # The transparent reach every hand-path deviation is measured against.
+    "reference": Program(False, lambda out, cfg, dt: (out.hand, out.sums.diverged)),
+    # Every metric, against the reference's hand path (the one extra input).
+    "metrics": Program(False, lambda out, ref, cfg, dt: metrics.reach_metrics(out, ref, cfg, dt)),
+    "traces": Program(True, lambda out, cfg, dt: (out.trace, out.hand, out.reach_window)),
+    # Joint-velocity covariance, raw and normalised by its trace (tune's coordination).
+    "covariance": Program(
+        False,
+        lambda out, cfg, dt: (
+            metrics.velocity_covariance(out.sums),
+            metrics.normalized_covariance(out.sums),
+            out.sums.diverged,
+        ),
+    ),
+    "outcome": Program(True, lambda out, cfg, dt: out),
+}
+
+UNBATCHED_FIELD = FieldParams(None, None, None, None)
+
+
+def host_floats(tree):
+    """The one float cast: float64 host leaves to JAX's default float type."""
+    floats = jnp.result_type(float)
+
+    def cast(x):
+        x = np.asarray(x)
+        return x.astype(floats) if x.dtype == np.float64 else x
+
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def field(k, eps, C, alpha_max=rollout.FIELD_DEFAULTS.alpha_max) -> FieldParams:
+    """``FieldParams`` of host arrays (the one assembly of the controller's pytree)."""
+    return FieldParams(
+        k=np.asarray(k, float),
+        eps=np.asarray(eps, float),
+        C=np.asarray(C, float),
+        alpha_max=np.asarray(alpha_max, float),
+    )
+
+
+def transparent(sc: Scenario, axes: Scenario):
+    """The same batch with the field off (k = 0), nothing of the field batched."""
+    off = field(0.0, 0.0, rollout.FIELD_DEFAULTS.C)
+    return sc._replace(field=off), axes._replace(field=UNBATCHED_FIELD)
+
+
+def with_field(sc: Scenario, axes: Scenario, params: FieldParams):
+    """The same batch under one field for every rollout."""
+    return sc._replace(field=params), axes._replace(field=UNBATCHED_FIELD)
+
+
+def axes_key(axes) -> tuple:
+    """A hashable form of an ``in_axes`` tree (which leaves are batched)."""
+    return tuple(jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
+
+
+def batch_size(sc: Scenario, axes: Scenario) -> int:
+    """Rollouts in the batch: the leading length of any batched leaf (1 if none is)."""
+    pairs = zip(
+        jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None),
+        jax.tree_util.tree_leaves(sc),
+        strict=True,
+    )
+    sizes = {np.shape(x)[0] for a, x in pairs if a == 0}
+    if len(sizes) > 1:
+        raise ValueError(f"batched leaves disagree on the batch size: {sorted(sizes)}")
+    return sizes.pop() if sizes else 1
+
+
+def vmapped(plant: Plant, cfg: SimConfig, axes: Scenario, reduce: Callable | None = None):
+    """``f(scenario, *extras)``: the batch as a pure, differentiable function.
+
+    ``reduce(outcome, *extras)`` maps each rollout's outcome (default: the outcome);
+    extras are batched along their leading axis.
+    """
+
+    def one(s, *extras):
+        out = rollout.rollout(plant, cfg, s)
+        return out if reduce is None else reduce(out, *extras)
+
+    def f(sc, *extras):
+        return jax.vmap(one, in_axes=(axes,) + (0,) * len(extras))(sc, *extras)
+
+    return f
+
+
+class Engine:
+    """Compiled, sharded batches of one plant and ``SimConfig`` over the local mesh."""
+
+    def __init__(self, plant: Plant, cfg: SimConfig, devices=None, log=sys.stderr):
+        self.plant, self.cfg = plant, cfg
+        self.devices = list(devices or jax.devices())
+        self.mesh = Mesh(np.array(self.devices), ("batch",))
+        self._batched = NamedSharding(self.mesh, PartitionSpec("batch"))
+        self._replicated = NamedSharding(self.mesh, PartitionSpec())
+        self._compiled = {}
+        self.compile_s = {}  # program name -> seconds spent compiling it
+        self.log = log
+
+    @property
+    def n_devices(self) -> int:
+        return len(self.devices)
+
+    def padded_size(self, n: int) -> int:
+        """The batch length that holds ``n`` rollouts: a multiple of the device count."""
+        return -(-n // self.n_devices) * self.n_devices
+
+    def run(self, program: str, sc: Scenario, axes: Scenario, *extras, size: int | None = None):
+        """Run ``program`` over the batch; host arrays of its ``n`` real rollouts.
+
+        Args:
+          program: a key of ``PROGRAMS``.
+          sc: the scenarios, numpy leaves; batched leaves have ``n`` rows.
+          axes: ``in_axes`` of ``sc`` (0 or None per leaf).
+          extras: per-rollout inputs of the reduction (``n`` rows each).
+          size: pad the batch to this length (>= n) instead of the next multiple
+            of the device count, so chunks of one pass share one compiled shape.
+        """
+        fn, args, n = self._prepare(program, sc, axes, extras, size)
+        return jax.tree_util.tree_map(lambda x: self._fetch(x)[:n], fn(*args))
+
+    def compile(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None):
+        """Compile what ``run`` with these arguments would run, and run nothing."""
+        self._prepare(program, sc, axes, extras, size)
+
+    def score(self, outcome, reference_hand):
+        """Every metric of the outcomes of an ``"outcome"`` run, against reference paths."""
+        if "score" not in self._compiled:
+            cfg, dt = self.cfg, self.plant.dt
+            self._compiled["score"] = jax.jit(
+                jax.vmap(lambda o, r: metrics.reach_metrics(o, r, cfg, dt))
+            )
+        out = self._compiled["score"](outcome, reference_hand)
+        return jax.tree_util.tree_map(np.asarray, out)
+
+    def _prepare(self, program, sc, axes, extras, size):
+        n = batch_size(sc, axes)
+        size = self.padded_size(max(size or n, n))
+        pad = np.concatenate([np.arange(n), np.full(size - n, n - 1)])
+
+        def rows(x):
+            return np.asarray(x)[pad]
+
+        sc = jax.tree_util.tree_map(
+            lambda a, x: rows(x) if a == 0 else x, axes, sc, is_leaf=lambda x: x is None
+        )
+        args = (self._put(sc, axes),) + tuple(
+            self._put(jax.tree_util.tree_map(rows, e), 0) for e in extras
+        )
+        return self._program(program, axes, args), args, n
+
+    def _program(self, name, axes, args):
+        key = (name, axes_key(axes), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(args)))
+        if key not in self._compiled:
+            prog = PROGRAMS[name]
+            cfg = dataclasses.replace(self.cfg, record=prog.record)
+            dt = self.plant.dt
+            f = vmapped(self.plant, cfg, axes, lambda out, *e: prog.reduce(out, *e, cfg, dt))
+            t0 = time.perf_counter()
+            self._compiled[key] = jax.jit(f).lower(*args).compile()
+            seconds = time.perf_counter() - t0
+            self.compile_s[name] = self.compile_s.get(name, 0.0) + seconds
+            if self.log is not None:
+                print(f"compiled the {name} pass in {seconds:.1f} s", file=self.log)
+        return self._compiled[key]
+
+    def _put(self, tree, axes):
+        def put(ax, x):
+            x = np.asarray(host_floats(x))
+            sharding = self._batched if ax == 0 else self._replicated
+            return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+        if not isinstance(axes, (tuple, list)) and axes in (0, None):
+            return jax.tree_util.tree_map(lambda x: put(axes, x), tree)
+        return jax.tree_util.tree_map(put, axes, tree, is_leaf=lambda x: x is None)
+
+    @staticmethod
+    def _fetch(x):
+        if jax.process_count() > 1:
+            x = multihost_utils.process_allgather(x, tiled=True)
+        return np.asarray(x)

@@ -1,0 +1,31 @@
+"""What each parameter of a rollout means: its unit and its physically allowed range.
+
+Every parameter pytree of the simulation (``FieldParams``, ``SubjectParams``,
+``PlantParams``) and the static ``SimConfig`` has a table of ``Info`` beside it,
+field by field; the study layer's schema (what a config may set, with which
+unit and range) is derived from these tables and the types' own fields, never
+retyped. Defaults live with the types too (``FIELD_DEFAULTS``, the subject
+presets, ``Plant.defaults``, ``SimConfig``'s field defaults).
+"""
+
+import math
+from typing import NamedTuple
+
+
+class Info(NamedTuple):
+    """Unit, allowed range and a one-line meaning of one parameter."""
+
+    unit: str
+    low: float = -math.inf
+    high: float = math.inf
+    help: str = ""
+    open_low: bool = False  # low itself excluded
+    shape: tuple | str = ()  # () a scalar, (n,) a vector, "matrix" a constraint matrix
+
+
+def check_table(table: dict, fields, owner: str):
+    """Fail at import if a parameter type and its ``Info`` table disagree."""
+    if set(table) != set(fields):
+        raise AssertionError(
+            f"{owner}: Info table and fields differ: {sorted(set(table) ^ set(fields))}"
+        )

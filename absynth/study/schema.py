@@ -1,0 +1,157 @@
+"""The one schema of a config: every key's default, unit and allowed range.
+
+Derived, not retyped: the controller, subject and plant parameters are the
+fields of ``FieldParams``, ``SubjectParams`` and ``PlantParams`` with the units
+and ranges of their ``Info`` tables (``absynth/sim``); ``[sim]`` is the part of
+``SimConfig`` a config may change, with its defaults. Only what exists in no
+simulation type is written here: ``[run]``, ``sim.dt``, ``subject.preset`` and
+``subject.sex`` (the config's name for the 0/1 ``female`` field).
+"""
+
+import dataclasses
+import difflib
+import hashlib
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from absynth.sim import controller, plant, rollout
+from absynth.sim import subject as subj
+from absynth.sim.params import Info
+
+
+class ConfigError(ValueError):
+    """A bad sweep configuration; the message names the key, the value and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One configurable parameter."""
+
+    shape: Any  # () | (n,) | "matrix" | "str" | "int" | "bool"
+    low: float = -math.inf
+    high: float = math.inf
+    unit: str = "-"
+    help: str = ""
+    choices: tuple = ()
+    open_low: bool = False  # low excluded
+    sweepable: bool = True
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.shape == "bool":
+            return "true or false"
+        if self.shape == "str":
+            return "a string"
+        if self.shape == "matrix":
+            return "an l x 4 matrix of full row rank, 1 <= l < 4"
+        lo = "(" if self.open_low else "["
+        bounds = f"{lo}{self.low:g}, {self.high:g}]"
+        kind = {"int": "an integer", "matrix": "an l x 4 matrix of full row rank, 1 <= l < 4"}
+        what = kind.get(self.shape, "a number" if self.shape == () else f"{self.shape[0]} numbers")
+        return f"{what} in {bounds}" + ("" if self.unit == "-" else f" {self.unit}")
+
+
+def _p(shape=(), low=-math.inf, high=math.inf, unit="-", help="", **kw):
+    return Param(shape=shape, low=low, high=high, unit=unit, help=help, **kw)
+
+
+def _from_info(info: Info, sweepable=True) -> Param:
+    return Param(
+        shape=info.shape,
+        low=info.low,
+        high=info.high,
+        unit=info.unit,
+        help=info.help,
+        open_low=info.open_low,
+        sweepable=sweepable,
+    )
+
+
+def _section(table, fields, rename=None):
+    rename = rename or {}
+    return {rename.get(name, name): _from_info(table[name]) for name in fields}
+
+
+_SIM_DEFAULTS = {f.name: f.default for f in dataclasses.fields(rollout.SimConfig)}
+
+SCHEMA = {
+    "run": {
+        "name": _p("str", help="run name (letters, digits, - and _)", sweepable=False),
+        "seed": _p(
+            "int",
+            0,
+            2**32 - 1,
+            help="seed of noise, random axes and sampled targets",
+            sweepable=False,
+        ),
+        "repetitions": _p(
+            "int", 1, 10**6, help="noise seeds per point (the rep dimension)", sweepable=False
+        ),
+        "chunk_size": _p(
+            "int",
+            1,
+            10**7,
+            help="rollouts per device per compiled batch (default 256 on a CPU, 8192 on a GPU)",
+            sweepable=False,
+        ),
+    },
+    "sim": {
+        name: dataclasses.replace(_from_info(info, sweepable=False))
+        for name, info in rollout.SIM_INFO.items()
+    }
+    | {"dt": _p((), 1e-4, 5e-3, "s", "control and integration period", sweepable=False)},
+    "controller": _section(controller.FIELD_INFO, controller.FieldParams._fields),
+    "subject": {
+        "preset": _p("str", help="base subject", choices=tuple(sorted(subj.PRESETS))),
+        "sex": _p("str", help="de Leva table", choices=("male", "female")),
+    }
+    | {
+        name: _from_info(subj.SUBJECT_INFO[name])
+        for name in subj.SubjectParams._fields
+        if name != "female"
+    },
+    "plant": _section(plant.PLANT_INFO, plant.PlantParams._fields),
+}
+# The config name of a parameter-type field, where they differ.
+CONFIG_NAME = {("subject", "female"): "sex"}
+
+SECTIONS = (
+    "include",
+    "run",
+    "sim",
+    "controller",
+    "subject",
+    "plant",
+    "targets",
+    "zip",
+    "traces",
+    "tune",
+)
+TARGET_KEYS = ("points", "grid", "sample", "check_reachability")
+TRACE_KEYS = ("match", "limit")
+
+DEFAULT_RUN = {"name": "sweep", "seed": 0, "repetitions": 1}
+DEFAULT_SIM = {name: _SIM_DEFAULTS[name] for name in rollout.SIM_INFO} | {
+    "coupling_pair": list(_SIM_DEFAULTS["coupling_pair"]),
+    "dt": plant.DEFAULT_DT,
+}
+
+
+def _unknown(key, allowed, what="key"):
+    close = difflib.get_close_matches(key, allowed, n=1)
+    hint = f" (did you mean {close[0]}?)" if close else ""
+    return f"{key}: unknown {what}{hint}; allowed: {', '.join(allowed)}"
+
+
+def _stable_hash(text):
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
+
+
+def _is_number(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _is_int(x):
+    return isinstance(x, int) and not isinstance(x, bool)

@@ -1,0 +1,42 @@
+"""One pointing and its transparent-mode reference: ``absynth simulate``."""
+
+import time
+
+import numpy as np
+
+from absynth.sim import batch, metrics, rollout
+from absynth.sim import plant as plant_lib
+from absynth.sim import subject as subj
+
+
+def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
+    """Metrics of one controlled reach and of the same reach with the field off.
+
+    Both reaches (same subject, target and noise seed) run as one batch of two
+    through the batch engine; ``hand_path_dev_*`` of the controlled reach is
+    measured against the transparent one.
+
+    Returns:
+      ``(transparent, controlled, seconds)``: two ``{metric: value}`` dicts and
+      the wall time of the batch (compiling included on a cold cache).
+    """
+    plant = plant_lib.build_plant()
+    cfg = rollout.SimConfig(duration=duration)
+    cfg.steps(plant.dt)  # a ValueError names a duration that is not whole samples
+    sc = rollout.make_scenario(plant, subject=subj.PRESETS[subject](), target=target, seed=seed)
+    sc = sc._replace(field=batch.field([0.0, k], [0.0, eps], [C, C]))
+    axes = rollout.Scenario(
+        field=rollout.FieldParams(k=0, eps=0, C=0, alpha_max=None),
+        subject=rollout.SubjectParams(*(None,) * len(rollout.SubjectParams._fields)),
+        plant=plant_lib.PlantParams(*(None,) * len(plant_lib.PlantParams._fields)),
+        target=None,
+        seed=None,
+    )
+    engine = batch.Engine(plant, cfg, log=None)
+    t0 = time.perf_counter()
+    out = engine.run("outcome", sc, axes)
+    ref_hand = np.repeat(out.hand[:1], 2, axis=0)
+    values = engine.score(out, ref_hand)
+    seconds = time.perf_counter() - t0
+    per_reach = [{name: values[name][i] for name in metrics.METRIC_NAMES} for i in (0, 1)]
+    return per_reach[0], per_reach[1], seconds

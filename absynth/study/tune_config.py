@@ -1,0 +1,139 @@
+"""The ``[tune]`` table of a tuning config: what is free, its bounds, the loss, the held-out set."""
+
+from absynth.sim import subject as subj
+from absynth.study.schema import SCHEMA, ConfigError, _is_int, _is_number, _unknown
+
+FREE_PARAMS = {  # free parameter -> default bounds
+    "controller.k": (0.0, 5.0),
+    "controller.eps": (0.0, 1.0),
+    "controller.C": (-1.0, 1.0),
+    "controller.alpha_max": (1.0, 100.0),
+}
+TUNE_KEYS = (
+    "free",
+    "bounds",
+    "steps",
+    "learning_rate",
+    "schedule",
+    "gradient",
+    "resample",
+    "loss",
+    "holdout",
+)
+LOSS_KEYS = {
+    "hand_path": 1e4,
+    "energy": 10.0,
+    "constraint": 100.0,
+    "residual_target": 0.0,
+    "coordination": 0.0,
+    "coordination_reference": "healthy",
+}
+HOLDOUT_KEYS = ("repetitions", "seed", "points")
+_TUNE_ALLOWED = {
+    "steps": ("an integer in [1, 100000]", lambda v: _is_int(v) and 1 <= v <= 100000, 50),
+    "learning_rate": ("a number in (0, 10]", lambda v: _is_number(v) and 0 < v <= 10, 0.05),
+    "schedule": (
+        "'constant', 'cosine' or 'exponential'",
+        lambda v: v in ("constant", "cosine", "exponential"),
+        "cosine",
+    ),
+    "gradient": (
+        "'auto', 'forward' or 'reverse'",
+        lambda v: v in ("auto", "forward", "reverse"),
+        "auto",
+    ),
+    "resample": ("true or false", lambda v: isinstance(v, bool), False),
+}
+
+
+def parse(raw, axes):
+    """Validate ``[tune]``; the start values come from ``[controller]``."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"[tune] must be a table, got {raw!r}")
+    for key in raw:
+        if key not in TUNE_KEYS:
+            raise ConfigError(_unknown(f"tune.{key}", [f"tune.{k}" for k in TUNE_KEYS]))
+    controller_axes = [k for a in axes for k in a.keys if k.startswith("controller.")]
+    if controller_axes:
+        raise ConfigError(
+            f"{controller_axes[0]}: a tuning run starts from fixed controller "
+            "values; give one value (the start), not an axis"
+        )
+    free = raw.get("free", ["controller.k", "controller.eps"])
+    if not (
+        isinstance(free, list)
+        and free
+        and all(f in FREE_PARAMS for f in free)
+        and len(set(free)) == len(free)
+    ):
+        raise ConfigError(
+            f"tune.free = {free!r}: a list of distinct parameters from {', '.join(FREE_PARAMS)}"
+        )
+    bounds = {k: list(FREE_PARAMS[k]) for k in free}
+    given = raw.get("bounds", {})
+    if not isinstance(given, dict):
+        raise ConfigError(f"tune.bounds = {given!r}: a table of parameter = [low, high]")
+    for key, b in given.items():
+        if key not in free:
+            raise ConfigError(f"tune.bounds.{key}: not a free parameter ({', '.join(free)})")
+        if not (
+            isinstance(b, list) and len(b) == 2 and all(_is_number(x) for x in b) and b[0] < b[1]
+        ):
+            raise ConfigError(f"tune.bounds.{key} = {b!r}: [low, high] with low < high")
+        spec = SCHEMA["controller"][key.split(".")[1]]
+        if key != "controller.C" and (b[0] < spec.low or b[1] > spec.high):
+            raise ConfigError(
+                f"tune.bounds.{key} = {b!r}: must lie in [{spec.low:g}, {spec.high:g}]"
+            )
+        bounds[key] = [float(b[0]), float(b[1])]
+    out = {"free": free, "bounds": bounds}
+    for key, (allowed, ok, default) in _TUNE_ALLOWED.items():
+        value = raw.get(key, default)
+        if not ok(value):
+            raise ConfigError(f"tune.{key} = {value!r}: must be {allowed}")
+        out[key] = value
+    loss = dict(LOSS_KEYS)
+    given = raw.get("loss", {})
+    if not isinstance(given, dict):
+        raise ConfigError(f"tune.loss = {given!r}: a table of weights")
+    for key, value in given.items():
+        if key not in LOSS_KEYS:
+            raise ConfigError(_unknown(f"tune.loss.{key}", [f"tune.loss.{k}" for k in LOSS_KEYS]))
+        if key == "coordination_reference":
+            if value not in subj.PRESETS:
+                raise ConfigError(
+                    f"tune.loss.{key} = {value!r}: one of {', '.join(sorted(subj.PRESETS))}"
+                )
+        elif not (_is_number(value) and value >= 0):
+            raise ConfigError(f"tune.loss.{key} = {value!r}: a number >= 0")
+        loss[key] = value
+    if not any(loss[k] for k in ("hand_path", "energy", "constraint", "coordination")):
+        raise ConfigError("tune.loss: every weight is 0; nothing to minimise")
+    if "controller.C" in free and loss["constraint"] and not loss["coordination"]:
+        raise ConfigError(
+            "tune.free frees controller.C under a constraint penalty alone: a "
+            "free C can always be chosen to be 'met'; weight "
+            "tune.loss.coordination instead"
+        )
+    out["loss"] = loss
+    holdout = raw.get("holdout", {})
+    if not isinstance(holdout, dict):
+        raise ConfigError(f"tune.holdout = {holdout!r}: a table")
+    for key in holdout:
+        if key not in HOLDOUT_KEYS:
+            raise ConfigError(
+                _unknown(f"tune.holdout.{key}", [f"tune.holdout.{k}" for k in HOLDOUT_KEYS])
+            )
+    out["holdout"] = {
+        "repetitions": holdout.get("repetitions", 4),
+        "seed": holdout.get("seed", 1_000_003),
+        "points": holdout.get("points"),
+    }
+    if not (_is_int(out["holdout"]["repetitions"]) and out["holdout"]["repetitions"] >= 0):
+        raise ConfigError(
+            f"tune.holdout.repetitions = {out['holdout']['repetitions']!r}: an integer >= 0 "
+            "(0: no held-out evaluation)"
+        )
+    if not (_is_int(out["holdout"]["seed"]) and 0 <= out["holdout"]["seed"] < 2**32):
+        raise ConfigError(f"tune.holdout.seed = {out['holdout']['seed']!r}: an integer seed")
+    return out

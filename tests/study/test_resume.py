@@ -1,0 +1,134 @@
+"""Resume that survives anything a real run meets: another machine, a torn or corrupt
+chunk file, a kill during the reference pass, a second writer.
+
+Each starts from a copy of the uninterrupted tiny sweep (``reference_run``) or a
+killed run of it, and must end with its dataset.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import xarray as xr
+from conftest import TINY_SWEEP
+
+from absynth.cli import main
+from absynth.store import rundir
+from absynth.study import config, sweep
+
+
+def _open(path):
+    with xr.open_dataset(path, engine="scipy") as ds:
+        return ds.load()
+
+
+def _env(**extra):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    env.pop("XLA_FLAGS", None)
+    return env | extra
+
+
+def _unfinished_copy(reference_run, tmp_path, drop_chunks=(), drop_refs=()):
+    """The reference run as a killed run would leave it: some chunk files gone."""
+    out = tmp_path / "run"
+    shutil.copytree(reference_run, out)
+    for name in ("metrics.nc", "traces.nc", ".lock"):
+        (out / name).unlink(missing_ok=True)
+    for i in drop_chunks:
+        rundir.chunk_path(out, "chunk", i).unlink()
+    for i in drop_refs:
+        rundir.chunk_path(out, "ref", i).unlink()
+    return out
+
+
+def test_the_manifest_records_the_chunk_layout(reference_run):
+    layout = json.loads((reference_run / "manifest.json").read_text())["layout"]
+    # tiny: 32 rollouts and 8 references, chunk_size 3 on one device
+    assert layout["main"]["size"] == 3 and len(layout["main"]["ranges"]) == 11
+    assert layout["ref"]["ranges"][-1] == [6, 8]
+
+
+def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(
+    reference_run, tmp_path
+):
+    out = _unfinished_copy(reference_run, tmp_path, drop_chunks=(2, 7, 10), drop_refs=(1,))
+    before = json.loads((out / "manifest.json").read_text())["layout"]
+    r = subprocess.run(
+        [sys.executable, "-m", "absynth", "sweep", "--resume", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+    )
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["layout"] == before  # not re-chunked for 2 devices (6 a chunk)
+    assert manifest["resumed"][-1]["devices"] == ["cpu (cpu:0)", "cpu (cpu:1)"]
+    for i, (start, stop) in enumerate(before["main"]["ranges"]):
+        assert len(np.load(rundir.chunk_path(out, "chunk", i))["diverged"]) == stop - start
+    # The re-run chunks ran 2 lanes a device instead of 3: the same rollouts, compiled
+    # for another batch shape, so equal to float32 rounding, not bit for bit.
+    new, ref = _open(out / "metrics.nc"), _open(reference_run / "metrics.nc")
+    for name in ref.data_vars:
+        np.testing.assert_allclose(new[name], ref[name], rtol=2e-5, atol=1e-7, err_msg=name)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "bit_flip", "wrong_length"])
+def test_a_corrupt_chunk_is_recomputed_never_merged(reference_run, tmp_path, capsys, damage):
+    out = _unfinished_copy(reference_run, tmp_path)
+    path = rundir.chunk_path(out, "chunk", 4)
+    data = bytearray(path.read_bytes())
+    if damage == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "bit_flip":
+        data[len(data) // 2] ^= 0xFF  # inside an array: only the zip's CRC-32 sees it
+        path.write_bytes(bytes(data))
+    else:
+        arrays = rundir.load_npz(path)
+        rundir.atomic_write_npz(path, {k: v[:1] for k, v in arrays.items()})
+    sweep.run(config.loads(TINY_SWEEP), out, resume=True)
+    assert f"{path}: " in capsys.readouterr().err  # named, and recomputed
+    assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+
+
+def test_kill_9_during_the_reference_pass_resumes(reference_run, tiny_file, tmp_path):
+    out = tmp_path / "killed"
+    driver = textwrap.dedent(f"""
+        import os, signal, sys
+        from absynth.store import rundir
+        write = rundir.atomic_write_npz
+        def dying_write(path, arrays):
+            write(path, arrays)
+            if path.name == "ref-00001.npz":
+                os.kill(os.getpid(), signal.SIGKILL)
+        rundir.atomic_write_npz = dying_write
+        from absynth.cli import main
+        sys.exit(main(["sweep", {str(tiny_file)!r}, "--out", {str(out)!r}]))
+    """)
+    r = subprocess.run(
+        [sys.executable, "-c", driver], capture_output=True, text=True, timeout=600, env=_env()
+    )
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    assert sorted(p.name for p in (out / "refs").iterdir()) == ["ref-00000.npz", "ref-00001.npz"]
+    assert not (out / "chunks").exists()
+    assert main(["sweep", "--resume", str(out)]) == 0
+    assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+
+
+def test_a_second_writer_is_refused_and_the_run_left_alone(reference_run, tmp_path, capsys):
+    out = _unfinished_copy(reference_run, tmp_path, drop_chunks=(0,))
+    with rundir.lock(out):  # as a running `absynth sweep` holds it
+        listing = sorted(p.name for p in out.rglob("*"))
+        with pytest.raises(SystemExit) as e:
+            main(["sweep", "--resume", str(out)])
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert f"process {os.getpid()}" in err and "is writing this run directory" in err
+    assert sorted(p.name for p in out.rglob("*")) == listing
+    assert not rundir.chunk_path(out, "chunk", 0).exists()
