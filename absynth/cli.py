@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from absynth.sim import subject as subj
+from absynth.sim.rollout import FIELD_DEFAULTS, SimConfig
+from absynth.study.schema import SCHEMA
 
 CONSTRAINT_HELP = (
     "constraint matrix C (l x 4), entries by ',' and rows by ';', joints in the seed's "
@@ -64,13 +66,11 @@ def parse_vector(text: str, flag: str, n: int = 3) -> np.ndarray:
     return v
 
 
-def _check_range(value, flag, low=None, high=None, allowed=""):
-    if (
-        not np.isfinite(value)
-        or (low is not None and value < low)
-        or (high is not None and value > high)
-    ):
-        raise UsageError(f"{flag} {value:g}: must be {allowed}")
+def _check_param(value, flag, param):
+    """A flag's number against the schema's range for that parameter."""
+    low_ok = value > param.low if param.open_low else value >= param.low
+    if not (np.isfinite(value) and low_ok and value <= param.high):
+        raise UsageError(f"{flag} {value:g}: must be {param.allowed()}")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -87,7 +87,16 @@ def build_parser() -> argparse.ArgumentParser:
         "constraint-field controller (Crocher, Sahbani & Morel) on a reaching subject.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _simulate_parser(sub)
+    _sweep_parser(sub)
+    _tune_parser(sub)
+    _report_parser(sub)
+    _paper_parser(sub)
+    _bench_parser(sub)
+    return parser
 
+
+def _simulate_parser(sub):
     sim = sub.add_parser(
         "simulate",
         help="simulate one reach and its transparent-mode reference; print its metrics",
@@ -102,19 +111,25 @@ def build_parser() -> argparse.ArgumentParser:
         '  absynth simulate --k 0.4 --eps 0.8 --C "0,1,0,3" --json   # seed mode 4',
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    k, eps = SCHEMA["controller"]["k"], SCHEMA["controller"]["eps"]
     sim.add_argument(
         "--k",
         type=float,
-        default=0.0,
-        help="field gain k [N m s/rad], >= 0 (default 0: transparent)",
+        default=FIELD_DEFAULTS.k,
+        help=f"field gain k, {k.allowed()} (default {FIELD_DEFAULTS.k:g}: transparent)",
     )
     sim.add_argument(
         "--eps",
         type=float,
-        default=0.0,
-        help="non-dissipative share eps in [0, 1] (default 0: purely dissipative)",
+        default=FIELD_DEFAULTS.eps,
+        help=f"non-dissipative share eps, {eps.allowed()} (default {FIELD_DEFAULTS.eps:g}: "
+        "purely dissipative)",
     )
-    sim.add_argument("--C", default="0,0.75,0,1", help=CONSTRAINT_HELP)
+    sim.add_argument(
+        "--C",
+        default=";".join(",".join(f"{v:g}" for v in row) for row in FIELD_DEFAULTS.C),
+        help=CONSTRAINT_HELP,
+    )
     sim.add_argument(
         "--target",
         default=",".join(f"{v:g}" for v in subj.PAPER_TARGET),
@@ -131,14 +146,17 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--duration",
         type=float,
-        default=2.0,
-        help="simulated time per reach [s] (default 2.0; multiple of 0.01)",
+        default=SimConfig.duration,
+        help=f"simulated time per reach [s] (default {SimConfig.duration:g}; a whole number "
+        "of 100 Hz samples)",
     )
     sim.add_argument(
         "--json", action="store_true", help="print the metrics as one JSON object on the last line"
     )
     sim.set_defaults(run=cmd_simulate)
 
+
+def _sweep_parser(sub):
     sw = sub.add_parser(
         "sweep",
         help="run a parameter study from a TOML file into a labelled dataset",
@@ -186,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     dist.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
     sw.set_defaults(run=cmd_sweep)
 
+
+def _tune_parser(sub):
     tn = sub.add_parser(
         "tune",
         help="find gains by following gradients of the simulation itself",
@@ -215,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tn.set_defaults(run=cmd_tune)
 
+
+def _report_parser(sub):
     rp = sub.add_parser(
         "report",
         help="draw a run's figures and write DIR/report/index.html",
@@ -240,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-render", action="store_true", help="skip the rendered filmstrip")
     rp.set_defaults(run=cmd_report)
 
+
+def _paper_parser(sub):
     pp = sub.add_parser(
         "paper",
         help="the seed's experiment in silico, with its claims checked",
@@ -271,6 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
     pp.set_defaults(run=cmd_paper)
 
+
+def _bench_parser(sub):
     bn = sub.add_parser(
         "bench",
         help="the throughput benchmark (benchmarks/throughput.py; a source checkout)",
@@ -281,7 +307,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bn.add_argument("args", nargs=argparse.REMAINDER)
     bn.set_defaults(run=cmd_bench)
-    return parser
 
 
 def _add_out_and_set(p, default_out, set_help):
@@ -301,11 +326,10 @@ def _run_dir(out, name):
 def cmd_simulate(args) -> int:
     C = parse_matrix(args.C)
     target = parse_vector(args.target, "--target")
-    _check_range(args.k, "--k", low=0.0, allowed="a gain >= 0 N m s/rad")
-    _check_range(args.eps, "--eps", 0.0, 1.0, allowed="in [0, 1]")
-    _check_range(args.duration, "--duration", low=0.01, high=60.0, allowed="in [0.01, 60] s")
-    if not 0 <= args.seed < 2**32:
-        raise UsageError(f"--seed {args.seed}: must be in [0, 2^32)")
+    _check_param(args.k, "--k", SCHEMA["controller"]["k"])
+    _check_param(args.eps, "--eps", SCHEMA["controller"]["eps"])
+    _check_param(args.duration, "--duration", SCHEMA["sim"]["duration"])
+    _check_param(args.seed, "--seed", SCHEMA["run"]["seed"])
     if C.shape[0] > 1:
         print(
             f"note: {C.shape[0]} constraints on 4 joints exceed the pointing task's one "
@@ -316,7 +340,6 @@ def cmd_simulate(args) -> int:
     from absynth import jaxenv
     from absynth.sim import metrics
     from absynth.sim.plant import DEFAULT_DT
-    from absynth.sim.rollout import SimConfig
     from absynth.study import single
 
     try:
@@ -468,9 +491,13 @@ def cmd_paper(args) -> int:
 
     jaxenv.enable_compilation_cache()
     try:
-        paper.run(args.subject, run_dir, args.set, report=not args.no_report)
+        paper.run(args.subject, run_dir, args.set)
     except (config_lib.ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
+    if not args.no_report:
+        from absynth.report import page
+
+        print(f"report: {page.write(run_dir)}", file=sys.stderr)
     return 0
 
 

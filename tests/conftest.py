@@ -1,8 +1,14 @@
-"""Shared test set-up: strict JAX, a persistent compile cache, one plant per session."""
+"""Shared test set-up: strict JAX, a persistent compile cache, one plant per session.
+
+Strict: implicit rank promotion raises in all of absynth's code (MJX's own
+stages, which rely on it, run under ``plant._mjx_shapes``); tests that compare
+with finite differences or MuJoCo C switch float64 on themselves.
+"""
 
 import os
 from pathlib import Path
 
+import jax
 import pytest
 
 CACHE = Path(
@@ -12,6 +18,7 @@ CACHE = Path(
 from absynth import jaxenv  # noqa: E402
 
 jaxenv.enable_compilation_cache(CACHE)
+jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
 @pytest.fixture(scope="session")

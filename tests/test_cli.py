@@ -55,8 +55,8 @@ def test_simulate_table_names_units(capsys):
 @pytest.mark.parametrize(
     "flags, message",
     [
-        (["--eps", "1.5"], "--eps 1.5: must be in [0, 1]"),
-        (["--k", "-1"], "--k -1: must be a gain >= 0"),
+        (["--eps", "1.5"], "--eps 1.5: must be a number in [0, 1]"),
+        (["--k", "-1"], "--k -1: must be a number in [0, 1000] N m s/rad"),
         (["--C", "0,1,0"], "--C '0,1,0': each row needs 4 entries"),
         (["--C", "0,1,0,3;0,2,0,6"], "full row rank"),
         (["--C", "1,0,0,0;0,1,0,0;0,0,1,0;0,0,0,1"], "1 to 3 rows"),

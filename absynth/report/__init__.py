@@ -1,0 +1,1 @@
+"""Figures and the static page of a run directory; reads its files, recomputes nothing."""

@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from absynth.sim.params import Info, check_table
 
@@ -78,7 +79,8 @@ def projector(C: jax.Array) -> jax.Array:
       ``C qdot = 0``. Computed once per rollout, not per control step.
     """
     _check_constraint_shape(C)
-    return C.T @ jnp.linalg.solve(C @ C.T, C)
+    xp = np if isinstance(C, np.ndarray) else jnp  # numpy in, float64 numpy out (host use)
+    return C.T @ xp.linalg.solve(C @ C.T, C)
 
 
 def field_alpha(a, b, alpha_max):

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from absynth.sim import controller
 from absynth.sim.numerics import safe_div, safe_norm
 from absynth.sim.rollout import Outcome, SimConfig
 
@@ -153,3 +154,16 @@ def normalized_covariance(sums):
 def pooled(sums):
     """The sums of several reaches (leading axis) as one reach's (numpy)."""
     return type(sums)(*(np.asarray(x).sum(0) for x in sums))
+
+
+def constraint_residual_of(C, sums):
+    """``constraint_residual`` of each reach against any C, from its sums (numpy, float64).
+
+    ``sqrt(tr(P O) / tr(O))`` with ``O = sum qdot qdot^T``: the number the rollout
+    accumulates (``violation_sq / speed_sq``) for its own C, for any other C after
+    the fact (a transparent reach against the C identified from it, say).
+    """
+    P = controller.projector(np.asarray(C, float))
+    O = np.asarray(sums.qdot_outer, float)
+    violation = np.maximum(np.einsum("ij,nji->n", P, O), 0.0)  # >= 0 but for rounding
+    return np.sqrt(violation / np.einsum("nii->n", O)).astype(np.float32)

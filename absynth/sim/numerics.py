@@ -29,18 +29,6 @@ def straight_through(x, x_processed):
     return x + jax.lax.stop_gradient(x_processed - x)
 
 
-def soft_limit_torque(q, lower, upper, stiffness, width):
-    """Smooth penalty torque that pushes ``q`` back inside ``[lower, upper]``.
-
-    Zero well inside the range, ``stiffness * overshoot`` well outside it, and
-    smooth across the bounds over a band of ``width`` [rad]; it adds no
-    constraint rows to the MuJoCo model.
-    """
-    push_up = jax.nn.softplus((lower - q) / width)
-    push_down = jax.nn.softplus((q - upper) / width)
-    return stiffness * width * (push_up - push_down)
-
-
 def det3(a, b, c):
     """Determinant of the 3x3 matrix with columns a, b, c (triple product)."""
     return jnp.dot(a, jnp.cross(b, c))

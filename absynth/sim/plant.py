@@ -375,10 +375,16 @@ def _subtree_mass(m: mjx.Model, body_mass):
 # --- stepping ---------------------------------------------------------------
 
 
+def _mjx_shapes():
+    """MJX's own code broadcasts across ranks; absynth's (and its tests) need not allow it."""
+    return jax.numpy_rank_promotion("allow")
+
+
 def evaluate(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     """Position and velocity stages at the current state (kinematics, M, bias)."""
-    d = mjx_forward.fwd_position(m, d)
-    return mjx_forward.fwd_velocity(m, d)
+    with _mjx_shapes():
+        d = mjx_forward.fwd_position(m, d)
+        return mjx_forward.fwd_velocity(m, d)
 
 
 def advance(m: mjx.Model, d: mjx.Data, qfrc_applied) -> mjx.Data:
@@ -392,9 +398,12 @@ def advance(m: mjx.Model, d: mjx.Data, qfrc_applied) -> mjx.Data:
     drop because it does not know the zeros (benchmarks/NOTES.md, v5).
     """
     qfrc_smooth = d.qfrc_passive - d.qfrc_bias + qfrc_applied
-    qacc = mjx_smooth.solve_m(m, d, qfrc_smooth)
-    d = d.replace(qfrc_applied=qfrc_applied, qfrc_smooth=qfrc_smooth, qacc_smooth=qacc, qacc=qacc)
-    return mjx_forward.euler(m, d)
+    with _mjx_shapes():
+        qacc = mjx_smooth.solve_m(m, d, qfrc_smooth)
+        d = d.replace(
+            qfrc_applied=qfrc_applied, qfrc_smooth=qfrc_smooth, qacc_smooth=qacc, qacc=qacc
+        )
+        return mjx_forward.euler(m, d)
 
 
 def initial_data(plant: Plant, q_exo, q_arm) -> mjx.Data:
@@ -417,7 +426,7 @@ def hinge_jacobian(d: mjx.Data, joints: np.ndarray, moves: np.ndarray, point) ->
       point: (3,) world point [m].
     """
     axes, anchors = d.xaxis[joints], d.xanchor[joints]
-    columns = jnp.cross(axes, point - anchors) * jnp.asarray(moves, axes.dtype)[:, None]
+    columns = jnp.cross(axes, point[None, :] - anchors) * jnp.asarray(moves, axes.dtype)[:, None]
     return columns.T
 
 
@@ -435,7 +444,7 @@ def exo_gravity_torque(m: mjx.Model, d: mjx.Data, layout: Layout) -> jax.Array:
     The torque gravity exerts; a compensation applies its negative.
     """
     axes, anchors = d.xaxis[layout.exo_jnt], d.xanchor[layout.exo_jnt]
-    weight = m.body_mass[:, None] * jnp.asarray(GRAVITY, d.xipos.dtype)  # (nbody, 3)
+    weight = m.body_mass[:, None] * jnp.asarray(GRAVITY, d.xipos.dtype)[None, :]  # (nbody, 3)
     lever = d.xipos[None, :, :] - anchors[:, None, :]  # (4, nbody, 3)
     moment = jnp.cross(lever, weight[None]) * jnp.asarray(layout.exo_gravity_mask)[..., None]
     return jnp.einsum("jk,jk->j", axes, moment.sum(axis=1))
@@ -443,7 +452,20 @@ def exo_gravity_torque(m: mjx.Model, d: mjx.Data, layout: Layout) -> jax.Array:
 
 def mass_matrix(m: mjx.Model, d: mjx.Data) -> jax.Array:
     """(nv, nv) joint-space inertia of an evaluated ``d`` (armature included)."""
-    return mjx.full_m(m, d)
+    with _mjx_shapes():
+        return mjx.full_m(m, d)
+
+
+def soft_limit_torque(q, lower, upper, stiffness, width):
+    """Smooth penalty torque that pushes ``q`` back inside ``[lower, upper]``.
+
+    Zero well inside the range, ``stiffness * overshoot`` well outside it, and
+    smooth across the bounds over a band of ``width`` [rad]; it adds no
+    constraint rows to the MuJoCo model.
+    """
+    push_up = jax.nn.softplus((lower - q) / width)
+    push_down = jax.nn.softplus((q - upper) / width)
+    return stiffness * width * (push_up - push_down)
 
 
 def dry_friction_torque(qdot, dry_friction, speed):

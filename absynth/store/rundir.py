@@ -86,13 +86,14 @@ def load_npz(path: Path) -> dict:
         return {k: z[k] for k in z.files}
 
 
-def load_chunk(path: Path, keys, rows: int, log=sys.stderr) -> dict | None:
+def load_chunk(path: Path, keys, rows: int, stream=None) -> dict | None:
     """A chunk file's arrays if it is whole and as expected, else None (recompute it).
 
     Args:
       path: the chunk file.
       keys: the arrays it must hold.
       rows: the leading length each must have (the chunk's rollouts).
+      stream: where to say why a file is not used (default: stderr).
     """
     if not path.is_file():
         return None
@@ -106,8 +107,7 @@ def load_chunk(path: Path, keys, rows: int, log=sys.stderr) -> dict | None:
         if not missing and not short:
             return arrays
         why = f"missing {sorted(missing)}" if missing else f"{short[0]} has the wrong length"
-    if log is not None:
-        print(f"{path}: {why}; recomputing it", file=log)
+    print(f"{path}: {why}; recomputing it", file=stream or sys.stderr)
     return None
 
 

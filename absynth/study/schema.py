@@ -155,3 +155,12 @@ def _is_number(x):
 
 def _is_int(x):
     return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_rows(x, n):
+    """A non-empty list of rows, each a list of ``n`` finite numbers."""
+    return (
+        isinstance(x, list)
+        and bool(x)
+        and all(isinstance(r, list) and len(r) == n and all(_is_number(v) for v in r) for r in x)
+    )

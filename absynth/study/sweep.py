@@ -30,7 +30,7 @@ from jax.experimental import multihost_utils
 
 from absynth.sim import batch, metrics
 from absynth.sim import plant as plant_lib
-from absynth.store import datasets, rundir
+from absynth.store import datasets, rundir, tomlfile
 from absynth.study import config as config_lib
 from absynth.study import grid
 from absynth.study.config import sim_config
@@ -257,7 +257,7 @@ def _start_manifest(spec, plan, run_dir, resume, writer, devices, layout):
         dropped_targets=[{"offset": t, "reason": r} for t, r in plan.dropped],
     )
     if writer:
-        rundir.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
+        rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(spec.effective))
         rundir.atomic_write_json(run_dir / "plan.json", plan_summary(plan, layout))
         rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     return manifest, layout

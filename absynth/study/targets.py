@@ -8,6 +8,7 @@ from absynth.study.schema import (
     ConfigError,
     _is_int,
     _is_number,
+    _is_rows,
     _stable_hash,
     _unknown,
 )
@@ -28,13 +29,7 @@ def parse(cfg, seed):
     kind = given[0]
     value = cfg[kind]
     if kind == "points":
-        if not (
-            isinstance(value, list)
-            and value
-            and all(
-                isinstance(p, list) and len(p) == 3 and all(_is_number(x) for x in p) for p in value
-            )
-        ):
+        if not _is_rows(value, 3):
             raise ConfigError(
                 f"targets.points = {value!r}: a list of [x, y, z] offsets from the start point [m]"
             )

@@ -47,7 +47,7 @@ from absynth.sim import batch, controller, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.numerics import safe_norm
-from absynth.store import datasets, rundir
+from absynth.store import datasets, rundir, tomlfile
 from absynth.study import config as config_lib
 from absynth.study import grid, identify, optim, tune_config
 from absynth.study.config import sim_config
@@ -256,7 +256,7 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
         batch=problem.plan.n_points,
         dropped_targets=[{"offset": o, "reason": r} for o, r in problem.plan.dropped],
     )
-    rundir.atomic_write_text(run_dir / "config.toml", config_lib.dumps_toml(spec.effective))
+    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(spec.effective))
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(
         f"tuning {', '.join(t['free'])} ({problem.n_free} scalars, {problem.mode} mode) over "
@@ -264,56 +264,7 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
         file=stream,
     )
 
-    lr = optim.schedule(t["schedule"], t["learning_rate"], t["steps"])
-    theta = {n: np.asarray(v, np.float32) for n, v in problem.theta0.items()}
-    state = optim.adam_init({n: jnp.asarray(v) for n, v in theta.items()})
-    scale, rows = 1.0, []
-    sc, axes = problem.batch()
-    refs = problem.references(sc, axes)
-    t_compile = time.perf_counter()
-    progress = None
-    for step in range(t["steps"]):
-        if t["resample"] and step:
-            sc, axes = problem.batch(step=step)
-            refs = problem.references(sc, axes)
-        t0 = time.perf_counter()
-        total, terms, grad = jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
-        elapsed = time.perf_counter() - t0
-        if progress is None:  # the first step compiled
-            manifest["timings"]["compile_and_first_step_s"] = time.perf_counter() - t_compile
-            progress = Progress(t["steps"], "steps", "tune", stream)
-        grad_np = {n: np.asarray(g, float) for n, g in grad.items()}
-        gnorm = float(np.sqrt(sum(np.sum(g**2) for g in grad_np.values())))
-        accepted = bool(np.isfinite(float(total)) and np.isfinite(gnorm))
-        candidate = None
-        if accepted:
-            new, new_state = optim.adam_update(
-                {n: jnp.asarray(g, jnp.float32) for n, g in grad_np.items()},
-                state,
-                {n: jnp.asarray(v) for n, v in theta.items()},
-                lr(step) * scale,
-                {n: jnp.asarray(v, jnp.float32) for n, v in problem.lower.items()},
-                {n: jnp.asarray(v, jnp.float32) for n, v in problem.upper.items()},
-            )
-            candidate = project_to_bounds(
-                {n: np.asarray(v) for n, v in new.items()}, problem.lower, problem.upper
-            )
-            accepted = acceptable(candidate)
-        row = {"step": step, "loss": float(total)} | {k: float(terms[k]) for k in TERMS}
-        row |= param_columns(theta) | {
-            "grad_norm": gnorm,
-            "lr": lr(step) * scale,
-            "accepted": int(accepted),
-            "time_s": elapsed,
-            "diverged": int(terms["diverged"]),
-        }
-        rows.append(row)
-        if accepted:
-            theta = {n: v.astype(np.float32) for n, v in candidate.items()}
-            state = new_state
-        else:
-            scale *= 0.5  # never apply a non-finite step; retry smaller
-        progress.update(1)
+    rows, theta, (sc, axes, refs) = _optimise(problem, manifest, stream)
     _write_log(run_dir / "tune_log.csv", rows)
 
     steady = [r["time_s"] for r in rows[1:]] or [rows[0]["time_s"]]
@@ -337,6 +288,68 @@ def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(summary(rows, holdout, run_dir), file=stream)
     return run_dir
+
+
+def _optimise(problem, manifest, stream):
+    """The Adam steps: ``(log rows, final theta, the last batch and its references)``."""
+    t = problem.spec.tune
+    lr = optim.schedule(t["schedule"], t["learning_rate"], t["steps"])
+    theta = {n: np.asarray(v, np.float32) for n, v in problem.theta0.items()}
+    state = optim.adam_init({n: jnp.asarray(v) for n, v in theta.items()})
+    scale, rows = 1.0, []
+    sc, axes = problem.batch()
+    refs = problem.references(sc, axes)
+    t_compile = time.perf_counter()
+    progress = None
+    for step in range(t["steps"]):
+        if t["resample"] and step:
+            sc, axes = problem.batch(step=step)
+            refs = problem.references(sc, axes)
+        t0 = time.perf_counter()
+        total, terms, grad = jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
+        elapsed = time.perf_counter() - t0
+        if progress is None:  # the first step compiled
+            manifest["timings"]["compile_and_first_step_s"] = time.perf_counter() - t_compile
+            progress = Progress(t["steps"], "steps", "tune", stream)
+        grad_np = {n: np.asarray(g, float) for n, g in grad.items()}
+        gnorm = float(np.sqrt(sum(np.sum(g**2) for g in grad_np.values())))
+        candidate, new_state = None, None
+        accepted = bool(np.isfinite(float(total)) and np.isfinite(gnorm))
+        if accepted:
+            candidate, new_state = _adam_step(problem, state, theta, grad_np, lr(step) * scale)
+            accepted = acceptable(candidate)
+        row = {"step": step, "loss": float(total)} | {k: float(terms[k]) for k in TERMS}
+        row |= param_columns(theta) | {
+            "grad_norm": gnorm,
+            "lr": lr(step) * scale,
+            "accepted": int(accepted),
+            "time_s": elapsed,
+            "diverged": int(terms["diverged"]),
+        }
+        rows.append(row)
+        if accepted:
+            theta = {n: v.astype(np.float32) for n, v in candidate.items()}
+            state = new_state
+        else:
+            scale *= 0.5  # never apply a non-finite step; retry smaller
+        progress.update(1)
+    return rows, theta, (sc, axes, refs)
+
+
+def _adam_step(problem, state, theta, grad, lr):
+    """One projected Adam step: ``(candidate theta, new optimiser state)``."""
+    new, new_state = optim.adam_update(
+        {n: jnp.asarray(g, jnp.float32) for n, g in grad.items()},
+        state,
+        {n: jnp.asarray(v) for n, v in theta.items()},
+        lr,
+        {n: jnp.asarray(v, jnp.float32) for n, v in problem.lower.items()},
+        {n: jnp.asarray(v, jnp.float32) for n, v in problem.upper.items()},
+    )
+    candidate = project_to_bounds(
+        {n: np.asarray(v) for n, v in new.items()}, problem.lower, problem.upper
+    )
+    return candidate, new_state
 
 
 def _write_log(path, rows):

@@ -92,8 +92,14 @@ def parse(raw, axes):
         if not ok(value):
             raise ConfigError(f"tune.{key} = {value!r}: must be {allowed}")
         out[key] = value
+    out["loss"] = _loss(raw.get("loss", {}), free)
+    out["holdout"] = _holdout(raw.get("holdout", {}))
+    return out
+
+
+def _loss(given, free):
+    """``tune.loss``: the weights, defaults filled in."""
     loss = dict(LOSS_KEYS)
-    given = raw.get("loss", {})
     if not isinstance(given, dict):
         raise ConfigError(f"tune.loss = {given!r}: a table of weights")
     for key, value in given.items():
@@ -115,8 +121,11 @@ def parse(raw, axes):
             "free C can always be chosen to be 'met'; weight "
             "tune.loss.coordination instead"
         )
-    out["loss"] = loss
-    holdout = raw.get("holdout", {})
+    return loss
+
+
+def _holdout(holdout):
+    """``tune.holdout``: the held-out reaches the tuned gains are judged on."""
     if not isinstance(holdout, dict):
         raise ConfigError(f"tune.holdout = {holdout!r}: a table")
     for key in holdout:
@@ -124,16 +133,16 @@ def parse(raw, axes):
             raise ConfigError(
                 _unknown(f"tune.holdout.{key}", [f"tune.holdout.{k}" for k in HOLDOUT_KEYS])
             )
-    out["holdout"] = {
+    h = {
         "repetitions": holdout.get("repetitions", 4),
         "seed": holdout.get("seed", 1_000_003),
         "points": holdout.get("points"),
     }
-    if not (_is_int(out["holdout"]["repetitions"]) and out["holdout"]["repetitions"] >= 0):
+    if not (_is_int(h["repetitions"]) and h["repetitions"] >= 0):
         raise ConfigError(
-            f"tune.holdout.repetitions = {out['holdout']['repetitions']!r}: an integer >= 0 "
+            f"tune.holdout.repetitions = {h['repetitions']!r}: an integer >= 0 "
             "(0: no held-out evaluation)"
         )
-    if not (_is_int(out["holdout"]["seed"]) and 0 <= out["holdout"]["seed"] < 2**32):
-        raise ConfigError(f"tune.holdout.seed = {out['holdout']['seed']!r}: an integer seed")
-    return out
+    if not (_is_int(h["seed"]) and 0 <= h["seed"] < 2**32):
+        raise ConfigError(f"tune.holdout.seed = {h['seed']!r}: an integer seed")
+    return h

@@ -95,16 +95,6 @@ def test_arm_template_holds_de_leva_for_the_nominal_subject():
     np.testing.assert_allclose(-spec.body("hand").pos[2], seg.length[1], rtol=1e-3)
 
 
-def test_de_leva_scaling():
-    male = anthropometry.segments(1.75, 70.0, 0.0)
-    np.testing.assert_allclose(male.mass, [0.0271 * 70, 0.0162 * 70, 0.0061 * 70])
-    np.testing.assert_allclose(male.length[:2], [0.1618 * 1.75, 0.1545 * 1.75])
-    np.testing.assert_allclose(male.com[0] / male.length[0], 0.5772)
-    half = anthropometry.segments(1.75, 70.0, 0.5)
-    female = anthropometry.segments(1.75, 70.0, 1.0)
-    np.testing.assert_allclose(half.mass, 0.5 * (male.mass + female.mass))
-
-
 def test_mjx_steps_like_mujoco_c(plant64, composed):
     """Same state, same applied joint forces, 300 steps: MJX (absynth's split step) == C."""
     rng = np.random.default_rng(1)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from absynth.store import tomlfile
 from absynth.study import config, grid
 from absynth.study.config import ConfigError
 
@@ -131,7 +132,7 @@ def test_set_overrides_parse_as_toml():
 
 def test_effective_config_round_trips_through_toml():
     spec = config.loads(BASE, ["controller.alpha_max=5.0"])
-    again = config.loads(config.dumps_toml(spec.effective))
+    again = config.loads(tomlfile.dumps(spec.effective))
     assert again.effective == spec.effective
     assert again.config_hash() == spec.config_hash()
     assert config.loads(BASE).config_hash() != spec.config_hash()

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from absynth.study import paper
+from absynth.study import claims, paper
 from absynth.study.config import ConfigError
 
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper") / "run"
-    paper.run("healthy", out, ["run.repetitions=3", "sim.duration=1.5"], report=False)
+    paper.run("healthy", out, ["run.repetitions=3", "sim.duration=1.5"])
     return out
 
 
@@ -84,7 +84,7 @@ def _inputs():
 def _verdicts(protocol, values, covs, per, best):
     return {
         c["claim"][:40]: c["verdict"]
-        for c in paper.claims(protocol, values, covs, per, best, "healthy")
+        for c in claims.claims(protocol, values, covs, per, best, "healthy")
     }
 
 

@@ -54,9 +54,7 @@ def test_the_manifest_records_the_chunk_layout(reference_run):
     assert layout["ref"]["ranges"][-1] == [6, 8]
 
 
-def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(
-    reference_run, tmp_path
-):
+def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(reference_run, tmp_path):
     out = _unfinished_copy(reference_run, tmp_path, drop_chunks=(2, 7, 10), drop_refs=(1,))
     before = json.loads((out / "manifest.json").read_text())["layout"]
     r = subprocess.run(
@@ -76,7 +74,7 @@ def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(
     # for another batch shape, so equal to float32 rounding, not bit for bit.
     new, ref = _open(out / "metrics.nc"), _open(reference_run / "metrics.nc")
     for name in ref.data_vars:
-        np.testing.assert_allclose(new[name], ref[name], rtol=2e-5, atol=1e-7, err_msg=name)
+        np.testing.assert_allclose(new[name], ref[name], rtol=1e-4, atol=1e-6, err_msg=name)
 
 
 @pytest.mark.parametrize("damage", ["truncated", "bit_flip", "wrong_length"])

@@ -1,0 +1,84 @@
+"""The batch engine: padding, sharding and compiling change nothing but speed."""
+
+import numpy as np
+import pytest
+
+from absynth.sim import batch, rollout
+
+CFG = rollout.SimConfig(duration=0.2)
+
+
+@pytest.fixture(scope="module")
+def engine(plant):
+    return batch.Engine(plant, CFG, log=None)
+
+
+def _gain_batch(plant, ks, seeds):
+    """Scenarios that vary k and the noise seed; everything else unbatched."""
+    sc = rollout.make_scenario(plant, k=0.0, C=[[0.0, 1.0, 0.0, 3.0]])
+    sc = sc._replace(
+        field=sc.field._replace(k=np.asarray(ks, float)), seed=np.asarray(seeds, np.uint32)
+    )
+    axes = jax_none_like(sc)._replace(
+        field=rollout.FieldParams(k=0, eps=None, C=None, alpha_max=None), seed=0
+    )
+    return sc, axes
+
+
+def jax_none_like(sc):
+    return rollout.Scenario(
+        field=rollout.FieldParams(None, None, None, None),
+        subject=rollout.SubjectParams(*(None,) * len(rollout.SubjectParams._fields)),
+        plant=type(sc.plant)(*(None,) * len(sc.plant)),
+        target=None,
+        seed=None,
+    )
+
+
+def test_a_padded_batch_equals_its_points_run_alone(plant, engine):
+    sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1, 2])
+    hand, diverged = engine.run("reference", sc, axes, size=4)  # padded with the last point
+    assert hand.shape[0] == 3 and not diverged.any()
+    for i in range(3):
+        one = sc._replace(field=sc.field._replace(k=sc.field.k[i : i + 1]), seed=sc.seed[i : i + 1])
+        h, _ = engine.run("reference", one, axes, size=4)
+        np.testing.assert_array_equal(h[0], hand[i])  # same program, same lane arithmetic
+
+
+def test_changing_values_never_recompiles(plant, engine):
+    sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1, 2])
+    engine.run("reference", sc, axes, size=4)
+    compiled = dict(engine._compiled)
+    again, _ = _gain_batch(plant, [0.3, 0.7, 5.0], [9, 8, 7])
+    engine.run("reference", again, axes, size=4)
+    assert engine._compiled.keys() == compiled.keys()
+
+
+def test_the_field_changes_the_reach_and_transparent_turns_it_off(plant, engine):
+    sc, axes = _gain_batch(plant, [0.0, 3.0], [5, 5])
+    hand, _ = engine.run("reference", sc, axes, size=4)
+    assert np.abs(hand[1] - hand[0]).max() > 1e-4
+    off, off_axes = batch.transparent(sc, axes)
+    assert off_axes.field == batch.UNBATCHED_FIELD and float(off.field.k) == 0.0
+
+
+def test_batch_size_is_checked_across_leaves(plant):
+    sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1])
+    with pytest.raises(ValueError, match="disagree on the batch size"):
+        batch.batch_size(sc, axes)
+
+
+def test_host_floats_casts_float64_only():
+    tree = {"a": np.zeros(2), "b": np.zeros(2, np.int32), "c": np.zeros(2, bool)}
+    out = batch.host_floats(tree)
+    assert out["a"].dtype == np.float32 and out["b"].dtype == np.int32 and out["c"].dtype == bool
+
+
+def test_programs_reduce_the_same_rollout(plant, engine):
+    sc, axes = _gain_batch(plant, [1.0, 2.0], [0, 1])
+    hand, _ = engine.run("reference", sc, axes, size=4)
+    out = engine.run("outcome", sc, axes, size=4)
+    assert out.trace is not None  # the outcome program records traces
+    np.testing.assert_allclose(out.hand, hand, atol=1e-6)
+    m = engine.run("metrics", sc, axes, hand, size=4)
+    np.testing.assert_allclose(m["hand_path_dev_rms"], 0.0, atol=1e-6)

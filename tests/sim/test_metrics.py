@@ -1,0 +1,72 @@
+"""The metrics' statistics against their definitions, from reach sums built by hand."""
+
+import numpy as np
+
+from absynth.sim import controller, metrics
+from absynth.sim.types import ReachSums
+
+
+def _sums(qdot):
+    """ReachSums of a reach whose reaching-phase velocities are the rows of qdot."""
+    n = len(qdot)
+    zero = np.float32(0)
+    return ReachSums(
+        steps=np.float32(n),
+        energy=zero,
+        energy_measured=zero,
+        violation_sq=zero,
+        speed_sq=np.float32(np.sum(qdot**2)),
+        qdot_sum=qdot.sum(0),
+        qdot_outer=qdot.T @ qdot,
+        cuff_upper=zero,
+        cuff_wrist=zero,
+        effort=zero,
+        plan_dev_sq=zero,
+        capped_steps=zero,
+        peak_speed=zero,
+        onset_time=zero,
+        last_moving_time=zero,
+        end_position=np.zeros(3, np.float32),
+        diverged=np.bool_(False),
+        diverged_step=np.int32(-1),
+    )
+
+
+def test_velocity_covariance_is_the_sample_covariance():
+    qdot = np.random.default_rng(0).normal(size=(500, 4))
+    np.testing.assert_allclose(
+        metrics.velocity_covariance(_sums(qdot)), np.cov(qdot.T, bias=True), atol=1e-12
+    )
+
+
+def test_pooling_two_reaches_is_one_reach_of_both_samples():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(300, 4)), rng.normal(1.0, 2.0, size=(200, 4))
+    both = ReachSums(*(np.stack(x) for x in zip(_sums(a), _sums(b))))
+    pooled = metrics.velocity_covariance(metrics.pooled(both))
+    np.testing.assert_allclose(pooled, np.cov(np.concatenate([a, b]).T, bias=True), atol=1e-12)
+    per_reach = metrics.velocity_covariance(both)  # broadcasts over the leading axis
+    np.testing.assert_allclose(per_reach[1], np.cov(b.T, bias=True), atol=1e-12)
+
+
+def test_normalized_covariance_has_unit_trace():
+    qdot = np.random.default_rng(2).normal(size=(100, 4)).astype(np.float32)
+    import jax.numpy as jnp
+
+    sums = ReachSums(*(jnp.asarray(x) for x in _sums(qdot)))
+    np.testing.assert_allclose(np.trace(metrics.normalized_covariance(sums)), 1.0, rtol=1e-6)
+
+
+def test_the_residual_of_any_C_is_the_rollouts_residual_for_that_C():
+    rng = np.random.default_rng(3)
+    qdot = rng.normal(size=(400, 4))
+    C = np.array([[0.0, 1.0, 0.0, 3.0]])
+    P = np.asarray(controller.projector(C))
+    expected = np.sqrt(np.sum((qdot @ P) ** 2) / np.sum(qdot**2))
+    sums = ReachSums(*(np.asarray(x)[None] for x in _sums(qdot)))
+    np.testing.assert_allclose(metrics.constraint_residual_of(C, sums), [expected], rtol=1e-6)
+    # Invariant to the scaling of C's rows; 0 for velocities that obey C.
+    np.testing.assert_allclose(metrics.constraint_residual_of(5 * C, sums), [expected], rtol=1e-6)
+    obeying = qdot - qdot @ P
+    sums = ReachSums(*(np.asarray(x)[None] for x in _sums(obeying)))
+    assert metrics.constraint_residual_of(C, sums)[0] < 1e-6

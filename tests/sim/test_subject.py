@@ -1,0 +1,66 @@
+"""The reaching subject's plan and its view of the arm's redundancy."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from absynth.sim import subject as subj
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return subj.ReachPlan(
+        start=jnp.array([0.0, 0.0, 0.0]), aim=jnp.array([0.1, 0.3, -0.2]), duration=jnp.array(0.8)
+    )
+
+
+def test_min_jerk_is_flash_and_hogans_profile(plan):
+    D = np.linalg.norm(np.asarray(plan.aim - plan.start))
+    T = float(plan.duration)
+    ts = np.arange(0, 1.2, DT)
+    x, v, a = jax.vmap(lambda t: subj.min_jerk(plan, t))(jnp.asarray(ts))
+    speed = np.linalg.norm(v, axis=1)
+    # Straight path, rest to rest, peak speed 1.875 D / T at T / 2 (Flash & Hogan 1985).
+    np.testing.assert_allclose(speed.max(), 1.875 * D / T, rtol=1e-4)
+    assert abs(ts[np.argmax(speed)] - T / 2) <= DT
+    np.testing.assert_allclose(x[0], plan.start, atol=1e-7)
+    np.testing.assert_allclose(x[-1], plan.aim, atol=1e-7)
+    assert speed[0] == 0 and speed[-1] == 0 and np.all(np.asarray(a[ts > T]) == 0)
+    # Velocity and acceleration are the derivatives of the position.
+    np.testing.assert_allclose(np.gradient(x, DT, axis=0)[5:-5], v[5:-5], atol=2e-3)
+    np.testing.assert_allclose(np.gradient(v, DT, axis=0)[5:790], a[5:790], atol=2e-2)
+
+
+def test_trial_to_trial_variability_is_drawn_from_the_seed():
+    s = subj.healthy()
+    start, target = jnp.zeros(3), jnp.array([0.1, 0.3, -0.2])
+    one = subj.draw_plan(s, start, target, jax.random.PRNGKey(3))
+    again = subj.draw_plan(s, start, target, jax.random.PRNGKey(3))
+    other = subj.draw_plan(s, start, target, jax.random.PRNGKey(4))
+    assert float(one.duration) == float(again.duration)
+    assert float(one.duration) != float(other.duration)
+    durations = jnp.stack(
+        [subj.draw_plan(s, start, target, jax.random.PRNGKey(i)).duration for i in range(400)]
+    )
+    # Log-normal duration: the log's SD is duration_cv.
+    np.testing.assert_allclose(np.std(np.log(durations)), s.duration_cv, rtol=0.15)
+
+
+def test_the_null_direction_spans_the_jacobians_null_space():
+    J = jax.random.normal(jax.random.PRNGKey(0), (3, 4))
+    n = subj.null_direction(J)
+    np.testing.assert_allclose(J @ n, 0.0, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(n), 1.0, rtol=1e-6)
+
+
+def test_the_synergy_error_is_the_violation_of_the_coupling():
+    s = subj.healthy()
+    c = np.asarray(s.synergy) / np.linalg.norm(s.synergy)
+    q = np.asarray(s.start_posture) + np.array([0.1, 0.4, 0.1, 0.2])
+    qdot = np.array([0.0, 1.0, 0.5, -0.75])  # 0.75 * 1.0 - 0.75 = 0: the seed's coupling
+    err, rate = subj.synergy_error(s, jnp.asarray(q), jnp.asarray(qdot))
+    np.testing.assert_allclose(err, c @ (q - np.asarray(s.start_posture)), rtol=1e-5)
+    np.testing.assert_allclose(rate, 0.0, atol=1e-6)
