@@ -18,10 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from absynth.sim import subject as subj
-from absynth.sim.rollout import FIELD_DEFAULTS, SimConfig
-from absynth.study.schema import SCHEMA
-
 CONSTRAINT_HELP = (
     "constraint matrix C (l x 4), entries by ',' and rows by ';', joints in the seed's "
     "order q1 abduction, q2 internal rotation, q3 flexion, q4 elbow. "
@@ -97,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _simulate_parser(sub):
+    from absynth.sim import subject as subj
+    from absynth.sim.rollout import FIELD_DEFAULTS, SimConfig
+    from absynth.study.schema import SCHEMA
+
     sim = sub.add_parser(
         "simulate",
         help="simulate one reach and its transparent-mode reference; print its metrics",
@@ -264,6 +264,8 @@ def _report_parser(sub):
 
 
 def _paper_parser(sub):
+    from absynth.sim import subject as subj
+
     pp = sub.add_parser(
         "paper",
         help="the seed's experiment in silico, with its claims checked",
@@ -324,6 +326,8 @@ def _run_dir(out, name):
 
 
 def cmd_simulate(args) -> int:
+    from absynth.study.schema import SCHEMA
+
     C = parse_matrix(args.C)
     target = parse_vector(args.target, "--target")
     _check_param(args.k, "--k", SCHEMA["controller"]["k"])
@@ -340,6 +344,7 @@ def cmd_simulate(args) -> int:
     from absynth import jaxenv
     from absynth.sim import metrics
     from absynth.sim.plant import DEFAULT_DT
+    from absynth.sim.rollout import SimConfig
     from absynth.study import single
 
     try:
@@ -446,8 +451,6 @@ def cmd_report(args) -> int:
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         raise UsageError(f"{run_dir}: no such run directory")
-    if not args.no_render:
-        choose_gl_backend()
     from absynth.report import page
 
     try:
@@ -484,8 +487,6 @@ def cmd_paper(args) -> int:
     from absynth.study import config as config_lib
 
     run_dir = _run_dir(args.out, f"paper-{args.subject}")
-    if not args.no_report:
-        choose_gl_backend()
     from absynth import jaxenv
     from absynth.study import paper
 
@@ -543,6 +544,10 @@ def _fmt(x):
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    renders = argv[:1] in (["report"], ["paper"]) and not {"--no-render", "--no-report"} & set(argv)
+    if renders:
+        choose_gl_backend()  # before anything imports MuJoCo: it picks its GL backend then
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -97,6 +97,11 @@ def with_field(sc: Scenario, axes: Scenario, params: FieldParams):
     return sc._replace(field=params), axes._replace(field=UNBATCHED_FIELD)
 
 
+def unbatched(tree):
+    """The ``in_axes`` of a tree none of whose leaves is batched (None everywhere)."""
+    return jax.tree_util.tree_map(lambda _: None, tree, is_leaf=lambda x: x is None)
+
+
 def axes_key(axes) -> tuple:
     """A hashable form of an ``in_axes`` tree (which leaves are batched)."""
     return tuple(jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))

@@ -25,13 +25,7 @@ def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
     cfg.steps(plant.dt)  # a ValueError names a duration that is not whole samples
     sc = rollout.make_scenario(plant, subject=subj.PRESETS[subject](), target=target, seed=seed)
     sc = sc._replace(field=batch.field([0.0, k], [0.0, eps], [C, C]))
-    axes = rollout.Scenario(
-        field=rollout.FieldParams(k=0, eps=0, C=0, alpha_max=None),
-        subject=rollout.SubjectParams(*(None,) * len(rollout.SubjectParams._fields)),
-        plant=plant_lib.PlantParams(*(None,) * len(plant_lib.PlantParams._fields)),
-        target=None,
-        seed=None,
-    )
+    axes = batch.unbatched(sc)._replace(field=rollout.FieldParams(k=0, eps=0, C=0, alpha_max=None))
     engine = batch.Engine(plant, cfg, log=None)
     t0 = time.perf_counter()
     out = engine.run("outcome", sc, axes)

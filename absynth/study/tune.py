@@ -137,7 +137,7 @@ class Problem:
         hand, div = self.engine.run("reference", *batch.transparent(sc, axes))
         ref_sc, ref_axes = batch.transparent(sc, axes)
         ref_subject = subj.PRESETS[self.weights["coordination_reference"]]()
-        unbatched = jax.tree_util.tree_map(lambda _: None, axes.subject, is_leaf=_none)
+        unbatched = batch.unbatched(axes.subject)
         _, cov, div2 = self.engine.run(
             "covariance",
             ref_sc._replace(subject=ref_subject),
@@ -219,10 +219,6 @@ class Problem:
         if key not in self._fns:
             self._fns[key] = jax.jit(lambda t, s, r: self.loss(t, s, axes, r))
         return self._fns[key](theta, batch.host_floats(sc), refs)
-
-
-def _none(x):
-    return x is None
 
 
 def project_to_bounds(theta, lower, upper):
@@ -411,7 +407,7 @@ def coordination_report(problem, sc, axes, theta) -> dict:
     tuned = batch.field(*(np.asarray(v, float) for v in field))
     ref_name = problem.weights["coordination_reference"]
     off_sc, off_axes = batch.transparent(sc, axes)
-    unbatched = jax.tree_util.tree_map(lambda _: None, axes.subject, is_leaf=_none)
+    unbatched = batch.unbatched(axes.subject)
     runs = {
         "subject_transparent": (off_sc, off_axes),
         "subject_tuned_field": batch.with_field(sc, axes, tuned),

@@ -19,20 +19,10 @@ def _gain_batch(plant, ks, seeds):
     sc = sc._replace(
         field=sc.field._replace(k=np.asarray(ks, float)), seed=np.asarray(seeds, np.uint32)
     )
-    axes = jax_none_like(sc)._replace(
+    axes = batch.unbatched(sc)._replace(
         field=rollout.FieldParams(k=0, eps=None, C=None, alpha_max=None), seed=0
     )
     return sc, axes
-
-
-def jax_none_like(sc):
-    return rollout.Scenario(
-        field=rollout.FieldParams(None, None, None, None),
-        subject=rollout.SubjectParams(*(None,) * len(rollout.SubjectParams._fields)),
-        plant=type(sc.plant)(*(None,) * len(sc.plant)),
-        target=None,
-        seed=None,
-    )
 
 
 def test_a_padded_batch_equals_its_points_run_alone(plant, engine):
