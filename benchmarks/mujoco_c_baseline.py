@@ -61,7 +61,16 @@ class NumpyLoop:
         self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
         self.f = {
             name: self.batch.bind(name)
-            for name in ("xaxis", "xanchor", "xipos", "site_xpos", "site_xmat", "qfrc_bias", "M")
+            for name in (
+                "xaxis",
+                "xanchor",
+                "xipos",
+                "site_xpos",
+                "site_xmat",
+                "qfrc_bias",
+                "qfrc_passive",
+                "M",
+            )
         }
         self.qpos, self.qvel = qpos, self.batch.bind("qvel")
         self.qfrc = self.batch.bind("qfrc_applied")
@@ -132,11 +141,11 @@ class NumpyLoop:
         tau_f = (1 + float(pp.friction_id_error)) * damping * v
         lim = np.asarray(pp.torque_limit, float)
         tau_m = np.clip(tau_g + tau_f + tau_c, -lim, lim)
-        tau_exo = (
-            tau_m
-            - np.asarray(pp.dry_friction) * np.tanh(v_e / float(pp.dry_friction_speed))
-            + _soft_limit(q_e, self.m.jnt_range[lay.exo_jnt], pp)
-        )
+        tau_dry = -np.asarray(pp.dry_friction) * np.tanh(v_e / float(pp.dry_friction_speed))
+        exo_residual = (
+            f["qfrc_bias"][:, lay.exo_dof] - f["qfrc_passive"][:, lay.exo_dof] - (tau_g + tau_f)
+        ) - tau_dry
+        tau_exo = tau_m + tau_dry + _soft_limit(q_e, self.m.jnt_range[lay.exo_jnt], pp)
 
         xpos = f["site_xpos"]
         xmat = f["site_xmat"].reshape(n, -1, 3, 3)
@@ -190,6 +199,7 @@ class NumpyLoop:
         tau_ff = (1 + float(sp.internal_model_error)) * (
             np.einsum("nij,nj->ni", inertia, qdd) + bias
         )
+        tau_ff = tau_ff + float(sp.exo_adaptation) * exo_residual
         torque = tau_ff + np.einsum("nij,ni->nj", J, f_hand) + tau_null
         if self.noise_on:
             decay = dt / float(sp.noise_time_constant)

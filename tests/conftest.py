@@ -68,3 +68,17 @@ def reference_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "ref"
     sweep.run(config.loads(TINY_SWEEP), out)
     return out
+
+
+# Eight pointings, as the seed: enough that every statistical claim can pass or fail.
+PAPER_POINTINGS = 8
+
+
+@pytest.fixture(scope="session")
+def paper_run(tmp_path_factory):
+    """The seed's protocol, 1.5 s reaches (shared by the paper and report tests)."""
+    from absynth.study import paper
+
+    out = tmp_path_factory.mktemp("paper") / "run"
+    paper.run("healthy", out, [f"run.repetitions={PAPER_POINTINGS}", "sim.duration=1.5"])
+    return out

@@ -159,6 +159,11 @@ def _sweep_figures(rep, ds):
         v = ds[metric].values
         if np.isfinite(v).any():
             table[metric] = (np.nanmean(v), np.nanstd(v), np.nanmin(v), np.nanmax(v))
+    if "mode" in ds.dims:  # the seed's protocol: each mode on its own, never pooled
+        table["_by_mode"] = {
+            str(m): {k: float(ds[k].sel(mode=m).mean(skipna=True)) for k in floats}
+            for m in ds["mode"].values
+        }
     table["_diverged"] = int(ds["diverged"].values.sum())
     table["_rollouts"] = int(ds["diverged"].size)
     return table
@@ -337,6 +342,37 @@ def project(glcam, point, width, height):
 
 # --- the page ---------------------------------------------------------------
 
+VERDICT_CLASS = {
+    "reproduced": "ok",
+    "holds": "ok",
+    "differs from the seed": "differs",
+    "does not hold": "differs",
+    "not testable": "na",
+}
+
+
+def claims_html(text: str) -> str:
+    """claims.md as HTML (Python-Markdown, tables), verdicts coloured by what they say."""
+    import markdown
+
+    body = markdown.markdown(text, extensions=["tables"])
+    for verdict, cls in VERDICT_CLASS.items():
+        body = body.replace(
+            f"<strong>{verdict}</strong>", f"<strong class='verdict-{cls}'>{verdict}</strong>"
+        )
+    return body
+
+
+def _flat(timings, prefix=""):
+    """``[(name, seconds)]`` of a manifest's (nested) timings."""
+    out = []
+    for k, v in timings.items():
+        if isinstance(v, dict):
+            out += _flat(v, f"{prefix}{k}.")
+        elif isinstance(v, (int, float)):
+            out.append((f"{prefix}{k}", float(v)))
+    return out
+
 
 def _html(rep, manifest, table, extra) -> str:
     title = f"absynth {manifest.get('kind', 'run')}: {manifest.get('name', rep.run_dir.name)}"
@@ -346,7 +382,11 @@ def _html(rep, manifest, table, extra) -> str:
         "figure{margin:1.5em 0}img{max-width:100%;border:1px solid #ddd}"
         "table{border-collapse:collapse}td,th{padding:2px 8px;border-bottom:1px solid #ddd;"
         "text-align:right}th:first-child,td:first-child{text-align:left}"
-        "figcaption{font-size:90%;color:#444}pre{background:#f6f6f6;padding:1em}</style>"
+        "figcaption{font-size:90%;color:#444}pre{background:#f6f6f6;padding:1em}"
+        ".claims table{width:100%;table-layout:fixed}.claims td,.claims th{text-align:left;"
+        "vertical-align:top;overflow-wrap:anywhere;font-size:90%}"
+        ".verdict-ok{color:#1a7f37}.verdict-differs{color:#b35900}.verdict-na{color:#777}"
+        "</style>"
         "</head><body>",
         f"<h1>{html.escape(title)}</h1>",
     ]
@@ -357,7 +397,6 @@ def _html(rep, manifest, table, extra) -> str:
         ("devices", ", ".join(manifest.get("devices", []))),
         ("config hash", manifest.get("config_hash")),
         ("git commit", (manifest.get("git") or {}).get("commit")),
-        ("timings", json.dumps(manifest.get("timings", {}))),
     ]
     h.append(
         "<table>"
@@ -368,8 +407,33 @@ def _html(rep, manifest, table, extra) -> str:
         )
         + "</table>"
     )
+    timings = _flat(manifest.get("timings") or {})
+    if timings:
+        h.append("<h2>Timings</h2><table>")
+        h += [
+            f"<tr><th>{html.escape(k)}</th><td>{v:.4g} {'/s' if k.endswith('per_s') else 's'}"
+            "</td></tr>"
+            for k, v in timings
+        ]
+        h.append("</table>")
     rows = [(k, v) for k, v in table.items() if not k.startswith("_")]
-    if rows:
+    by_mode = table.get("_by_mode")
+    if by_mode:
+        modes = list(by_mode)
+        h.append(
+            "<h2>Summary per mode</h2><p>Means over the pointings of each mode (diverged "
+            "ones excluded).</p><table><tr><th>metric</th><th>unit</th>"
+            + "".join(f"<th>{html.escape(m)}</th>" for m in modes)
+            + "</tr>"
+        )
+        for k, _ in rows:
+            h.append(
+                f"<tr><td>{k}</td><td>{html.escape(METRICS[k].unit)}</td>"
+                + "".join(f"<td>{by_mode[m][k]:.4g}</td>" for m in modes)
+                + "</tr>"
+            )
+        h.append("</table>")
+    elif rows:
         h.append(
             "<h2>Summary</h2><p>Over every rollout that did not diverge.</p><table><tr>"
             "<th>metric</th><th>unit</th><th>mean</th><th>sd</th><th>min</th><th>max</th>"
@@ -382,7 +446,7 @@ def _html(rep, manifest, table, extra) -> str:
             )
         h.append("</table>")
     if extra:
-        h.append("<h2>The seed's claims</h2><pre>" + html.escape(extra) + "</pre>")
+        h.append("<section class='claims'>" + claims_html(extra) + "</section>")
     for note in rep.notes:
         h.append(f"<p><em>{html.escape(note)}</em></p>")
     section = None

@@ -38,12 +38,14 @@ METRICS = {
     ),
     "endpoint_error": Metric(
         "m",
-        "distance from the hand to the target where the hand stops "
-        "(last instant above the speed threshold)",
+        "distance from the hand to the target where the reach stops (the speed, having "
+        "exceeded twice the threshold, first falls below it)",
     ),
     "peak_hand_speed": Metric("m/s", "largest hand (pointer tip) speed"),
     "movement_time": Metric(
-        "s", "from the first to the last instant the hand speed exceeds the speed threshold"
+        "s",
+        "from the first instant the hand speed exceeds the speed threshold to the stop "
+        "(it first falls below it again, after exceeding twice it)",
     ),
     "mean_power": Metric(
         "W",
@@ -109,13 +111,15 @@ def reach_metrics(out: Outcome, reference_hand, cfg: SimConfig, dt: float) -> di
     r2 = safe_div(cov[i, j] ** 2, cov[i, i] * cov[j, j])
 
     moved = s.onset_time >= 0
+    # A reach that never stopped inside the simulated time lasts until its end.
+    stop = jnp.where(s.stop_time >= 0, s.stop_time, out.hand.shape[0] * cfg.decimation * dt)
     return {
         "hand_path_dev_rms": hand_rms,
         "hand_path_dev_max": jnp.max(in_reach * dev),
         "plan_dev_rms": jnp.sqrt(s.plan_dev_sq / n),
         "endpoint_error": safe_norm(s.end_position - out.target),
         "peak_hand_speed": s.peak_speed,
-        "movement_time": jnp.where(moved, s.last_moving_time - s.onset_time, 0.0),
+        "movement_time": jnp.where(moved, stop - s.onset_time, 0.0),
         "mean_power": s.energy / duration,
         "mean_power_measured": s.energy_measured / duration,
         "energy": s.energy,

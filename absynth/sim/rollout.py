@@ -121,8 +121,10 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
 def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
     """Encoders and velocity estimate, the field, compensation, motor, friction, end stops.
 
-    Returns ``(tau_exo, tau_c, tau_m, capped, estimate)``: the exo's joint torque
-    before the cuffs [N m], the field's and the motor's, whether alpha was capped.
+    Returns ``(tau_exo, tau_c, tau_m, capped, estimate, residual)``: the exo's joint
+    torque before the cuffs [N m], the field's and the motor's, whether alpha was
+    capped, and the exo's repeatable residual dynamics (what its own bias and
+    friction ask of the cuffs beyond what the robot compensates, the field aside).
     """
     lay, pp, fp, dt = plant.layout, sc.plant, sc.field, plant.dt
     q_e, v_e = d.qpos[lay.exo_qpos], d.qvel[lay.exo_dof]
@@ -138,14 +140,16 @@ def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
         pp.friction_id_error,
     )
     tau_m = exo_loop.motor_torque(tau_g, tau_f, tau_c, pp.torque_limit)
+    tau_dry = plant_lib.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
+    residual = d.qfrc_bias[lay.exo_dof] - d.qfrc_passive[lay.exo_dof] - (tau_g + tau_f) - tau_dry
     tau_exo = (
         tau_m
-        + plant_lib.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
+        + tau_dry
         + soft_limit_torque(
             q_e, plant.exo_range[:, 0], plant.exo_range[:, 1], pp.limit_stiffness, pp.limit_width
         )
     )
-    return tau_exo, tau_c, tau_m, capped, est
+    return tau_exo, tau_c, tau_m, capped, est, residual
 
 
 def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
@@ -168,7 +172,7 @@ def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
     return tau_arm, tau_exo, forces
 
 
-def _arm_state(plant: Plant, r: _Reach, d) -> subj.ArmState:
+def _arm_state(plant: Plant, r: _Reach, d, exo_residual) -> subj.ArmState:
     """What the subject's controller acts on: the arm's state, Jacobian and inertias."""
     lay = plant.layout
     M = plant_lib.mass_matrix(r.model, d)
@@ -179,6 +183,7 @@ def _arm_state(plant: Plant, r: _Reach, d) -> subj.ArmState:
         jacobian=plant_lib.site_jacobian(plant, d, "arm_pointer"),
         inertia=M[lay.arm_dof][:, lay.arm_dof],
         exo_inertia=M[lay.exo_dof][:, lay.exo_dof],
+        exo_residual=exo_residual,
         bias=d.qfrc_bias[lay.arm_dof],
     )
 
@@ -224,6 +229,11 @@ def _accumulate(
     """The reaching phase's reductions after one step (``w``: 1 inside it, else 0)."""
     power = controller.field_power(tau_c, v_e)
     moving = (speed > cfg.speed_threshold) & ~s.diverged
+    # The seed's subject "marks a clear stop": the reach ends when the speed, having
+    # risen above twice the threshold, first falls below it; later corrections in the
+    # hold are not part of the movement.
+    reaching = (s.stop_time < 0) & ~s.diverged
+    stops = reaching & (s.peak_speed > 2.0 * cfg.speed_threshold) & ~moving
     return ReachSums(
         steps=s.steps + w,
         energy=s.energy + w * power * dt,
@@ -239,8 +249,8 @@ def _accumulate(
         capped_steps=s.capped_steps + w * (capped & (fp.k > 0)),
         peak_speed=jnp.where(s.diverged, s.peak_speed, jnp.maximum(s.peak_speed, speed)),
         onset_time=jnp.where(moving & (s.onset_time < 0), t, s.onset_time),
-        last_moving_time=jnp.where(moving, t, s.last_moving_time),
-        end_position=jnp.where(moving, hand, s.end_position),
+        stop_time=jnp.where(stops, t, s.stop_time),
+        end_position=jnp.where(reaching, hand, s.end_position),
         diverged=s.diverged | bad,
         diverged_step=jnp.where(bad & ~s.diverged, step, s.diverged_step),
     )
@@ -263,7 +273,7 @@ def _initial_sums(dtype, start) -> ReachSums:
         capped_steps=zero,
         peak_speed=zero,
         onset_time=-jnp.ones((), dtype),
-        last_moving_time=-jnp.ones((), dtype),
+        stop_time=-jnp.ones((), dtype),
         end_position=start,
         diverged=jnp.zeros((), bool),
         diverged_step=-jnp.ones((), jnp.int32),
@@ -302,9 +312,9 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
         d = plant_lib.evaluate(r.model, plant.data.replace(qpos=c.qpos, qvel=c.qvel))
         t = c.step * dt
         in_reach = (t < r.window) & ~c.sums.diverged
-        tau_exo, tau_c, tau_m, capped, est = _exo(plant, r, d, c.estimator, sc)
+        tau_exo, tau_c, tau_m, capped, est, exo_residual = _exo(plant, r, d, c.estimator, sc)
         tau_arm_cuffs, tau_exo, forces = _cuffs(plant, r, d, tau_exo, pp)
-        arm = _arm_state(plant, r, d)
+        arm = _arm_state(plant, r, d, exo_residual)
         tau_h, subject_state = subj.muscle_torque(
             sp, r.plan, c.subject, arm, t, c.step, r.noise_key, dt
         )

@@ -12,16 +12,20 @@ Execution, at the arm's joints (seed order q1..q4):
 
     tau_h = tau_ff + J^T F_hand + tau_null + noise
 
-* ``tau_ff``: feedforward from the subject's internal model of its own arm,
-  ``(1 + internal_model_error) ((M + a M_exo) qdd_plan + bias)``, where
-  ``qdd_plan`` is the joint acceleration that realises the planned hand
-  acceleration while keeping the natural synergy. ``a = exo_adaptation`` is
-  how much of the exo's inertia (joint-aligned, as felt through the cuffs) the
-  subject has learnt to expect: a practised subject (the seed's did eight
-  pointings per mode after familiarisation) has adapted, ``a = 1``; a naive
-  one, ``a = 0``, is pushed off its synergy by the exo's inertia alone. The
-  exo's weight and viscous friction are compensated by the robot, not the
-  subject.
+* ``tau_ff``: feedforward from the subject's internal model of its own arm and
+  of the device, ``(1 + internal_model_error) ((M + a M_exo) qdd_plan + bias)
+  + a r_exo``, where ``qdd_plan`` is the joint acceleration that realises the
+  planned hand acceleration while keeping the natural synergy. ``a =
+  exo_adaptation`` is how much of the exo's repeatable dynamics the subject has
+  learnt to expect (joint-aligned, as felt through the cuffs): its inertia
+  ``M_exo`` and ``r_exo``, what the exo's own Coriolis forces, the errors of the
+  robot's gravity and viscous-friction compensation and its uncompensated dry
+  friction ask of the arm at the current state. A practised subject (the
+  seed's was installed and pointed eight times per mode) has adapted, ``a =
+  1``; a naive one, ``a = 0``, is pushed off its synergy by the device. Without
+  ``r_exo`` the uncompensated dry friction alone bent the transparent coupling
+  so much that q3-q4, not the built-in q2-q4, was the most linear pair
+  (docs/subject_ablation.md). The field is not part of what is learnt.
 * ``F_hand = K_h (x_plan - x) + D_h (v_plan - v)``: task-space impedance.
 * ``tau_null``: null-space impedance toward the natural synergy. The arm has
   one redundant direction ``n`` (J n = 0). The synergy is a preferred linear
@@ -77,7 +81,8 @@ class SubjectParams(NamedTuple):
       hand_stiffness: task-space stiffness toward the plan [N/m].
       hand_damping: task-space damping toward the plan [N s/m].
       internal_model_error: relative error of the internal arm model [-].
-      exo_adaptation: share of the exo's inertia in the internal model [-].
+      exo_adaptation: share of the exo's repeatable dynamics (inertia, and what its
+        bias and friction ask beyond the robot's compensation) in the internal model [-].
       noise_sd: signal-dependent motor noise, share of |torque| [-].
       noise_floor: constant motor noise [N m].
       noise_time_constant: correlation time of the motor noise [s].
@@ -122,7 +127,7 @@ SUBJECT_INFO = {
     "hand_stiffness": Info("N/m", 0.0, 5000.0, "task-space stiffness toward the plan"),
     "hand_damping": Info("N s/m", 0.0, 500.0, "task-space damping toward the plan"),
     "internal_model_error": Info("-", -0.9, 1.0, "relative error of the internal arm model"),
-    "exo_adaptation": Info("-", 0.0, 1.0, "share of the exo's inertia in the internal model"),
+    "exo_adaptation": Info("-", 0.0, 1.0, "share of the exo's dynamics in the internal model"),
     "noise_sd": Info("-", 0.0, 1.0, "signal-dependent motor noise"),
     "noise_floor": Info("N m", 0.0, 5.0, "constant motor noise"),
     "noise_time_constant": Info("s", 0.001, 1.0, "correlation time of the noise"),
@@ -142,28 +147,32 @@ PAPER_NATURAL_SYNERGY = np.array([0.0, 0.75, 0.0, 1.0])
 
 
 def healthy() -> SubjectParams:
-    """The default subject: the seed's healthy, right-handed adult male."""
+    """The default subject: the seed's healthy, right-handed adult male.
+
+    One line of provenance per value: literature (with reference), calibrated to
+    the seed (to what), or assumed.
+    """
     return SubjectParams(
-        height=1.75,
-        mass=75.0,
-        female=0.0,
-        pointer_length=0.15,
-        start_posture=SEED_START_POSTURE.copy(),
-        movement_time=1.0,
-        duration_cv=0.05,
-        aim_sd=0.005,
-        synergy=PAPER_NATURAL_SYNERGY.copy(),
-        synergy_stiffness=1.5,
-        synergy_damping=0.3,
-        hand_stiffness=300.0,
-        hand_damping=20.0,
-        internal_model_error=0.0,
-        exo_adaptation=1.0,
-        noise_sd=0.05,
-        noise_floor=0.03,
-        noise_time_constant=0.05,
-        feedback_delay=0.0,
-        joint_damping=0.1,
+        height=1.75,  # assumed: near ANSUR II men's mean stature, 175.6 cm (Gordon et al. 2014)
+        mass=75.0,  # assumed: a lean adult man (ANSUR II men's mean is 85.5 kg)
+        female=0.0,  # the seed: "one male right-handed healthy subject (age: 25)"
+        pointer_length=0.15,  # assumed: the seed does not give its rod's length
+        start_posture=SEED_START_POSTURE.copy(),  # assumed angles for "beside the torso"
+        movement_time=1.0,  # assumed: self-paced ~0.4 m pointing (the seed lets it be chosen)
+        duration_cv=0.05,  # assumed
+        aim_sd=0.005,  # assumed: 5 mm scatter of the aim per axis
+        synergy=PAPER_NATURAL_SYNERGY.copy(),  # calibrated to the seed: mode 1's C = [0 0.75 0 1]
+        synergy_stiffness=1.5,  # assumed: weak next to the hand's (Scholz & Schoener 1999)
+        synergy_damping=0.3,  # assumed
+        hand_stiffness=300.0,  # literature: endpoint stiffness 10^2-10^3 N/m (Mussa-Ivaldi 1985)
+        hand_damping=20.0,  # assumed: damping ratio ~0.5 with a ~1.5 kg effective hand mass
+        internal_model_error=0.0,  # assumed: a practised subject's model of its own arm
+        exo_adaptation=1.0,  # assumed: familiarised with the exo before the recorded pointings
+        noise_sd=0.05,  # assumed: signal-dependent noise (Harris & Wolpert 1998), not calibrated
+        noise_floor=0.03,  # assumed
+        noise_time_constant=0.05,  # assumed: of the order of a muscle twitch
+        feedback_delay=0.0,  # assumed (physiological 30-60 ms: docs/subject_ablation.md)
+        joint_damping=0.1,  # assumed: passive joint viscosity
     )
 
 
@@ -231,6 +240,9 @@ class ArmState(NamedTuple):
     jacobian: jax.Array  # (3, 4) [m/rad]
     inertia: jax.Array  # (4, 4) joint-space inertia of the arm [kg m^2]
     exo_inertia: jax.Array  # (4, 4) joint-space inertia of the exo, joint-aligned [kg m^2]
+    # (4,) what the exo's own dynamics ask of the arm beyond the robot's compensation
+    # (Coriolis, gravity and viscous-friction compensation errors, dry friction) [N m]
+    exo_residual: jax.Array
     bias: jax.Array  # (4,) gravity + Coriolis torques of the arm [N m]
 
 
@@ -321,6 +333,7 @@ def muscle_torque(
     qdd_plan = spd_solve(A.T @ A + PLAN_REGULARISATION**2 * jnp.eye(4, dtype=J.dtype), A.T @ rhs)
     inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
     tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias)
+    tau_ff = tau_ff + subject.exo_adaptation * arm.exo_residual
 
     torque = tau_ff + J.T @ f_hand + tau_null
     decay = dt / subject.noise_time_constant

@@ -113,8 +113,9 @@ class ReachSums(NamedTuple):
     capped_steps: jax.Array  # steps where alpha was capped (k > 0)
     peak_speed: jax.Array  # max hand speed over the whole reach [m/s]
     onset_time: jax.Array  # first time the hand speed exceeds the threshold [s]
-    last_moving_time: jax.Array  # last time it does [s]
-    end_position: jax.Array  # (3,) hand position at that last time [m]
+    stop_time: jax.Array  # when the reach stops: first time, after the speed has risen
+    # above twice the threshold, that it falls below it again [s]; -1 until then
+    end_position: jax.Array  # (3,) hand position at the stop (or now, before it) [m]
     diverged: jax.Array  # bool
     diverged_step: jax.Array  # first diverged control step, -1 if none
 

@@ -4,7 +4,7 @@ The seed identifies its constraint from the transparent-mode reaches: linear
 regressions between the joint velocities taken two by two, keeping the most
 linear pair (it found q2-q4, C = [0 0.75 0 1]); and names PCA on the joint
 velocities as the next step. Both work on the joint-velocity covariance, which
-a rollout accumulates exactly (``metrics.joint_velocity_covariance``).
+a rollout accumulates exactly (``metrics.velocity_covariance``).
 """
 
 import itertools

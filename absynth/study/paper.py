@@ -19,6 +19,7 @@ simulated numbers, with a verdict computed from them and the test used.
 
 import json
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -97,6 +98,7 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
         return engine.run("outcome", *batch.with_field(sc, axes, batch.field(k, eps, C)))
 
     print(f"the seed's protocol, {subject_name} subject, {n} pointings per mode", file=stream)
+    t_start = time.perf_counter()
     outs = {"mode 1": simulate(0.0, 0.0, HEALTHY_C)}
     cov1 = metrics.velocity_covariance(metrics.pooled(outs["mode 1"].sums))
     pairs = identify.pairwise(cov1)
@@ -107,6 +109,7 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
     for name, _, k, eps, C in protocol[1:]:
         outs[name] = simulate(k, eps, C)
         print(f"  {name} done", file=stream)
+    simulated_s = time.perf_counter() - t_start
     ref = outs["mode 1"].hand
     values = {}
     for name, _, _, _, C in protocol:
@@ -128,8 +131,21 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
         "pairwise_by_mode": {m: identify.pairwise(c) for m, c in covs.items()},
     }
     rundir.atomic_write_json(run_dir / "identification.json", ident)
-    table = claims_lib.claims(protocol, values, covs, per_pointing, best, subject_name)
-    text = claims_lib.claims_markdown(table, protocol, ident, subject_name, n)
+    geometry = protocol_geometry(plan, outs["mode 1"], protocol[3][4])
+    data = claims_lib.Protocol(
+        modes=protocol,
+        values=values,
+        covs=covs,
+        per_pointing=per_pointing,
+        identified=best,
+        built_in=np.asarray(geometry["built_in_synergy"]),
+        residual_of={
+            m: metrics.constraint_residual_of(protocol[3][4], outs[m].sums) for m, *_ in protocol
+        },
+        subject=subject_name,
+    )
+    table = claims_lib.claims(data)
+    text = claims_lib.claims_markdown(table, data, ident, n, geometry)
     if subject_name == "patient":
         text += claims_lib.patient_predictions(protocol, values, covs, outs)
     rundir.atomic_write_text(run_dir / "claims.md", text)
@@ -137,8 +153,16 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
         status="complete",
         identified_C=identified_C,
         pca_C=pca_C.tolist(),
+        geometry=geometry,
         verdicts={c["claim"]: c["verdict"] for c in table},
+        summary=claims_lib.summary_line(table),
     )
+    compile_s = sum(engine.compile_s.values())
+    manifest["timings"] = {
+        "compile_s": engine.compile_s,
+        "run_s": simulated_s - compile_s,
+        "wall_s": time.perf_counter() - t_start,
+    }
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(text, file=stream)
     return run_dir
@@ -186,3 +210,30 @@ def traces(protocol, outs, cfg, dt):
         time=cfg.sample_times(dt, samples),
         rate_hz=1.0 / (cfg.decimation * dt),
     )
+
+
+def protocol_geometry(plan, mode_1, imposed_C) -> dict:
+    """Where the protocol points, and whether mode 3's coupling can be obeyed exactly there.
+
+    The seed: "Each pointing starts at a fixed reference point beside the subject
+    torso. The reaching target is placed in front of him, about 20 cm under and
+    30 cm left from the starting point." Below (z) and left (y) are the seed's;
+    the seed gives no forward distance, so ``PAPER_TARGET``'s 10 cm forward (x)
+    is assumed: enough to put a target that starts beside the torso in front of
+    it. Mode 3's coupling is checked by the reachability test of a subject that
+    held it as its own synergy (the minimum-jerk path with ``C qdot = 0``
+    exactly, inside the arm's ranges, the coupling well posed).
+    """
+    from absynth.study import reachability
+
+    subject = plan.subjects()[0]
+    C = np.asarray(imposed_C, float)
+    reason = reachability.check_targets(subject._replace(synergy=C[0]), plan.targets[:1])[0]
+    return {
+        "start_point_m": np.asarray(mode_1.start[0], float).round(4).tolist(),
+        "target_offset_m": plan.targets[0].round(4).tolist(),
+        "imposed_C": C.tolist(),
+        "imposed_C_feasible": not reason,
+        "imposed_C_reason": reason or None,
+        "built_in_synergy": np.asarray(subject.synergy, float).tolist(),
+    }

@@ -25,7 +25,7 @@ def _sums(qdot):
         capped_steps=zero,
         peak_speed=zero,
         onset_time=zero,
-        last_moving_time=zero,
+        stop_time=zero,
         end_position=np.zeros(3, np.float32),
         diverged=np.bool_(False),
         diverged_step=np.int32(-1),

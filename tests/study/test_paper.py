@@ -5,16 +5,10 @@ import json
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import PAPER_POINTINGS as POINTINGS  # noqa: E402
 
 from absynth.study import claims, paper
 from absynth.study.config import ConfigError
-
-
-@pytest.fixture(scope="module")
-def paper_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper") / "run"
-    paper.run("healthy", out, ["run.repetitions=3", "sim.duration=1.5"])
-    return out
 
 
 def _open(path):
@@ -25,12 +19,12 @@ def _open(path):
 def test_the_run_directory_holds_the_protocol(paper_run):
     ds = _open(paper_run / "metrics.nc")
     assert list(ds["mode"].values) == ["mode 1", "mode 2", "mode 2b", "mode 3", "mode 4"]
-    assert ds.sizes["rep"] == 3
+    assert ds.sizes["rep"] == POINTINGS
     np.testing.assert_allclose(ds["k"], [0.0, 1.0, 1.0, 1.0, 0.4])
     np.testing.assert_allclose(ds["C_value"].sel(mode="mode 3")[0], [0, 1, 0, 3])
     assert float(abs(ds["mean_power"].sel(mode="mode 1")).max()) == 0.0
     tr = _open(paper_run / "traces.nc")
-    assert tr.sizes["point"] == 15 and tr.sizes["time"] == 150
+    assert tr.sizes["point"] == 5 * POINTINGS and tr.sizes["time"] == 150
     assert set(tr["condition"].values) == {
         f"{m}: {d}" for m, d in zip(ds["mode"].values, ds["mode_description"].values, strict=True)
     }
@@ -38,94 +32,185 @@ def test_the_run_directory_holds_the_protocol(paper_run):
     assert len(ident["pairwise_mode_1"]) == 6
     assert ds["C_value"].sel(mode="mode 2").values[0].tolist() == ident["most_linear_pair"]["C"]
     manifest = json.loads((paper_run / "manifest.json").read_text())
-    assert manifest["status"] == "complete" and len(manifest["verdicts"]) == 9
+    assert manifest["status"] == "complete" and len(manifest["verdicts"]) == 13
+    assert set(manifest["timings"]) >= {"compile_s", "run_s", "wall_s"}
+    assert manifest["geometry"]["built_in_synergy"] == [0.0, 0.75, 0.0, 1.0]
     text = (paper_run / "claims.md").read_text()
-    assert text.count("| **reproduced** |") + text.count("| **not reproduced** |") == 9
+    verdicts = [v for v in manifest["verdicts"].values()]
+    assert verdicts.count(claims.UNTESTABLE) == 1  # only the power of a field that is off
+    assert manifest["summary"] in text
+    # The built-in coupling is recovered (the subject shows the coordination it is given).
+    assert manifest["verdicts"]["mode 1 identifies the subject's built-in q2-q4, slope -0.75"] == (
+        claims.HOLDS
+    )
 
 
-def _inputs():
-    """Protocol numbers under which every claim holds."""
-    rng = np.random.default_rng(0)
-    base = {
-        "cuff_force_upper": np.full(8, 2.0),
-        "cuff_force_wrist": np.full(8, 2.0),
-        "mean_power": np.full(8, -0.01),
-        "energy": np.full(8, -0.01),
-        "peak_hand_speed": np.full(8, 0.7),
-        "hand_path_dev_rms": np.full(8, 0.002),
-        "constraint_residual": np.full(8, 0.1),
-    }
-    values = {
-        m: {k: v.copy() for k, v in base.items()}
-        for m in ("mode 1", "mode 2", "mode 2b", "mode 3", "mode 4")
-    }
-    values["mode 1"]["mean_power"][:] = 0.0
-    values["mode 3"]["mean_power"][:] = -0.1 - 0.01 * rng.random(8)
-    values["mode 4"]["mean_power"][:] = -0.01
-    values["mode 3"]["cuff_force_wrist"][:] = 3.0 + rng.random(8)
-    cov = np.array(
+# --- verdicts that follow the numbers ----------------------------------------
+
+MODES = ("mode 1", "mode 2", "mode 2b", "mode 3", "mode 4")
+
+
+def _cov(corr24, corr13=0.1, slope_scale=1.0):
+    """A joint-velocity covariance with unit variances but for q4 (variance 1)."""
+    c = np.array(
         [
-            [1.0, 0.2, 0.1, -0.3],
-            [0.2, 1.0, 0.3, -0.7],
-            [0.1, 0.3, 1.0, -0.2],
-            [-0.3, -0.7, -0.2, 1.0],
+            [1.0, 0.2, corr13, -0.3],
+            [0.2, 1.0, 0.3, corr24],
+            [corr13, 0.3, 1.0, -0.2],
+            [-0.3, corr24, -0.2, 1.0],
         ]
     )
-    tighter = cov.copy()
-    tighter[1, 3] = tighter[3, 1] = -0.8
-    covs = {m: cov for m in values} | {"mode 2": tighter}
-    per = {m: np.stack([cov] * 8) for m in values}
-    per["mode 2"] = np.stack([tighter + 0.001 * i * np.eye(4) for i in range(8)])
-    best = {"pair": (2, 4), "C": [0, 0.7, 0, 1]}
-    protocol = paper.modes([best["C"]], [[0, 0.5, 0, 1]], "healthy")
-    return protocol, values, covs, per, best
+    return c * slope_scale
 
 
-def _verdicts(protocol, values, covs, per, best):
-    return {
-        c["claim"][:40]: c["verdict"]
-        for c in claims.claims(protocol, values, covs, per, best, "healthy")
+def _protocol(n=POINTINGS):
+    """Synthetic protocol numbers under which every claim holds."""
+    rng = np.random.default_rng(0)
+
+    def jitter(x, sd):
+        return x + sd * rng.standard_normal(n)
+
+    values = {}
+    for m in MODES:
+        values[m] = {
+            "cuff_force_upper": jitter(np.full(n, 2.0), 0.05),
+            "cuff_force_wrist": jitter(np.full(n, 2.0), 0.05),
+            "mean_power": jitter(np.full(n, -0.004), 0.0005),
+            "peak_hand_speed": jitter(np.full(n, 0.7), 0.01),
+            "hand_path_dev_rms": np.abs(jitter(np.full(n, 0.002), 0.0005)),
+            "movement_time": jitter(np.full(n, 0.9), 0.01),
+            "constraint_residual": jitter(np.full(n, 0.1), 0.01),
+        }
+    values["mode 1"]["mean_power"][:] = 0.0
+    values["mode 1"]["hand_path_dev_rms"][:] = 0.0
+    values["mode 3"]["mean_power"] = jitter(np.full(n, -0.1), 0.005)
+    values["mode 4"]["mean_power"] = jitter(np.full(n, -0.01), 0.001)
+    values["mode 3"]["cuff_force_wrist"] = jitter(np.full(n, 3.0), 0.05)
+    per = {
+        m: np.stack([_cov(-0.75 + 0.01 * rng.standard_normal()) for _ in range(n)]) for m in MODES
     }
+    per["mode 2"] = np.stack([_cov(-0.9 + 0.005 * rng.standard_normal()) for _ in range(n)])
+    covs = {m: per[m].mean(0) for m in MODES}
+    covs["mode 3"] = _cov(-0.5)  # q2-q4 slope -0.75 -> -0.5: 60 % of the way to -1/3
+    residual_of = {m: jitter(np.full(n, 0.30), 0.005) for m in MODES}
+    residual_of["mode 3"] = jitter(np.full(n, 0.18), 0.005)
+    residual_of["mode 4"] = jitter(np.full(n, 0.19), 0.005)
+    best = {"pair": (2, 4), "r2": 0.56, "C": [0, 0.75, 0, 1]}
+    modes = paper.modes([best["C"]], [[0, 0.5, 0, 1]], "healthy")
+    return claims.Protocol(
+        modes=modes,
+        values=values,
+        covs=covs,
+        per_pointing=per,
+        identified=best,
+        built_in=np.array([0.0, 0.75, 0.0, 1.0]),
+        residual_of=residual_of,
+        subject="healthy",
+    )
 
 
-def test_every_verdict_follows_the_numbers():
-    protocol, values, covs, per, best = _inputs()
-    base = _verdicts(protocol, values, covs, per, best)
-    assert set(base.values()) == {"reproduced"}, base
+def _verdicts(p):
+    return {c["claim"]: c["verdict"] for c in claims.claims(p)}
 
-    def flipped(mutate):
-        p, v, c, pp, b = _inputs()
-        mutate(v, c, pp)
-        now = _verdicts(p, v, c, pp, b)
-        return [k for k in now if now[k] != base[k]]
 
-    def no_reduction(v, c, pp):
-        v["mode 4"]["mean_power"][:] = v["mode 3"]["mean_power"]
+def test_every_verdict_flips_when_its_numbers_do():
+    base = _verdicts(_protocol())
+    assert sorted(set(base.values())) == [claims.HOLDS, claims.UNTESTABLE, claims.REPRODUCED], base
+    assert [k for k, v in base.items() if v == claims.UNTESTABLE] == [
+        "the controller's power is null in mode 1"
+    ]
 
-    def mode1_power(v, c, pp):
-        v["mode 1"]["mean_power"][0] = -1e-6
+    def other_slope(p):  # mode 1's q2-q4 slope 13 % off -0.75
+        p.covs["mode 1"] = _cov(-0.85)
+        return p
 
-    def slower_hand(v, c, pp):
-        v["mode 3"]["peak_hand_speed"][:] = 0.5
+    def no_tightening(p):
+        p.per_pointing["mode 2"] = p.per_pointing["mode 1"].copy()
+        return p
 
-    def moved_path(v, c, pp):
-        v["mode 3"]["hand_path_dev_rms"][:] = 0.02
+    def other_maps_move(p):
+        p.per_pointing["mode 2"][:, 0, 2] = p.per_pointing["mode 2"][:, 2, 0] = 0.6
+        return p
 
-    def same_forces(v, c, pp):
-        v["mode 3"]["cuff_force_wrist"][:] = 2.0
+    def same_forces(p):
+        p.values["mode 3"]["cuff_force_wrist"] = p.values["mode 2"]["cuff_force_wrist"].copy()
+        return p
 
-    for mutate, expected in (
-        (no_reduction, "eps = 0.8 clearly reduces"),
-        (mode1_power, "the controller's power is null"),
-        (slower_hand, "the hand (wrist) speed"),
-        (moved_path, "the hand (wrist) path"),
-        (same_forces, "the exo applies larger"),
-    ):
-        changed = flipped(mutate)
-        assert len(changed) == 1 and changed[0].startswith(expected[:20]), (
-            mutate.__name__,
-            changed,
-        )
+    def mode_2_pushes(p):
+        p.values["mode 2"]["cuff_force_wrist"] = p.values["mode 2"]["cuff_force_wrist"] + 0.9
+        p.values["mode 3"]["cuff_force_wrist"] = p.values["mode 3"]["cuff_force_wrist"] + 0.9
+        return p
+
+    def costly_mode_2(p):
+        p.values["mode 2"]["mean_power"] = p.values["mode 3"]["mean_power"] * 0.5
+        return p
+
+    def no_imposition(p):
+        p.covs["mode 3"] = p.covs["mode 1"]
+        return p
+
+    def mode_4_gives_back(p):
+        p.residual_of["mode 4"] = p.residual_of["mode 1"].copy()
+        return p
+
+    def no_power_saving(p):
+        p.values["mode 4"]["mean_power"] = p.values["mode 3"]["mean_power"].copy()
+        return p
+
+    def slower_hand(p):
+        p.values["mode 3"]["peak_hand_speed"] = p.values["mode 3"]["peak_hand_speed"] * 0.8
+        return p
+
+    def moved_path(p):
+        p.values["mode 3"]["hand_path_dev_rms"] = p.values["mode 3"]["hand_path_dev_rms"] + 0.02
+        return p
+
+    def slower_reach(p):
+        p.values["mode 3"]["movement_time"] = p.values["mode 3"]["movement_time"] * 1.3
+        return p
+
+    expected = {
+        other_slope: ["mode 1 identifies the seed's", "mode 1 identifies the subject's"],
+        no_tightening: ["mode 2 makes the chosen coupling"],
+        other_maps_move: ["in mode 2 the other 2-by-2"],
+        same_forces: ["the exo applies larger"],
+        mode_2_pushes: ["force levels are similar"],
+        costly_mode_2: ["the power is small in mode 2"],
+        no_imposition: ["mode 3 imposes"],
+        mode_4_gives_back: ["eps = 0.8 clearly reduces"],
+        no_power_saving: ["eps = 0.8 clearly reduces"],
+        slower_hand: ["the hand (wrist) speed"],
+        moved_path: ["the hand (wrist) path"],
+        slower_reach: ["movement time emerges"],
+    }
+    for mutate, flips in expected.items():
+        now = _verdicts(mutate(_protocol()))
+        changed = sorted(k for k in now if now[k] != base[k])
+        assert len(changed) == len(flips), (mutate.__name__, changed)
+        for claim, prefix in zip(changed, sorted(flips), strict=True):
+            assert claim.startswith(prefix), (mutate.__name__, changed)
+            assert now[claim] in (claims.DIFFERS, claims.FAILS), (mutate.__name__, now[claim])
+
+
+def test_too_few_pointings_are_not_testable():
+    verdicts = _verdicts(_protocol(n=2))
+    untestable = [k for k, v in verdicts.items() if v == claims.UNTESTABLE]
+    identification = [k for k in verdicts if k.startswith("mode 1 identifies")]
+    assert set(untestable) == set(verdicts) - set(identification)
+
+
+def test_equivalence_and_effects():
+    from absynth.study import stats
+
+    rng = np.random.default_rng(1)
+    a = rng.normal(1.0, 0.1, 8)
+    ok, e = stats.tost(a, a + 0.01 + 0.005 * rng.standard_normal(8), margin=0.05)
+    assert ok and e.low < e.mean < e.high and -0.05 < e.low and e.high < 0.05
+    ok, _ = stats.tost(a, a + 0.2, margin=0.05)
+    assert not ok
+    e = stats.paired(a, a + 0.5 + 0.01 * rng.standard_normal(8))
+    assert e.low > 0.45 and e.high < 0.55 and e.p < 0.01
+    assert not stats.paired(a[:2], a[:2] + 1).testable
 
 
 def test_protocol_refuses_controller_overrides_and_axes():

@@ -1,0 +1,69 @@
+"""Paired statistics of a protocol's pointings: effect sizes with confidence intervals.
+
+Every mode of the protocol runs the same noise seeds, so modes are compared
+pointing by pointing. A directional claim is an effect (the mean paired
+difference) whose 95 % confidence interval excludes zero on the claimed side;
+an "unchanged" claim is an equivalence test, two one-sided tests (TOST) with a
+margin fixed before the data: the 90 % interval lies inside it.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy import stats
+
+CONFIDENCE = 0.95  # two-sided intervals of effects; TOST: each side at alpha = 1 - CONFIDENCE
+MIN_PAIRS = 3  # below this no interval is computed: the claim is not testable
+
+
+class Effect(NamedTuple):
+    """A paired difference ``b - a`` over pointings."""
+
+    mean: float
+    low: float  # CONFIDENCE interval of the mean (t distribution)
+    high: float
+    p: float  # two-sided Wilcoxon signed-rank p (exact for small n); 1 for no difference
+    n: int
+
+    @property
+    def testable(self) -> bool:
+        return self.n >= MIN_PAIRS
+
+    def text(self, unit="", scale=1.0, digits=3) -> str:
+        f = f"{{:.{digits}g}}"
+        u = f" {unit}" if unit else ""
+        return (
+            f"{f.format(self.mean * scale)}{u} [{f.format(self.low * scale)}, "
+            f"{f.format(self.high * scale)}], p = {self.p:.2g}, n = {self.n}"
+        )
+
+
+def paired(a, b, confidence=CONFIDENCE) -> Effect:
+    """The effect ``b - a`` of paired samples (non-finite pairs dropped)."""
+    d = np.asarray(b, float) - np.asarray(a, float)
+    d = d[np.isfinite(d)]
+    n = int(d.size)
+    if n < MIN_PAIRS:
+        return Effect(float(np.mean(d)) if n else np.nan, np.nan, np.nan, np.nan, n)
+    mean = float(d.mean())
+    se = float(d.std(ddof=1) / np.sqrt(n))
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * se)
+    p = 1.0 if np.allclose(d, 0.0) else float(stats.wilcoxon(d).pvalue)
+    return Effect(mean, mean - half, mean + half, p, n)
+
+
+def mean_interval(x, confidence=CONFIDENCE) -> Effect:
+    """The mean of one sample with its interval (``paired`` against zero)."""
+    return paired(np.zeros_like(np.asarray(x, float)), x, confidence)
+
+
+def equivalent(effect_90: Effect, margin: float) -> bool:
+    """TOST: the (1 - 2 alpha) interval of the effect lies inside (-margin, +margin)."""
+    return effect_90.testable and -margin < effect_90.low and effect_90.high < margin
+
+
+def tost(a, b, margin) -> tuple:
+    """``(equivalent, effect at 90 %)`` of paired ``b - a`` within ``+-margin``."""
+    alpha = 1.0 - CONFIDENCE  # each one-sided test at alpha: the 1 - 2 alpha interval
+    e = paired(a, b, confidence=1.0 - 2.0 * alpha)
+    return equivalent(e, margin), e

@@ -1,0 +1,132 @@
+"""Which exo and subject effects bend the simulated person's coordination in transparent mode.
+
+Runs the seed's mode 1 (k = 0, 8 pointings, 2 s, the seed's target) with one
+effect switched off at a time and identifies the coupling as ``absynth paper``
+does (pairwise regressions of the pooled joint velocities, the most linear pair
+kept); then the same for other built-in two-joint synergies. Writes the tables
+as Markdown to stdout:
+
+    python docs/subject_ablation.py > docs/subject_ablation.md
+"""
+
+import sys
+
+import numpy as np
+
+from absynth import jaxenv
+from absynth.sim import batch, metrics, rollout, subject
+from absynth.sim import plant as plant_lib
+from absynth.study import identify
+
+POINTINGS = 8
+ZERO4 = np.zeros(4)
+QUIET = {"noise_sd": 0.0, "noise_floor": 0.0, "duration_cv": 0.0, "aim_sd": 0.0}
+EXO_OFF = {
+    "dry_friction": ZERO4,
+    "exo_damping": ZERO4,
+    "gravity_id_error": 0.0,
+    "friction_id_error": 0.0,
+}
+ABLATIONS = [
+    ("default", {}, {}),
+    ("no dry friction", {}, {"dry_friction": ZERO4}),
+    ("no compensation errors", {}, {"gravity_id_error": 0.0, "friction_id_error": 0.0}),
+    ("no motor noise", {"noise_sd": 0.0, "noise_floor": 0.0}, {}),
+    ("no trial-to-trial variability", {"duration_cv": 0.0, "aim_sd": 0.0}, {}),
+    ("naive to the exo (exo_adaptation 0)", {"exo_adaptation": 0.0}, {}),
+    ("feedback delay 50 ms", {"feedback_delay": 0.05}, {}),
+    ("no exo friction, damping or errors", {}, EXO_OFF),
+    ("all of the above off", QUIET, EXO_OFF),
+    ("all off, cuffs 10x stiffer", QUIET, EXO_OFF | {"cuff_stiffness": 2e4, "cuff_damping": 60.0}),
+]
+SYNERGIES = [
+    [0, 0.75, 0, 1],
+    [0, 0.5, 0, 1],
+    [0, 1.2, 0, 1],
+    [1, 0, 0, -0.8],
+    [1, 0, 0, 0.5],
+    [0, 1, -1, 0],
+    [1, 0, -0.5, 0],
+    [0, 0, 1, -0.6],
+    [1, -1, 0, 0],
+]
+
+
+def mode_1(engine, plant, subj, plant_params):
+    """Pooled and per-pointing covariances, residual and divergence of mode 1."""
+    sc = rollout.make_scenario(plant, subject=subj, plant_params=plant_params)
+    sc = sc._replace(seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1)
+    return engine.run("outcome", sc, batch.unbatched(sc)._replace(seed=0))
+
+
+def identify_row(out, c):
+    """The identification of mode 1 against a built-in two-joint synergy row c."""
+    cov = metrics.velocity_covariance(metrics.pooled(out.sums))
+    pairs = {tuple(p["pair"]): p for p in identify.pairwise(cov)}
+    best = identify.most_linear_pair(cov)
+    i, j = (int(k) for k in np.flatnonzero(c))
+    built = pairs[(i + 1, j + 1)]
+    slope = -c[i] / c[j]
+    per = metrics.velocity_covariance(out.sums)
+    return {
+        "built": f"q{i + 1}-q{j + 1}",
+        "built_slope": slope,
+        "best": "q{}-q{}".format(*best["pair"]),
+        "best_r2": best["r2"],
+        "r2": built["r2"],
+        "r2_per": float(np.mean(per[:, i, j] ** 2 / (per[:, i, i] * per[:, j, j]))),
+        "slope": built["slope"],
+        "slope_err": abs(built["slope"] - slope) / abs(slope),
+        "residual": float(np.mean(metrics.constraint_residual_of(np.asarray(c)[None], out.sums))),
+        "diverged": int(np.sum(out.sums.diverged)),
+    }
+
+
+def main():
+    jaxenv.enable_compilation_cache()
+    plant = plant_lib.build_plant()
+    engine = batch.Engine(plant, rollout.SimConfig(duration=2.0, max_delay=0.06), log=None)
+    w = sys.stdout.write
+    w(
+        "| ablation (healthy subject, mode 1) | most linear pair (r2) | q2-q4 r2 pooled | "
+        "per pointing | q2-q4 slope (built -0.75) | residual of [0 0.75 0 1] |\n"
+    )
+    w("| --- | --- | ---: | ---: | ---: | ---: |\n")
+    for label, s_over, p_over in ABLATIONS:
+        subj = subject.healthy()._replace(**s_over)
+        out = mode_1(engine, plant, subj, plant.defaults._replace(**p_over))
+        r = identify_row(out, np.asarray(subj.synergy))
+        w(
+            f"| {label} | {r['best']} ({r['best_r2']:.3f}) | {r['r2']:.3f} | {r['r2_per']:.3f} | "
+            f"{r['slope']:.3f} | {r['residual']:.3f} |\n"
+        )
+    w(
+        "\n| preset | built-in synergy c | c . n at the start | most linear pair (r2) | "
+        "built pair r2 | slope (built) | slope error | diverged |\n"
+    )
+    w("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: |\n")
+    n = start_null_direction(plant)
+    cases = [("patient", subject.patient())] + [
+        ("healthy", subject.healthy()._replace(synergy=np.asarray(c, float))) for c in SYNERGIES
+    ]
+    for name, subj in cases:
+        c = np.asarray(subj.synergy, float)
+        out = mode_1(engine, plant, subj, plant.defaults)
+        r = identify_row(out, c)
+        w(
+            f"| {name} | {c.tolist()} | {c @ n / np.linalg.norm(c):+.2f} | {r['best']} "
+            f"({r['best_r2']:.3f}) | {r['r2']:.3f} | {r['slope']:.3f} ({r['built_slope']:.3f}) | "
+            f"{r['slope_err']:.1%} | {r['diverged']}/{POINTINGS} |\n"
+        )
+
+
+def start_null_direction(plant):
+    s = subject.healthy()
+    d = plant_lib.evaluate(
+        plant.model, plant_lib.initial_data(plant, s.start_posture, s.start_posture)
+    )
+    return np.asarray(subject.null_direction(plant_lib.site_jacobian(plant, d, "arm_pointer")))
+
+
+if __name__ == "__main__":
+    main()
