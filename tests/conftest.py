@@ -82,3 +82,34 @@ def paper_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper") / "run"
     paper.run("healthy", out, [f"run.repetitions={PAPER_POINTINGS}", "sim.duration=1.5"])
     return out
+
+
+def cli_env(**extra):
+    """The environment of an ``absynth`` subprocess: CPU, unbuffered, no forced devices."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    env.pop("XLA_FLAGS", None)
+    return env | extra
+
+
+def sweep_killed_after(config, out, file_name):
+    """Run ``absynth sweep CONFIG --out OUT`` in a subprocess that SIGKILLs itself right
+    after the chunk file ``file_name`` (e.g. ``chunk-00002.npz``) is on disk."""
+    import subprocess
+    import sys
+    import textwrap
+
+    driver = textwrap.dedent(f"""
+        import os, signal, sys
+        from absynth.store import rundir
+        write = rundir.atomic_write_npz
+        def dying_write(path, arrays):
+            write(path, arrays)
+            if path.name == {file_name!r}:
+                os.kill(os.getpid(), signal.SIGKILL)
+        rundir.atomic_write_npz = dying_write
+        from absynth.cli import main
+        sys.exit(main(["sweep", {str(config)!r}, "--out", {str(out)!r}]))
+    """)
+    return subprocess.run(
+        [sys.executable, "-c", driver], capture_output=True, text=True, timeout=600, env=cli_env()
+    )

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from absynth.report import figures, page
+from absynth.report import figures, filmstrip, page
 from absynth.sim.metrics import METRIC_NAMES, METRICS
-from absynth.study import tune
+from absynth.study import tune_eval
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -123,7 +123,7 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
     synthetic_sweep(run)
     synthetic_traces(run)
     synthetic_tune(run)
-    tune.write_landscape(run, run)  # what `absynth report DIR --landscape SWEEP_DIR` does first
+    tune_eval.write_landscape(run, run)  # as `absynth report DIR --landscape SWEEP_DIR` does
     html_text, pngs = _check_page(run, page.write(run))
     floats = [m for m in METRIC_NAMES if m not in ("diverged", "diverged_step")]
     for metric in floats:
@@ -198,7 +198,7 @@ def test_projection_puts_the_look_at_point_in_the_middle():
         frustum_near, frustum_center, frustum_width = 0.1, 0.0, 0.0
         frustum_bottom, frustum_top = -0.05, 0.05
 
-    u, v = page.project(Cam, [0.0, 0.0, 0.0], 320, 240)
+    u, v = filmstrip.project(Cam, [0.0, 0.0, 0.0], 320, 240)
     assert (u, v) == pytest.approx((160.0, 120.0))
-    u, v = page.project(Cam, [0.1, 0.0, 0.1], 320, 240)
+    u, v = filmstrip.project(Cam, [0.1, 0.0, 0.1], 320, 240)
     assert u > 160 and v < 120  # right is forward x up = +x; rows count downwards

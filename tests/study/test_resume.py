@@ -11,12 +11,11 @@ import shutil
 import signal
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
 import xarray as xr
-from conftest import TINY_SWEEP
+from conftest import TINY_SWEEP, cli_env, sweep_killed_after
 
 from absynth.cli import main
 from absynth.store import rundir
@@ -26,12 +25,6 @@ from absynth.study import config, sweep
 def _open(path):
     with xr.open_dataset(path, engine="scipy") as ds:
         return ds.load()
-
-
-def _env(**extra):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
-    env.pop("XLA_FLAGS", None)
-    return env | extra
 
 
 def _unfinished_copy(reference_run, tmp_path, drop_chunks=(), drop_refs=()):
@@ -62,7 +55,7 @@ def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(refere
         capture_output=True,
         text=True,
         timeout=600,
-        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+        env=cli_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
     )
     assert r.returncode == 0, r.stderr
     manifest = json.loads((out / "manifest.json").read_text())
@@ -97,21 +90,7 @@ def test_a_corrupt_chunk_is_recomputed_never_merged(reference_run, tmp_path, cap
 
 def test_kill_9_during_the_reference_pass_resumes(reference_run, tiny_file, tmp_path):
     out = tmp_path / "killed"
-    driver = textwrap.dedent(f"""
-        import os, signal, sys
-        from absynth.store import rundir
-        write = rundir.atomic_write_npz
-        def dying_write(path, arrays):
-            write(path, arrays)
-            if path.name == "ref-00001.npz":
-                os.kill(os.getpid(), signal.SIGKILL)
-        rundir.atomic_write_npz = dying_write
-        from absynth.cli import main
-        sys.exit(main(["sweep", {str(tiny_file)!r}, "--out", {str(out)!r}]))
-    """)
-    r = subprocess.run(
-        [sys.executable, "-c", driver], capture_output=True, text=True, timeout=600, env=_env()
-    )
+    r = sweep_killed_after(tiny_file, out, "ref-00001.npz")  # in the reference pass
     assert r.returncode == -signal.SIGKILL, r.stderr
     assert sorted(p.name for p in (out / "refs").iterdir()) == ["ref-00000.npz", "ref-00001.npz"]
     assert not (out / "chunks").exists()

@@ -6,25 +6,17 @@ compilation cache; the multi-device runs compile their own programs.
 """
 
 import json
-import os
 import signal
 import socket
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import xarray as xr
 from conftest import TINY_SWEEP as TINY
+from conftest import cli_env, sweep_killed_after
 
 from absynth.sim import metrics
-
-
-def _env(**extra):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
-    env.pop("XLA_FLAGS", None)
-    env.update(extra)
-    return env
 
 
 def _cli(args, timeout=600, **env):
@@ -33,7 +25,7 @@ def _cli(args, timeout=600, **env):
         capture_output=True,
         text=True,
         timeout=timeout,
-        env=_env(**env),
+        env=cli_env(**env),
     )
 
 
@@ -97,22 +89,7 @@ def test_a_non_empty_out_is_refused_and_left_alone(reference_run, tiny_file):
 def test_kill_9_then_resume_gives_the_uninterrupted_dataset(reference_run, tiny_file, tmp_path):
     out = tmp_path / "killed"
     # Die by SIGKILL right after the third chunk file of the main pass is on disk.
-    driver = textwrap.dedent(f"""
-        import os, signal, sys
-        from absynth.store import rundir
-        write, n = rundir.atomic_write_npz, [0]
-        def dying_write(path, arrays):
-            write(path, arrays)
-            n[0] += path.name.startswith("chunk-")
-            if n[0] == 3:
-                os.kill(os.getpid(), signal.SIGKILL)
-        rundir.atomic_write_npz = dying_write
-        from absynth.cli import main
-        sys.exit(main(["sweep", {str(tiny_file)!r}, "--out", {str(out)!r}]))
-    """)
-    r = subprocess.run(
-        [sys.executable, "-c", driver], capture_output=True, text=True, timeout=600, env=_env()
-    )
+    r = sweep_killed_after(tiny_file, out, "chunk-00002.npz")
     assert r.returncode == -signal.SIGKILL, r.stderr
     assert len(list((out / "chunks").glob("chunk-*.npz"))) == 3
     assert not (out / "metrics.nc").exists()
@@ -171,7 +148,7 @@ def test_two_processes_under_jax_distributed_give_the_same_dataset(
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-            env=_env(),
+            env=cli_env(),
         )
         for i in (1, 0)
     ]

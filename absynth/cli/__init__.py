@@ -1,0 +1,71 @@
+"""absynth's command line.
+
+absynth sweep CONFIG [--out DIR] [--set KEY=VALUE ...] [--dry-run]
+absynth sweep --resume DIR [CONFIG]
+absynth tune CONFIG [--out DIR] [--set KEY=VALUE ...]
+absynth report DIR [--landscape SWEEP_DIR] [--no-render]
+absynth paper [--out DIR] [--subject healthy|patient] [--set KEY=VALUE ...]
+absynth bench [-- BENCHMARK ARGS]
+absynth simulate [--k K] [--eps E] [--C "0,0.75,0,1"] [--target x,y,z]
+                 [--subject healthy|patient] [--seed S] [--duration T] [--json]
+"""
+
+import argparse
+import sys
+
+from absynth.cli import parsers
+from absynth.cli.commands import UsageError, parse_matrix, parse_vector  # noqa: F401 - API
+
+
+class _Parser(argparse.ArgumentParser):
+    """Bad flags get one line that names them and points to --help (exit status 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="absynth",
+        description="Differentiable batch simulation of the ABLE exoskeleton's "
+        "constraint-field controller (Crocher, Sahbani & Morel) on a reaching subject.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parsers.simulate(sub)
+    parsers.sweep(sub)
+    parsers.tune(sub)
+    parsers.report(sub)
+    parsers.paper(sub)
+    parsers.bench(sub)
+    return parser
+
+
+def choose_gl_backend():
+    """Set MUJOCO_GL to an offscreen backend whose library is here, unless the user chose."""
+    import ctypes.util
+    import os
+
+    if "MUJOCO_GL" in os.environ:
+        return
+    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(lib):
+            os.environ["MUJOCO_GL"] = backend
+            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+            return
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    renders = argv[:1] in (["report"], ["paper"]) and not {"--no-render", "--no-report"} & set(argv)
+    if renders:
+        choose_gl_backend()  # before anything imports MuJoCo: it picks its GL backend then
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except UsageError as e:
+        parser.exit(2, f"absynth {args.command}: error: {e}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

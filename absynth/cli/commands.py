@@ -1,0 +1,264 @@
+"""The commands: check what the flags say, then one call into study/ or report/ each.
+
+Bad values raise ``UsageError`` naming the flag and what is allowed; ``main``
+turns it into one line and exit status 2.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+class UsageError(ValueError):
+    """A flag's value is not allowed; the message names the flag."""
+
+
+def parse_matrix(text: str, flag: str = "--C") -> np.ndarray:
+    """Rows separated by ';', entries by ','. Checks shape (l x 4, 1 <= l < 4) and rank."""
+    try:
+        rows = [[float(v) for v in row.split(",")] for row in text.split(";") if row.strip()]
+    except ValueError:
+        raise UsageError(f'{flag} {text!r}: entries must be numbers, e.g. "0,0.75,0,1"') from None
+    if not rows or any(len(r) != 4 for r in rows):
+        raise UsageError(
+            f"{flag} {text!r}: each row needs 4 entries (one per joint q1..q4), rows by ';'"
+        )
+    C = np.array(rows)
+    if not 1 <= C.shape[0] < 4:
+        raise UsageError(f"{flag} {text!r}: C needs 1 to 3 rows (l < n = 4), got {C.shape[0]}")
+    if not np.all(np.isfinite(C)):
+        raise UsageError(f"{flag} {text!r}: entries must be finite")
+    if np.linalg.matrix_rank(C) < C.shape[0]:
+        raise UsageError(
+            f"{flag} {text!r}: C must have full row rank (rows independent, none zero)"
+        )
+    return C
+
+
+def parse_vector(text: str, flag: str, n: int = 3) -> np.ndarray:
+    try:
+        v = np.array([float(x) for x in text.split(",")])
+    except ValueError:
+        raise UsageError(f"{flag} {text!r}: expected {n} numbers separated by ','") from None
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise UsageError(f"{flag} {text!r}: expected {n} finite numbers separated by ','")
+    return v
+
+
+def _check_param(value, flag, param):
+    """A flag's number against the schema's range for that parameter."""
+    low_ok = value > param.low if param.open_low else value >= param.low
+    if not (np.isfinite(value) and low_ok and value <= param.high):
+        raise UsageError(f"{flag} {value:g}: must be {param.allowed()}")
+
+
+def _run_dir(out, name):
+    """``--out``, or results/<name>-<timestamp>."""
+    return Path(out or f"results/{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def cmd_simulate(args) -> int:
+    from absynth.study.schema import SCHEMA
+
+    C = parse_matrix(args.C)
+    target = parse_vector(args.target, "--target")
+    _check_param(args.k, "--k", SCHEMA["controller"]["k"])
+    _check_param(args.eps, "--eps", SCHEMA["controller"]["eps"])
+    _check_param(args.duration, "--duration", SCHEMA["sim"]["duration"])
+    _check_param(args.seed, "--seed", SCHEMA["run"]["seed"])
+    if C.shape[0] > 1:
+        print(
+            f"note: {C.shape[0]} constraints on 4 joints exceed the pointing task's one "
+            "redundant direction (n - m = 1): the field will also resist hand motion.",
+            file=sys.stderr,
+        )
+
+    from absynth import jaxenv
+    from absynth.sim import metrics
+    from absynth.sim.plant import DEFAULT_DT
+    from absynth.sim.rollout import SimConfig
+    from absynth.study import single
+
+    try:
+        SimConfig(duration=args.duration).steps(DEFAULT_DT)
+    except ValueError as e:
+        raise UsageError(f"--duration {args.duration:g}: {e}") from None
+    jaxenv.enable_compilation_cache()
+    print(
+        f"compiling and running the reach on {jaxenv.device_summary()} "
+        "(compilation is cached for later runs)...",
+        file=sys.stderr,
+    )
+    ref_metrics, out_metrics, seconds = single.simulate(
+        args.subject,
+        k=args.k,
+        eps=args.eps,
+        C=C,
+        target=target,
+        seed=args.seed,
+        duration=args.duration,
+    )
+    print(f"both reaches in {seconds:.1f} s (compiling included)", file=sys.stderr)
+
+    values = {name: _plain(out_metrics[name]) for name in metrics.METRIC_NAMES}
+    if args.json:
+        print(json.dumps(values))
+        return 0
+    print(f"subject {args.subject}, target {target.tolist()} m from the start, seed {args.seed}")
+    print(f"controller: k = {args.k:g} N m s/rad, eps = {args.eps:g}, C = {C.tolist()}")
+    print(f"\n{'metric':<22}{'transparent':>14}{'controlled':>14}  unit")
+    for name, meta in metrics.METRICS.items():
+        print(f"{name:<22}{_fmt(ref_metrics[name]):>14}{_fmt(out_metrics[name]):>14}  {meta.unit}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from absynth.study import config as config_lib
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        stored = run_dir / "config.toml"
+        if not stored.is_file():
+            raise UsageError(f"--resume {run_dir}: not a run directory (no config.toml)")
+        if args.set:
+            raise UsageError(
+                "--set cannot be used with --resume: a run resumes with its own config"
+            )
+        spec = _load_spec(stored, ())
+        if args.config:
+            given = _load_spec(args.config, ())
+            if given.config_hash() != spec.config_hash():
+                raise UsageError(
+                    f"{args.config} differs from the config of {run_dir}; "
+                    "a run is resumed only with its own config"
+                )
+    else:
+        if not args.config:
+            raise UsageError("give a sweep CONFIG file, or --resume DIR")
+        spec = _load_spec(args.config, args.set)
+        run_dir = _run_dir(args.out, spec.name)
+
+    from absynth import jaxenv
+    from absynth.store import rundir
+    from absynth.study import sweep
+
+    if args.coordinator:
+        if args.num_processes is None or args.process_id is None:
+            raise UsageError("--coordinator needs --num-processes and --process-id")
+        if not 0 <= args.process_id < args.num_processes:
+            raise UsageError(
+                f"--process-id {args.process_id}: must be in [0, {args.num_processes})"
+            )
+        jaxenv.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    jaxenv.enable_compilation_cache()
+    try:
+        sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run)
+    except (config_lib.ConfigError, FileExistsError, FileNotFoundError, rundir.RunLocked) as e:
+        raise UsageError(str(e)) from None
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from absynth.study import config as config_lib
+
+    spec = _load_spec(args.config, args.set)
+    if spec.tune is None:
+        raise UsageError(
+            f"{args.config}: no [tune] section; say what is free, e.g. "
+            '[tune] free = ["controller.k", "controller.eps"]'
+        )
+    run_dir = _run_dir(args.out, spec.name)
+    from absynth import jaxenv
+    from absynth.study import tune
+
+    jaxenv.enable_compilation_cache()
+    try:
+        tune.run(spec, run_dir)
+    except (config_lib.ConfigError, FileExistsError) as e:
+        raise UsageError(str(e)) from None
+    return 0
+
+
+def cmd_report(args) -> int:
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise UsageError(f"{run_dir}: no such run directory")
+    from absynth.report import page
+
+    try:
+        if args.landscape:
+            from absynth.study import config as config_lib
+            from absynth.study import tune_eval
+
+            try:
+                tune_eval.write_landscape(run_dir, Path(args.landscape))
+            except config_lib.ConfigError as e:
+                raise UsageError(str(e)) from None
+        index = page.write(run_dir, render=not args.no_render)
+    except FileNotFoundError as e:
+        raise UsageError(str(e)) from None
+    print(f"report: {index}")
+    return 0
+
+
+def cmd_paper(args) -> int:
+    from absynth.study import config as config_lib
+
+    run_dir = _run_dir(args.out, f"paper-{args.subject}")
+    from absynth import jaxenv
+    from absynth.study import paper
+
+    jaxenv.enable_compilation_cache()
+    try:
+        paper.run(args.subject, run_dir, args.set)
+    except (config_lib.ConfigError, FileExistsError) as e:
+        raise UsageError(str(e)) from None
+    if not args.no_report:
+        from absynth.report import page
+
+        print(f"report: {page.write(run_dir)}", file=sys.stderr)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    import runpy
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "throughput.py"
+    if not script.is_file():
+        raise UsageError(
+            f"{script}: not found; absynth bench needs a source checkout (pip install -e .)"
+        )
+    rest = [a for a in args.args if a != "--"]
+    sys.argv = [str(script), *rest]
+    runpy.run_path(str(script), run_name="__main__")
+    return 0
+
+
+def _load_spec(path, overrides):
+    from absynth.study import config as config_lib
+
+    try:
+        return config_lib.load(path, overrides)
+    except config_lib.ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
+def _plain(x):
+    x = np.asarray(x)
+    if x.dtype == bool:
+        return bool(x)
+    if np.issubdtype(x.dtype, np.integer):
+        return int(x)
+    return float(x)
+
+
+def _fmt(x):
+    v = _plain(x)
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, int):
+        return str(v)
+    return f"{v:.4g}"

@@ -1,0 +1,240 @@
+"""The command line's parsers: every flag, its default, its help (what ``--help`` teaches)."""
+
+import argparse
+
+from absynth.cli import commands
+
+CONSTRAINT_HELP = (
+    "constraint matrix C (l x 4), entries by ',' and rows by ';', joints in the seed's "
+    "order q1 abduction, q2 internal rotation, q3 flexion, q4 elbow. "
+    'Default: the seed\'s identified natural coupling "0,0.75,0,1" '
+    '(0.75 qdot2 + qdot4 = 0); the seed\'s modified one is "0,1,0,3".'
+)
+
+
+def simulate(sub):
+    from absynth.sim import subject as subj
+    from absynth.sim.rollout import FIELD_DEFAULTS, SimConfig
+    from absynth.study.schema import SCHEMA
+
+    sim = sub.add_parser(
+        "simulate",
+        help="simulate one reach and its transparent-mode reference; print its metrics",
+        description="Simulate one pointing of the chosen subject in ABLE under the "
+        "constraint field tau_c = -k [P qdot - eps alpha (I - P) qdot], and the "
+        "transparent-mode (k = 0) reach of the same subject, target and noise seed that "
+        "hand_path_dev_* is measured against. Defaults are the seed's protocol: healthy "
+        "subject, the seed's start point and target, k = 0 (transparent).",
+        epilog="Examples:\n"
+        "  absynth simulate                             # transparent mode\n"
+        '  absynth simulate --k 1 --C "0,0.75,0,1"       # seed mode 2\n'
+        '  absynth simulate --k 0.4 --eps 0.8 --C "0,1,0,3" --json   # seed mode 4',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    k, eps = SCHEMA["controller"]["k"], SCHEMA["controller"]["eps"]
+    sim.add_argument(
+        "--k",
+        type=float,
+        default=FIELD_DEFAULTS.k,
+        help=f"field gain k, {k.allowed()} (default {FIELD_DEFAULTS.k:g}: transparent)",
+    )
+    sim.add_argument(
+        "--eps",
+        type=float,
+        default=FIELD_DEFAULTS.eps,
+        help=f"non-dissipative share eps, {eps.allowed()} (default {FIELD_DEFAULTS.eps:g}: "
+        "purely dissipative)",
+    )
+    sim.add_argument(
+        "--C",
+        default=";".join(",".join(f"{v:g}" for v in row) for row in FIELD_DEFAULTS.C),
+        help=CONSTRAINT_HELP,
+    )
+    sim.add_argument(
+        "--target",
+        default=",".join(f"{v:g}" for v in subj.PAPER_TARGET),
+        help="target relative to the start point, x forward, y left, z up [m] "
+        "(default: the seed's, 0.1,0.3,-0.2)",
+    )
+    sim.add_argument(
+        "--subject",
+        choices=sorted(subj.PRESETS),
+        default="healthy",
+        help="subject preset (default healthy)",
+    )
+    sim.add_argument("--seed", type=int, default=0, help="noise seed, >= 0 (default 0)")
+    sim.add_argument(
+        "--duration",
+        type=float,
+        default=SimConfig.duration,
+        help=f"simulated time per reach [s] (default {SimConfig.duration:g}; a whole number "
+        "of 100 Hz samples)",
+    )
+    sim.add_argument(
+        "--json", action="store_true", help="print the metrics as one JSON object on the last line"
+    )
+    sim.set_defaults(run=commands.cmd_simulate)
+
+
+def sweep(sub):
+    sw = sub.add_parser(
+        "sweep",
+        help="run a parameter study from a TOML file into a labelled dataset",
+        description="Expand a sweep file (axes of k, eps, C, subject and plant parameters, "
+        "targets, repetitions) into rollouts, run them in compiled chunks sharded over all "
+        "devices, and write DIR/metrics.nc (xarray, netCDF): one dimension per axis plus "
+        "target and rep, one variable per metric with its units. Each finished chunk is "
+        "saved at once, so a killed sweep resumes where it stopped (--resume DIR).",
+        epilog="Examples:\n"
+        "  absynth sweep sweeps/quickstart.toml\n"
+        "  absynth sweep sweeps/quickstart.toml --set controller.k=[0.5,1.0] --dry-run\n"
+        "  absynth sweep sweeps/workspace_k_eps.toml --out results/ws\n"
+        "  absynth sweep --resume results/ws\n\n"
+        "Values: a scalar is fixed, a list is an axis, and so are { linspace = [a, b, n] },\n"
+        "{ logspace = [a, b, n] } and { random = { n = N, low = a, high = b } }. See\n"
+        "sweeps/README.md for every key, its unit and its range.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sw.add_argument("config", nargs="?", help="sweep TOML file (optional with --resume)")
+    _add_out_and_set(
+        sw,
+        "results/<run.name>-<timestamp>",
+        "override a key, value in TOML syntax (repeatable), e.g. "
+        "--set controller.k=[0.5,1.0] --set subject.preset=patient",
+    )
+    sw.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the expanded plan (axes, rollouts, chunks, memory) and exit",
+    )
+    sw.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="finish an interrupted run: only its missing chunks are simulated",
+    )
+    dist = sw.add_argument_group(
+        "several hosts (jax.distributed)",
+        "Run the same command on every host, each with its --process-id; the batch axis is "
+        "sharded over the devices of all hosts and process 0 writes DIR.",
+    )
+    dist.add_argument(
+        "--coordinator", metavar="HOST:PORT", help="address of process 0 (enables jax.distributed)"
+    )
+    dist.add_argument("--num-processes", type=int, metavar="N", help="number of processes")
+    dist.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
+    sw.set_defaults(run=commands.cmd_sweep)
+
+
+def tune(sub):
+    tn = sub.add_parser(
+        "tune",
+        help="find gains by following gradients of the simulation itself",
+        description="Minimise hand-path deviation, dissipated energy and a constraint (or "
+        "coordination) penalty, averaged over the config's subjects, targets and seeds, by "
+        "projected Adam on gradients taken through the MJX rollout (forward mode for few free "
+        "parameters, reverse mode beyond). The config is a sweep file whose [controller] "
+        "holds the start values and whose [tune] section names the free ones, their bounds, "
+        "the steps and the loss weights. Writes DIR/tune_log.csv (every term, every "
+        "parameter, per step), DIR/tuned.toml (a fragment a sweep can include) and "
+        "DIR/holdout.json (start and tuned parameters on held-out seeds and targets).",
+        epilog="Examples:\n"
+        "  absynth tune sweeps/tune_gains.toml\n"
+        "  absynth tune sweeps/tune_gains.toml --set tune.steps=5 --out results/tune-smoke\n"
+        "  absynth tune sweeps/design_patient_C.toml\n\n"
+        "[tune] keys: free (controller.k, .eps, .C, .alpha_max), bounds, steps, learning_rate,\n"
+        "schedule (constant, cosine, exponential), gradient (auto, forward, reverse), resample,\n"
+        "loss = { hand_path [1/m^2], energy [1/J], constraint, residual_target, coordination,\n"
+        "coordination_reference }, holdout = { repetitions, seed, points }. See sweeps/README.md.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    tn.add_argument("config", help="tuning TOML file (a sweep file with a [tune] section)")
+    _add_out_and_set(
+        tn,
+        "results/<run.name>-<timestamp>",
+        "override a key, value in TOML syntax, e.g. --set tune.steps=5",
+    )
+    tn.set_defaults(run=commands.cmd_tune)
+
+
+def report(sub):
+    rp = sub.add_parser(
+        "report",
+        help="draw a run's figures and write DIR/report/index.html",
+        description="Figures of any sweep, tune or paper run directory, written to "
+        "DIR/report/ as PNG (and SVG where vector output fits) with a static index.html that "
+        "shows them with captions and a summary table. From metrics.nc: k x eps maps of every "
+        "metric faceted by C, workspace maps, the trade-off with its Pareto front, spreads "
+        "over seeds; from traces.nc: the seed's Figs. 4-10 (joint-speed coordination maps, "
+        "cuff forces and power, wrist speed, wrist paths) and a rendered filmstrip where MuJoCo "
+        "renders offscreen; from tune_log.csv: the loss and its terms per step, and the gains' "
+        "path. Headless.",
+        epilog="The filmstrip needs an offscreen renderer: MUJOCO_GL=egl (a GPU driver) or\n"
+        "MUJOCO_GL=osmesa (Debian: apt install libosmesa6). absynth picks one it can find\n"
+        "when MUJOCO_GL is unset; without one the report says so and goes on.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    rp.add_argument("run_dir", metavar="DIR", help="a run directory (sweep, tune or paper)")
+    rp.add_argument(
+        "--landscape",
+        metavar="SWEEP_DIR",
+        help="a k x eps sweep over which to draw a tune run's path",
+    )
+    rp.add_argument("--no-render", action="store_true", help="skip the rendered filmstrip")
+    rp.set_defaults(run=commands.cmd_report)
+
+
+def paper(sub):
+    from absynth.sim import subject as subj
+
+    pp = sub.add_parser(
+        "paper",
+        help="the seed's experiment in silico, with its claims checked",
+        description="Run the seed's protocol (section III-B) with 8 pointings per mode, all modes "
+        "with the same 8 noise seeds: mode 1 transparent, whose joint velocities identify the "
+        "subject's coupling (pairwise regressions, the most linear pair kept; and PCA); mode 2 "
+        "the identified coupling imposed (k = 1 N m s/rad, eps = 0), mode 2b the PCA one; "
+        "mode 3 C = [0 1 0 3] (k = 1, eps = 0); mode 4 the same C with k = 0.4, eps = 0.8. "
+        "With --subject patient, modes 3 and 4 impose the healthy coupling [0 0.75 0 1] "
+        "instead (the seed's future work). Writes a run directory (metrics.nc with mode and "
+        "rep dimensions, traces.nc of every pointing, identification.json), claims.md (each "
+        "claim of the seed's section III-C beside the simulated numbers, a verdict computed "
+        "from them, the test used) and the report with the seed's Figs. 4-10 regenerated.",
+        epilog="Examples:\n  absynth paper\n  absynth paper --subject patient\n"
+        "  absynth paper --set subject.synergy_stiffness=4 --out results/paper-stiff",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    pp.add_argument(
+        "--subject",
+        choices=sorted(subj.PRESETS),
+        default="healthy",
+        help="subject preset (default healthy)",
+    )
+    _add_out_and_set(
+        pp,
+        "results/paper-<subject>-<timestamp>",
+        "override a subject., plant., sim. or run. key (TOML value), e.g. --set run.repetitions=4",
+    )
+    pp.add_argument("--no-report", action="store_true", help="skip the figures")
+    pp.set_defaults(run=commands.cmd_paper)
+
+
+def bench(sub):
+    bn = sub.add_parser(
+        "bench",
+        help="the throughput benchmark (benchmarks/throughput.py; a source checkout)",
+        description="Run benchmarks/throughput.py: the compiled chunk function of absynth sweep "
+        "per batch size, the MuJoCo C + numpy baseline on all host cores, and the cost of the "
+        "tuning gradients. Arguments after 'bench' go to the script (absynth bench -- --help).",
+        add_help=False,
+    )
+    bn.add_argument("args", nargs=argparse.REMAINDER)
+    bn.set_defaults(run=commands.cmd_bench)
+
+
+def _add_out_and_set(p, default_out, set_help):
+    """The run directory and --set overrides, shared by the commands that start a run."""
+    p.add_argument(
+        "--out",
+        help=f"run directory (default {default_out}); must be missing or empty",
+    )
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)

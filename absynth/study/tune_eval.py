@@ -1,0 +1,122 @@
+"""What a tune run is judged by: held-out reaches, the couplings identified, the loss landscape.
+
+``evaluate_holdout`` runs the start and the tuned gains on reaches the tuning
+never saw; ``coordination_report`` identifies the coupling each produces;
+``write_landscape`` evaluates the tuning loss over a sweep's (k, eps) grid for
+the report to draw the gains' path over.
+"""
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from absynth.sim import batch
+from absynth.sim import subject as subj
+from absynth.store import datasets, rundir
+from absynth.study import config as config_lib
+from absynth.study import grid, identify, tune_config
+from absynth.study.tune import TERMS, param_columns
+
+
+def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
+    """Loss terms of the start and the tuned parameters on held-out seeds (and targets)."""
+    h = spec.tune["holdout"]
+    if not h["repetitions"]:
+        return {"reaches": 0, "skipped": "tune.holdout.repetitions = 0"}
+    effective = json.loads(json.dumps(spec.effective))
+    effective.setdefault("run", {}).update(seed=h["seed"], repetitions=h["repetitions"])
+    if h["points"] is not None:
+        effective["targets"] = {"points": h["points"]}
+    held = config_lib.resolve(effective)
+    plan = grid.make_plan(held, check=problem.check)
+    sc, axes = plan.scenarios(np.arange(plan.n_points), problem.plant)
+    refs = problem.references(sc, axes)
+    out = {
+        "reaches": plan.n_points,
+        "seed": h["seed"],
+        "targets": plan.targets.tolist(),
+        "dropped_targets": plan.dropped,
+    }
+    for label, theta in (("start", theta0), ("tuned", theta1)):
+        theta = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}
+        total, terms = problem.evaluate(theta, sc, axes, refs)
+        out[label] = (
+            {"loss": float(total)}
+            | {k: float(terms[k]) for k in TERMS}
+            | {"diverged": int(terms["diverged"]), "params": param_columns(theta)}
+        )
+    if problem.weights["coordination"] or "C" in theta1:
+        out["coordination"] = coordination_report(problem, sc, axes, theta1)
+    return out
+
+
+def coordination_report(problem, sc, axes, theta) -> dict:
+    """Couplings identified (pairwise regression, PCA) from mean joint-velocity covariances."""
+    field = problem._field({n: jnp.asarray(v, jnp.float32) for n, v in theta.items()})
+    tuned = batch.field(*(np.asarray(v, float) for v in field))
+    ref_name = problem.weights["coordination_reference"]
+    off_sc, off_axes = batch.transparent(sc, axes)
+    unbatched = batch.unbatched(axes.subject)
+    runs = {
+        "subject_transparent": (off_sc, off_axes),
+        "subject_tuned_field": batch.with_field(sc, axes, tuned),
+        f"{ref_name}_transparent": (
+            off_sc._replace(subject=subj.PRESETS[ref_name]()),
+            off_axes._replace(subject=unbatched),
+        ),
+    }
+    sets = {name: problem.engine.run("covariance", *args)[0].mean(0) for name, args in runs.items()}
+    report = {"tuned_C": np.asarray(field.C).tolist()}
+    for name, c in sets.items():
+        best = identify.most_linear_pair(c)
+        pca, unexplained = identify.pca_constraint(c)
+        report[name] = {
+            "most_linear_pair": best,
+            "pca_C": pca.tolist(),
+            "pca_unexplained": unexplained,
+        }
+    return report
+
+
+def loss_of_metrics(ds, weights):
+    """The tuning loss of every point of a sweep's metrics (the coordination term aside)."""
+    excess = np.maximum(ds["constraint_residual"] - weights["residual_target"], 0.0)
+    return (
+        weights["hand_path"] * ds["hand_path_dev_rms"] ** 2
+        + weights["energy"] * -ds["energy"]
+        + weights["constraint"] * excess**2
+    )
+
+
+def write_landscape(tune_dir: Path, sweep_dir: Path) -> Path:
+    """``tune_dir/landscape.nc``: a tune run's loss over a sweep's (k, eps) grid.
+
+    The report draws the gains' path over it. Raises ``ConfigError`` naming what
+    is missing when the sweep cannot give that loss.
+    """
+    import xarray as xr
+
+    tune_dir, sweep_dir = Path(tune_dir), Path(sweep_dir)
+    if not (tune_dir / "tune_log.csv").is_file():
+        raise config_lib.ConfigError(f"{tune_dir}: not a tune run (no tune_log.csv)")
+    spec = config_lib.read_with_includes(tune_dir / "config.toml")
+    weights = dict(tune_config.LOSS_KEYS, **spec.get("tune", {}).get("loss", {}))
+    if weights.get("coordination"):
+        raise config_lib.ConfigError(
+            f"--landscape: {tune_dir} weights the coordination term, which needs "
+            "covariances a sweep does not keep"
+        )
+    path = sweep_dir / "metrics.nc"
+    if not path.is_file():
+        raise config_lib.ConfigError(f"--landscape {sweep_dir}: no metrics.nc there")
+    with xr.open_dataset(path, engine=datasets.NETCDF_ENGINE) as ds:
+        ds = ds.load()
+    if not {"k", "eps"} <= set(ds.dims):
+        raise config_lib.ConfigError(f"--landscape {sweep_dir}: its metrics have no k x eps grid")
+    loss = loss_of_metrics(ds, weights)
+    loss = loss.mean([d for d in loss.dims if d not in ("k", "eps")], skipna=True)
+    out = xr.Dataset({"loss": loss.transpose("k", "eps")}, attrs={"sweep": str(sweep_dir)})
+    rundir.atomic_write_bytes(tune_dir / "landscape.nc", datasets.to_netcdf(out))
+    return tune_dir / "landscape.nc"
