@@ -274,7 +274,8 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
     )
     if not spec.check_reachability:
         return plan
-    if check is None:
+    if check is None:  # the real, host-side checks (tests may inject a stub for both)
+        _check_synergies(plan)
         from absynth.study.reachability import check_targets as check
     keep = np.ones(len(targets), bool)
     reasons = [""] * len(targets)
@@ -295,3 +296,19 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
         dropped=dropped,
         shape=plan.shape[:-2] + (int(keep.sum()), plan.shape[-1]),
     )
+
+
+def _check_synergies(plan):
+    """Refuse a subject whose synergy cannot be held from its start posture."""
+    from absynth.study.config import ConfigError
+    from absynth.study.reachability import START_POSTURE_MARGIN, synergy_posedness
+
+    for s in plan.subjects():
+        posed = synergy_posedness(s)
+        if posed < START_POSTURE_MARGIN:
+            raise ConfigError(
+                f"subject.synergy = {np.round(np.asarray(s.synergy, float), 3).tolist()}: "
+                f"infeasible from the start posture (|c . n| = {posed:.3f} < "
+                f"{START_POSTURE_MARGIN:g}: the arm's redundant direction barely moves this "
+                "coupling, so no reach can hold it); choose a coupling of joints that move it"
+            )

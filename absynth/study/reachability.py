@@ -13,10 +13,16 @@ import mujoco
 import numpy as np
 
 from absynth.sim import plant as plant_lib
+from absynth.sim import subject as subj
 from absynth.sim.plant import ARM_PREFIX, PAPER_JOINTS
 
 TOLERANCE = 0.01  # m
 SYNERGY_MARGIN = 0.05
+# A synergy is infeasible from the start posture when the arm's redundant direction
+# barely moves it: |c . n| there below twice the subject's own regularisation, where
+# its restoring gain ~1/(c . n) has lost most of its strength (q1-q2, |c . n| = 0.06,
+# diverged in every reach: docs/subject_ablation.md).
+START_POSTURE_MARGIN = 2 * subj.SYNERGY_REGULARISATION
 RANGE_MARGIN = 0.02  # rad inside the anatomical range
 _STEPS = 200
 
@@ -79,3 +85,22 @@ def check_targets(subject, offsets):
                 reason = f"beyond reach (misses by {np.linalg.norm(x - target):.3f} m)"
         reasons.append(reason)
     return reasons
+
+
+def synergy_posedness(subject) -> float:
+    """``|c . n|`` at the start posture: how much the arm's redundant direction moves the
+    synergy ``c`` (1: all of it; 0: it cannot be held by null-space motion at all)."""
+    m = plant_lib.compose(
+        subject.height, subject.mass, subject.female, pointer_length=subject.pointer_length
+    )
+    d = mujoco.MjData(m)
+    jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ARM_PREFIX + j) for j in PAPER_JOINTS]
+    d.qpos[m.jnt_qposadr[jnt]] = np.asarray(subject.start_posture, float)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    jac = np.zeros((3, m.nv))
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "arm_pointer")
+    mujoco.mj_jacSite(m, d, jac, None, site)
+    n = np.linalg.svd(jac[:, m.jnt_dofadr[jnt]])[2][-1]
+    c = np.asarray(subject.synergy, float)
+    return float(abs(c @ n) / np.linalg.norm(c))

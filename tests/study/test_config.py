@@ -215,3 +215,11 @@ class _FakePlant:
         from absynth.sim.plant import PlantParams
 
         self.defaults = PlantParams(*([np.zeros(4)] * len(PlantParams._fields)))
+
+
+def test_a_synergy_infeasible_from_the_start_posture_is_refused():
+    # q1-q2: the arm's redundant direction at the start barely moves it (|c . n| = 0.06).
+    spec = config.loads("[subject]\nsynergy = [1, -1, 0, 0]\n")
+    with pytest.raises(ConfigError, match=r"subject.synergy = \[1.0, -1.0, 0.0, 0.0\]: infeasible"):
+        grid.make_plan(spec)
+    assert grid.make_plan(config.loads("[subject]\nsynergy = [0, 0.5, 0, 1]\n")).n_points == 1
