@@ -98,6 +98,7 @@ class NumpyLoop:
         self.v_est = np.zeros((n, 4))
         self.eta = np.zeros((n, 4))
         self.J_prev = self._jac("arm_pointer", xpos[:, site("arm_pointer")])
+        self.feedback = np.zeros((n, cfg.delay_buffer(plant.dt), 8))
         c = np.asarray(sp.synergy, float)
         self.c = c / np.linalg.norm(c)
         self.step_i = 0
@@ -179,8 +180,20 @@ class NumpyLoop:
         c = self.c
         err = (q_a - np.asarray(sp.start_posture)) @ c
         err_rate = v_a @ c
-        f_hand = float(sp.hand_stiffness) * (x_plan - hand) + float(sp.hand_damping) * (
-            v_plan - hand_vel
+        # The reflexive share of the impedance sees the state feedback_delay ago.
+        size = self.feedback.shape[1]
+        self.feedback[:, self.step_i % size] = np.concatenate(
+            [hand, hand_vel, err[:, None], err_rate[:, None]], axis=1
+        )
+        lag = int(np.clip(np.round(float(sp.feedback_delay) / dt), 0, size - 1))
+        seen = self.feedback[:, (self.step_i - min(lag, self.step_i)) % size]
+        rho = float(sp.reflex_share)
+        seen_hand = rho * seen[:, :3] + (1 - rho) * hand
+        seen_vel = rho * seen[:, 3:6] + (1 - rho) * hand_vel
+        err = rho * seen[:, 6] + (1 - rho) * err
+        err_rate = rho * seen[:, 7] + (1 - rho) * err_rate
+        f_hand = float(sp.hand_stiffness) * (x_plan - seen_hand) + float(sp.hand_damping) * (
+            v_plan - seen_vel
         )
         cols = [J[:, :, i] for i in range(4)]
         minors = [_det3(*[cols[j] for j in range(4) if j != i]) for i in range(4)]

@@ -85,7 +85,7 @@ def identify_row(out, c):
 def main():
     jaxenv.enable_compilation_cache()
     plant = plant_lib.build_plant()
-    engine = batch.Engine(plant, rollout.SimConfig(duration=2.0, max_delay=0.06), log=None)
+    engine = batch.Engine(plant, rollout.SimConfig(duration=2.0), log=None)
     w = sys.stdout.write
     w(
         "| ablation (healthy subject, mode 1) | most linear pair (r2) | q2-q4 r2 pooled | "

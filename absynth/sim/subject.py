@@ -39,8 +39,10 @@ Execution, at the arm's joints (seed order q1..q4):
 * ``noise``: signal-dependent motor noise, ``(floor + sd |tau|) * eta`` with
   ``eta`` an Ornstein-Uhlenbeck process of unit variance per joint (seeded).
 
-Feedback (the impedance terms) can be delayed by ``feedback_delay``; the
-internal model and the intrinsic muscle terms are not.
+Feedback: the impedance terms are part intrinsic (muscle visco-elasticity,
+acting at once) and part reflexive (``reflex_share`` of them, seeing the state
+``feedback_delay`` ago: a long-latency reflex, 50 ms by default); the internal
+model is not delayed.
 
 The default subject is healthy, with the q2-q4 coupling the seed measured on its
 subject (0.75 qdot2 + qdot4 = 0). ``patient()`` holds a pathological synergy,
@@ -87,6 +89,9 @@ class SubjectParams(NamedTuple):
       noise_floor: constant motor noise [N m].
       noise_time_constant: correlation time of the motor noise [s].
       feedback_delay: delay of the impedance feedback [s].
+      reflex_share: share of the hand and synergy impedance that is reflexive (sees
+        the state ``feedback_delay`` ago); the rest is intrinsic muscle impedance,
+        which acts at once [-].
       joint_damping: passive joint viscosity of the arm [N m s/rad].
     """
 
@@ -109,6 +114,7 @@ class SubjectParams(NamedTuple):
     noise_floor: jax.Array
     noise_time_constant: jax.Array
     feedback_delay: jax.Array
+    reflex_share: jax.Array
     joint_damping: jax.Array
 
 
@@ -131,7 +137,8 @@ SUBJECT_INFO = {
     "noise_sd": Info("-", 0.0, 1.0, "signal-dependent motor noise"),
     "noise_floor": Info("N m", 0.0, 5.0, "constant motor noise"),
     "noise_time_constant": Info("s", 0.001, 1.0, "correlation time of the noise"),
-    "feedback_delay": Info("s", 0.0, 0.3, "must not exceed sim.max_delay"),
+    "feedback_delay": Info("s", 0.0, 0.3, "reflex delay; must not exceed sim.max_delay"),
+    "reflex_share": Info("-", 0.0, 1.0, "share of the impedance that is reflexive (delayed)"),
     "joint_damping": Info("N m s/rad", 0.0, 5.0, "passive joint damping of the arm"),
 }
 check_table(SUBJECT_INFO, SubjectParams._fields, "SubjectParams")
@@ -171,7 +178,8 @@ def healthy() -> SubjectParams:
         noise_sd=0.05,  # assumed: signal-dependent noise (Harris & Wolpert 1998), not calibrated
         noise_floor=0.03,  # assumed
         noise_time_constant=0.05,  # assumed: of the order of a muscle twitch
-        feedback_delay=0.0,  # assumed (physiological 30-60 ms: docs/subject_ablation.md)
+        feedback_delay=0.05,  # literature: long-latency reflex, 50-100 ms (Pruszynski & Scott 2012)
+        reflex_share=0.5,  # assumed: reflexes ~double intrinsic stiffness (Nichols & Houk 1976)
         joint_damping=0.1,  # assumed: passive joint viscosity
     )
 
@@ -315,6 +323,13 @@ def muscle_torque(
     seen = feedback[(step - jnp.minimum(lag, step)) % size]
     seen_hand, seen_vel, seen_err, seen_rate = seen[:3], seen[3:6], seen[6], seen[7]
 
+    # Impedance = intrinsic (muscle visco-elasticity, now) + reflexive (the state seen
+    # feedback_delay ago): a delayed loop alone turns 300 N/m into an oscillator.
+    rho = subject.reflex_share
+    seen_hand = rho * seen_hand + (1.0 - rho) * arm.hand
+    seen_vel = rho * seen_vel + (1.0 - rho) * hand_vel
+    seen_err = rho * seen_err + (1.0 - rho) * err
+    seen_rate = rho * seen_rate + (1.0 - rho) * err_rate
     f_hand = subject.hand_stiffness * (x_plan - seen_hand) + subject.hand_damping * (
         v_plan - seen_vel
     )

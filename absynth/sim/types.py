@@ -42,7 +42,7 @@ class SimConfig:
 
     duration: float = 2.0
     decimation: int = 10
-    max_delay: float = 0.0
+    max_delay: float = 0.1
     record: bool = False
     coupling_pair: tuple = (2, 4)
     reach_margin: float = 0.25

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from absynth.sim import subject as subj
 from absynth.study import targets as targets_lib
 from absynth.study import tune_config
 from absynth.study import values as values_lib
@@ -212,16 +213,7 @@ def resolve(raw: dict) -> SweepSpec:
                         values={full: [values_lib.check_value(full, spec, v) for v in values]},
                     )
                 )
-    if "subject.feedback_delay" in fixed or any("subject.feedback_delay" in a.keys for a in axes):
-        delays = [fixed.get("subject.feedback_delay")] + [
-            v for a in axes for v in a.values.get("subject.feedback_delay", [])
-        ]
-        worst = max(d for d in delays if d is not None)
-        if worst > sim["max_delay"] + 1e-12:
-            raise ConfigError(
-                f"subject.feedback_delay = {worst:g}: exceeds sim.max_delay = "
-                f"{sim['max_delay']:g} s (raise sim.max_delay to hold that delay)"
-            )
+    _check_delays(fixed, axes, sim)
     C_rows = {np.shape(v)[0] for a in axes for v in a.values.get("controller.C", [])}
     if len(C_rows) > 1:
         raise ConfigError(
@@ -254,6 +246,22 @@ def resolve(raw: dict) -> SweepSpec:
         traces=traces,
         tune=tune,
     )
+
+
+def _check_delays(fixed, axes, sim):
+    """Every subject's reflex delay must fit the delay line (sim.max_delay)."""
+    key = "subject.feedback_delay"
+    delays = [fixed.get(key)] + [v for a in axes for v in a.values.get(key, [])]
+    if not any(d is not None for d in delays):  # the presets' own delays
+        presets = [fixed.get("subject.preset", "healthy")]
+        presets += [v for a in axes for v in a.values.get("subject.preset", [])]
+        delays = [float(subj.PRESETS[p]().feedback_delay) for p in presets]
+    worst = max(d for d in delays if d is not None)
+    if worst > sim["max_delay"] + 1e-12:
+        raise ConfigError(
+            f"{key} = {worst:g} s (the subject's reflex delay): exceeds sim.max_delay = "
+            f"{sim['max_delay']:g} s; raise sim.max_delay to hold that delay"
+        )
 
 
 def _table(raw, section):
