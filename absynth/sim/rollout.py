@@ -257,26 +257,18 @@ def _accumulate(
 
 
 def _initial_sums(dtype, start) -> ReachSums:
-    zero = jnp.zeros((), dtype)
+    zero, never = jnp.zeros((), dtype), -jnp.ones((), dtype)  # never: "not yet" for times
     return ReachSums(
-        steps=zero,
-        energy=zero,
-        energy_measured=zero,
-        violation_sq=zero,
-        speed_sq=zero,
-        qdot_sum=jnp.zeros(4, dtype),
-        qdot_outer=jnp.zeros((4, 4), dtype),
-        cuff_upper=zero,
-        cuff_wrist=zero,
-        effort=zero,
-        plan_dev_sq=zero,
-        capped_steps=zero,
-        peak_speed=zero,
-        onset_time=-jnp.ones((), dtype),
-        stop_time=-jnp.ones((), dtype),
-        end_position=start,
-        diverged=jnp.zeros((), bool),
-        diverged_step=-jnp.ones((), jnp.int32),
+        **dict.fromkeys(ReachSums._fields, zero)
+        | {
+            "qdot_sum": jnp.zeros(4, dtype),
+            "qdot_outer": jnp.zeros((4, 4), dtype),
+            "onset_time": never,
+            "stop_time": never,
+            "end_position": start,
+            "diverged": jnp.zeros((), bool),
+            "diverged_step": -jnp.ones((), jnp.int32),
+        }
     )
 
 
