@@ -49,10 +49,13 @@ def parse_vector(text: str, flag: str, n: int = 3) -> np.ndarray:
 
 
 def _check_param(value, flag, param):
-    """A flag's number against the schema's range for that parameter."""
-    low_ok = value > param.low if param.open_low else value >= param.low
-    if not (np.isfinite(value) and low_ok and value <= param.high):
-        raise UsageError(f"{flag} {value:g}: must be {param.allowed()}")
+    """A flag's number against the schema's range for that parameter (config's own check)."""
+    from absynth.study import values
+
+    try:
+        values.check_value(flag, param, value)
+    except values.ConfigError:
+        raise UsageError(f"{flag} {value:g}: must be {param.allowed()}") from None
 
 
 def _run_dir(out, name):

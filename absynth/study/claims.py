@@ -92,7 +92,7 @@ def claims(p: Protocol) -> list:
 
 
 def _identification(p, add):
-    pair, best_slope = tuple(p.identified["pair"]), None
+    pair = tuple(p.identified["pair"])
     per = p.per_pointing["mode 1"]
     references = [("the seed's q2-q4, slope -0.75", SEED_PAIR, SEED_SLOPE, "seed")]
     built = _two_joint(p.built_in)

@@ -35,7 +35,7 @@ from absynth.study import grid, identify
 from absynth.study.config import sim_config
 
 MODIFIED_C = [[0.0, 1.0, 0.0, 3.0]]
-HEALTHY_C = subj.PAPER_NATURAL_SYNERGY[None].tolist()
+HEALTHY_C = claims_lib.HEALTHY_C
 
 
 def modes(identified_C, pca_C, subject_name):

@@ -134,8 +134,8 @@ class Problem:
 
     def references(self, sc, axes):
         """Transparent hand paths of the batch and the reference subject's covariances."""
-        hand, div = self.engine.run("reference", *batch.transparent(sc, axes))
         ref_sc, ref_axes = batch.transparent(sc, axes)
+        hand, div = self.engine.run("reference", ref_sc, ref_axes)
         ref_subject = subj.PRESETS[self.weights["coordination_reference"]]()
         unbatched = batch.unbatched(axes.subject)
         _, cov, div2 = self.engine.run(
