@@ -5,15 +5,30 @@ from pathlib import Path
 
 import jax
 
+CACHE_OFF = "off"
 
-def enable_compilation_cache(path=None) -> Path:
+
+def default_cache_dir() -> str:
+    """``$ABSYNTH_JAX_CACHE``, else ``~/.cache/absynth/jax`` (``off`` turns the cache off)."""
+    return os.environ.get("ABSYNTH_JAX_CACHE") or str(Path.home() / ".cache/absynth/jax")
+
+
+def enable_compilation_cache(path=None) -> Path | None:
     """Turn on JAX's persistent compilation cache (rollouts compile in tens of seconds).
 
-    The directory is ``path``, else ``$ABSYNTH_JAX_CACHE``, else
-    ``~/.cache/absynth/jax``.
+    The directory is ``path``, else ``default_cache_dir()``; ``"off"`` turns the
+    cache off (every run compiles afresh) and returns None. A program is keyed by
+    what it computes, not by the values it is given: editing a config's values
+    reuses it; its shapes (the chunk size, which keys are axes), ``[sim]`` and
+    the devices make a new one.
     """
-    cache = Path(path or os.environ.get("ABSYNTH_JAX_CACHE") or Path.home() / ".cache/absynth/jax")
+    where = str(path or default_cache_dir())
+    if where == CACHE_OFF:
+        jax.config.update("jax_enable_compilation_cache", False)
+        return None
+    cache = Path(where).expanduser()
     cache.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

@@ -3,7 +3,7 @@
     python benchmarks/profile_step.py [--batch 32768] [--unroll 1 ...] [--duration 2.0]
         [--profile-duration 0.1] [--no-profile | --no-cost] [--hlo DIR] [--out FILE.json]
 
-For the compiled main pass of ``absynth sweep`` (the function
+For the compiled program of ``absynth sweep`` (the function
 ``benchmarks/throughput.py`` times), at one batch size:
 
 cost       XLA's own cost analysis of the compiled program, per rollout and
@@ -163,7 +163,7 @@ def _cost_and_profile(a, plant, out):
     # Per-step cost from two short programs, one step apart in their loop body.
     short = {}
     for u in (1, 2):
-        short[u] = tp.main_pass(plant, a.batch, a.profile_duration, u)
+        short[u] = tp.sweep_chunk(plant, a.batch, a.profile_duration, u)
     costs = {u: cost(mp.fn) for u, mp in short.items()}
     per = {k: (costs[2][k] - costs[1][k]) / a.batch for k in ("flops", "bytes")}
     out["per_rollout_step"] = per
@@ -177,7 +177,7 @@ def _cost_and_profile(a, plant, out):
     mp = short[1]
     if a.hlo:
         a.hlo.mkdir(parents=True, exist_ok=True)
-        (a.hlo / "main_pass.hlo.txt").write_text(mp.fn.as_text())
+        (a.hlo / "sweep_chunk.hlo.txt").write_text(mp.fn.as_text())
     if not a.no_profile:
         steps = mp.cfg.steps(plant.dt)
         p = out["profile"] = profile(partial(mp.fn, *mp.args), steps)
@@ -200,7 +200,7 @@ def _variants(a, plant, out):
     per = out.get("per_rollout_step")
     out["variants"] = []
     for u in a.unroll:
-        mp = tp.main_pass(plant, a.batch, a.duration, u)
+        mp = tp.sweep_chunk(plant, a.batch, a.duration, u)
         compile_s = mp.compile_s
         run_s, runs = tp._median_time(partial(mp.fn, *mp.args), a.repeats)
         steps = a.batch * mp.cfg.steps(plant.dt)

@@ -5,7 +5,7 @@
         [--out FILE.json [--update]]
 
 rows      the compiled chunk function ``absynth sweep`` runs (the batch engine's
-          main pass: rollout + metrics, gains and seeds batched), one compile per
+          "sweep" program: rollout + metrics + hand path, gains and seeds batched), one compile per
           batch size (default: powers of 2 from 1 up to ``--max-batch``, ending at
           the first that does not fit), then the median of ``--repeats`` runs after a warm-up,
           each ended by ``block_until_ready``; compile time, run time, simulated
@@ -14,7 +14,7 @@ baseline  the same MJCF stepped by ``mujoco.batch.Batch`` on every host core,
           the same loop in vectorised numpy (benchmarks/mujoco_c_baseline.py,
           checked against the JAX rollout first), steps/s and the ratio.
 grad      the tuning loss of ``absynth tune`` and its gradient, forward mode
-          (``jacfwd``) and reverse mode (checkpointed), for 2 free gains
+          (``jacfwd``) and reverse mode (``SimConfig.remat``), for 2 free gains
           (k, eps) and 6 free scalars (k, eps, C): time relative to the loss
           alone at the same batch, and XLA's buffer sizes per rollout per 1000
           steps (``compiled.memory_analysis()``: temporaries + outputs).
@@ -94,8 +94,8 @@ def _peak_memory():
     return stats.get("peak_bytes_in_use")
 
 
-class MainPass(NamedTuple):
-    """The sweep's compiled main pass at one batch size, ready to call: ``fn(*args)``."""
+class SweepChunk(NamedTuple):
+    """The sweep's compiled program at one batch size, ready to call: ``fn(*args)``."""
 
     fn: object
     args: tuple
@@ -104,8 +104,8 @@ class MainPass(NamedTuple):
     plan: object
 
 
-def main_pass(plant, n, duration, unroll=1) -> MainPass:
-    """The sweep's compiled main pass (the batch engine's metrics program) for ``n`` rollouts."""
+def sweep_chunk(plant, n, duration, unroll=1) -> SweepChunk:
+    """The sweep's compiled program (the batch engine's "sweep") for a chunk of ``n`` points."""
     from absynth.sim import batch
     from absynth.study import config, grid
 
@@ -114,22 +114,22 @@ def main_pass(plant, n, duration, unroll=1) -> MainPass:
     plan = grid.make_plan(spec, check=no_check)
     cfg = replace(config.sim_config(spec), unroll=unroll)
     engine = batch.Engine(plant, cfg, log=None)
-    ref = np.zeros((plan.n_points, cfg.steps(plant.dt) // cfg.decimation, 3), np.float32)
-    sc, axes = plan.scenarios(np.arange(plan.n_points), plant)
+    flat = np.arange(plan.n_points)
+    sc, axes = plan.scenarios(flat, plant, np.zeros(len(flat), bool))  # as a chunk of points
     t0 = time.perf_counter()
-    fn, args, _ = engine._prepare("metrics", sc, axes, (ref,), None)
-    return MainPass(fn, args, time.perf_counter() - t0, cfg, plan)
+    fn, args, _ = engine._prepare("sweep", sc, axes, (), None)
+    return SweepChunk(fn, args, time.perf_counter() - t0, cfg, plan)
 
 
 def time_rows(batches, duration, repeats, sparse, unroll=1):
-    """The sweep's own compiled main pass, at each batch size."""
+    """The sweep's own compiled program, at each batch size."""
     from absynth.sim import plant as plant_lib
 
     plant = plant_lib.build_plant(sparse_inertia=sparse)
     rows = []
     for n in batches:
         try:
-            mp = main_pass(plant, n, duration, unroll)
+            mp = sweep_chunk(plant, n, duration, unroll)
             plan, compile_s = mp.plan, mp.compile_s
             run_s, runs = _median_time(partial(mp.fn, *mp.args), repeats)
         except Exception as e:  # "up to the largest batch that fits"

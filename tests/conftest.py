@@ -84,6 +84,18 @@ def paper_run(tmp_path_factory):
     return out
 
 
+def run_cli(capsys, *args):
+    """``(status, stdout, stderr)`` of ``absynth ARGS`` run in this process."""
+    from absynth.cli import main
+
+    try:
+        status = main(list(args))
+    except SystemExit as e:
+        status = e.code
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
 def cli_env(**extra):
     """The environment of an ``absynth`` subprocess: CPU, unbuffered, no forced devices."""
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")

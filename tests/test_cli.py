@@ -7,20 +7,9 @@ names what was wrong and what is allowed: no traceback, nothing written.
 import json
 
 import pytest
-from conftest import TINY_SWEEP
+from conftest import TINY_SWEEP, run_cli
 
-from absynth.cli import main
 from absynth.sim.metrics import METRIC_NAMES
-
-
-def run_cli(capsys, *args):
-    """``(status, stdout, stderr)`` of ``absynth ARGS`` run in this process."""
-    try:
-        status = main(list(args))
-    except SystemExit as e:
-        status = e.code
-    out, err = capsys.readouterr()
-    return status, out, err
 
 
 def refused(capsys, *args):

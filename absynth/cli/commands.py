@@ -89,7 +89,7 @@ def cmd_simulate(args) -> int:
         SimConfig(duration=args.duration).steps(DEFAULT_DT)
     except ValueError as e:
         raise UsageError(f"--duration {args.duration:g}: {e}") from None
-    jaxenv.enable_compilation_cache()
+    jaxenv.enable_compilation_cache(args.cache)
     print(
         f"compiling and running the reach on {jaxenv.device_summary()} "
         "(compilation is cached for later runs)...",
@@ -156,7 +156,7 @@ def cmd_sweep(args) -> int:
                 f"--process-id {args.process_id}: must be in [0, {args.num_processes})"
             )
         jaxenv.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
-    jaxenv.enable_compilation_cache()
+    jaxenv.enable_compilation_cache(args.cache)
     try:
         sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run)
     except (config_lib.ConfigError, FileExistsError, FileNotFoundError, rundir.RunLocked) as e:
@@ -177,7 +177,7 @@ def cmd_tune(args) -> int:
     from absynth import jaxenv
     from absynth.study import tune
 
-    jaxenv.enable_compilation_cache()
+    jaxenv.enable_compilation_cache(args.cache)
     try:
         tune.run(spec, run_dir)
     except (config_lib.ConfigError, FileExistsError) as e:
@@ -214,7 +214,7 @@ def cmd_paper(args) -> int:
     from absynth import jaxenv
     from absynth.study import paper
 
-    jaxenv.enable_compilation_cache()
+    jaxenv.enable_compilation_cache(args.cache)
     try:
         paper.run(args.subject, run_dir, args.set)
     except (config_lib.ConfigError, FileExistsError) as e:

@@ -73,6 +73,7 @@ def simulate(sub):
     sim.add_argument(
         "--json", action="store_true", help="print the metrics as one JSON object on the last line"
     )
+    _add_cache(sim)
     sim.set_defaults(run=commands.cmd_simulate)
 
 
@@ -122,6 +123,7 @@ def sweep(sub):
     )
     dist.add_argument("--num-processes", type=int, metavar="N", help="number of processes")
     dist.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
+    _add_cache(sw)
     sw.set_defaults(run=commands.cmd_sweep)
 
 
@@ -153,6 +155,7 @@ def tune(sub):
         "results/<run.name>-<timestamp>",
         "override a key, value in TOML syntax, e.g. --set tune.steps=5",
     )
+    _add_cache(tn)
     tn.set_defaults(run=commands.cmd_tune)
 
 
@@ -215,6 +218,7 @@ def paper(sub):
         "override a subject., plant., sim. or run. key (TOML value), e.g. --set run.repetitions=4",
     )
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
+    _add_cache(pp)
     pp.set_defaults(run=commands.cmd_paper)
 
 
@@ -229,6 +233,17 @@ def bench(sub):
     )
     bn.add_argument("args", nargs=argparse.REMAINDER)
     bn.set_defaults(run=commands.cmd_bench)
+
+
+def _add_cache(p):
+    """The persistent compilation cache, for the commands that compile."""
+    p.add_argument(
+        "--cache",
+        metavar="DIR|off",
+        help="persistent compilation cache (default $ABSYNTH_JAX_CACHE, else "
+        "~/.cache/absynth/jax): a program compiled once on this machine is reused by every "
+        "later run of the same shape, whatever its values; 'off' compiles afresh",
+    )
 
 
 def _add_out_and_set(p, default_out, set_help):

@@ -10,9 +10,11 @@ per batch shape and ``in_axes`` and returns host numpy arrays of the real
 points only.
 
 A program is a rollout followed by a reduction of its ``Outcome`` (the
-``PROGRAMS`` below): the transparent reference's hand path, the metrics against
-a reference, the 100 Hz traces, the joint-velocity covariance, or the whole
-outcome. ``vmapped`` is the same batch as a pure function, for code that
+``PROGRAMS`` below): a sweep's metrics and hand paths (with or without the
+100 Hz traces), the joint-velocity covariances, or the whole outcome. Each
+command compiles as few of them as it can: a sweep one, ``absynth paper`` and
+``absynth simulate`` one (plus ``score``, which has no scan), ``absynth tune``
+one besides its gradient. ``vmapped`` is the same batch as a pure function, for code that
 differentiates through it (``absynth tune``).
 
 With ``jax.distributed`` initialised, the mesh spans every process's devices and
@@ -44,21 +46,32 @@ class Program(NamedTuple):
     reduce: Callable  # (outcome, *extras, cfg, dt) -> pytree of per-rollout arrays
 
 
+def _sweep(out, cfg, dt):
+    """Every metric that needs no reference, with the hand path and reaching window to score."""
+    return metrics.outcome_metrics(out, cfg, dt) | {
+        "hand": out.hand,
+        "reach_window": out.reach_window,
+    }
+
+
+def _covariance(out, cfg, dt):
+    return {
+        "hand": out.hand,
+        "cov": metrics.velocity_covariance(out.sums),
+        "normalized_cov": metrics.normalized_covariance(out.sums),
+        "diverged": out.sums.diverged,
+    }
+
+
 PROGRAMS = {
-    # The transparent reach every hand-path deviation is measured against.
-    "reference": Program(False, lambda out, cfg, dt: (out.hand, out.sums.diverged)),
-    # Every metric, against the reference's hand path (the one extra input).
-    "metrics": Program(False, lambda out, ref, cfg, dt: metrics.reach_metrics(out, ref, cfg, dt)),
-    "traces": Program(True, lambda out, cfg, dt: (out.trace, out.hand, out.reach_window)),
-    # Joint-velocity covariance, raw and normalised by its trace (tune's coordination).
-    "covariance": Program(
-        False,
-        lambda out, cfg, dt: (
-            metrics.velocity_covariance(out.sums),
-            metrics.normalized_covariance(out.sums),
-            out.sums.diverged,
-        ),
-    ),
+    # A sweep's one program: its transparent references (rows at k = 0) and its
+    # points run through it alike; the hand-path deviations, the only metrics
+    # that need a reference, are scored afterwards (metrics.hand_deviation).
+    "sweep": Program(False, _sweep),
+    "sweep_traced": Program(True, lambda out, cfg, dt: _sweep(out, cfg, dt) | {"trace": out.trace}),
+    # Hand paths and joint-velocity covariances (raw, and normalised by their trace):
+    # absynth tune's references and coordination.
+    "covariance": Program(False, _covariance),
     "outcome": Program(True, lambda out, cfg, dt: out),
 }
 
@@ -95,6 +108,20 @@ def transparent(sc: Scenario, axes: Scenario):
 def with_field(sc: Scenario, axes: Scenario, params: FieldParams):
     """The same batch under one field for every rollout."""
     return sc._replace(field=params), axes._replace(field=UNBATCHED_FIELD)
+
+
+def like(tree, axes, n: int):
+    """``tree`` (one point's values) as ``n`` rows wherever ``axes`` batches a leaf.
+
+    So a batch built from other values (a reference subject, say) has the same
+    ``in_axes`` as the batch it stands beside, and runs through its compiled program.
+    """
+    return jax.tree_util.tree_map(
+        lambda a, x: np.broadcast_to(np.asarray(x), (n,) + np.shape(x)) if a == 0 else x,
+        axes,
+        tree,
+        is_leaf=lambda x: x is None,
+    )
 
 
 def unbatched(tree):
@@ -187,6 +214,11 @@ class Engine:
         return jax.tree_util.tree_map(np.asarray, out)
 
     def _prepare(self, program, sc, axes, extras, size):
+        args, n = self._args(sc, axes, extras, size)
+        return self._program(program, axes, args), args, n
+
+    def _args(self, sc, axes, extras, size):
+        """The device arguments of a batch padded to ``size`` rows, and its real length."""
         n = batch_size(sc, axes)
         size = self.padded_size(max(size or n, n))
         pad = np.concatenate([np.arange(n), np.full(size - n, n - 1)])
@@ -200,22 +232,62 @@ class Engine:
         args = (self._put(sc, axes),) + tuple(
             self._put(jax.tree_util.tree_map(rows, e), 0) for e in extras
         )
-        return self._program(program, axes, args), args, n
+        return args, n
 
     def _program(self, name, axes, args):
-        key = (name, axes_key(axes), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(args)))
+        key = self._key(name, axes, args)
         if key not in self._compiled:
-            prog = PROGRAMS[name]
-            cfg = dataclasses.replace(self.cfg, record=prog.record)
-            dt = self.plant.dt
-            f = vmapped(self.plant, cfg, axes, lambda out, *e: prog.reduce(out, *e, cfg, dt))
-            t0 = time.perf_counter()
-            self._compiled[key] = jax.jit(f).lower(*args).compile()
+            t0 = time.perf_counter()  # tracing and lowering count as compiling
+            self._compiled[key] = self._lower(name, axes, args).compile()
             seconds = time.perf_counter() - t0
             self.compile_s[name] = self.compile_s.get(name, 0.0) + seconds
             if self.log is not None:
-                print(f"compiled the {name} pass in {seconds:.1f} s", file=self.log)
+                print(f"compiled the {name} program in {seconds:.1f} s", file=self.log)
         return self._compiled[key]
+
+    @staticmethod
+    def _key(name, axes, args):
+        return (name, axes_key(axes), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(args)))
+
+    def _lower(self, name, axes, args):
+        prog = PROGRAMS[name]
+        # Never differentiated: no rematerialisation (it only costs compile time).
+        cfg = dataclasses.replace(self.cfg, record=prog.record, remat=False)
+        dt = self.plant.dt
+        f = vmapped(self.plant, cfg, axes, lambda out, *e: prog.reduce(out, *e, cfg, dt))
+        return jax.jit(f).lower(*args)
+
+    def in_cache(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None):
+        """Whether the persistent compilation cache holds what ``run`` would compile.
+
+        True or False, found by lowering the program (seconds) and asking XLA's
+        cache for it without compiling; None where that cannot be told (the cache
+        is off, or this JAX keeps its cache differently).
+        """
+        from jax._src import compilation_cache, compiler
+
+        if not compilation_cache.is_persistent_cache_enabled() or jax.process_count() > 1:
+            return None  # (several processes would wait on process 0's compile)
+        args, _ = self._args(sc, axes, extras, size)
+        lowered = self._lower(program, axes, args)
+
+        class Missing(Exception):
+            pass
+
+        def refuse(*_args, **_kwargs):
+            raise Missing
+
+        original = getattr(compiler, "backend_compile_and_load", None)
+        if original is None:
+            return None
+        compiler.backend_compile_and_load = refuse  # a miss would compile: stop it there
+        try:
+            lowered.compile()
+        except Missing:
+            return False
+        finally:
+            compiler.backend_compile_and_load = original
+        return True
 
     def _put(self, tree, axes):
         def put(ax, x):

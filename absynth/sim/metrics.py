@@ -96,14 +96,21 @@ def reach_metrics(out: Outcome, reference_hand, cfg: SimConfig, dt: float) -> di
     Returns:
       ``{name: scalar array}`` for every name in ``METRIC_NAMES``.
     """
+    m = outcome_metrics(out, cfg, dt)
+    m["hand_path_dev_rms"], m["hand_path_dev_max"] = hand_deviation(
+        out.hand, reference_hand, out.reach_window, cfg.decimation, dt
+    )
+    return {name: m[name] for name in METRIC_NAMES}
+
+
+REFERENCE_METRICS = ("hand_path_dev_rms", "hand_path_dev_max")
+
+
+def outcome_metrics(out: Outcome, cfg: SimConfig, dt: float) -> dict:
+    """Every metric but those against a reference (``REFERENCE_METRICS``), of one rollout."""
     s = out.sums
     n = jnp.maximum(s.steps, 1.0)
     duration = n * dt
-
-    sample_t = jnp.arange(out.hand.shape[0]) * cfg.decimation * dt
-    in_reach = (sample_t < out.reach_window).astype(out.hand.dtype)
-    dev = safe_norm(out.hand - reference_hand, axis=-1)
-    hand_rms = jnp.sqrt(safe_div(jnp.sum(in_reach * dev**2), jnp.sum(in_reach)))
 
     i, j = (p - 1 for p in cfg.coupling_pair)
     cov = velocity_covariance(s)
@@ -114,8 +121,6 @@ def reach_metrics(out: Outcome, reference_hand, cfg: SimConfig, dt: float) -> di
     # A reach that never stopped inside the simulated time lasts until its end.
     stop = jnp.where(s.stop_time >= 0, s.stop_time, out.hand.shape[0] * cfg.decimation * dt)
     return {
-        "hand_path_dev_rms": hand_rms,
-        "hand_path_dev_max": jnp.max(in_reach * dev),
         "plan_dev_rms": jnp.sqrt(s.plan_dev_sq / n),
         "endpoint_error": safe_norm(s.end_position - out.target),
         "peak_hand_speed": s.peak_speed,
@@ -133,6 +138,34 @@ def reach_metrics(out: Outcome, reference_hand, cfg: SimConfig, dt: float) -> di
         "diverged": s.diverged,
         "diverged_step": s.diverged_step,
     }
+
+
+def hand_deviation(hand, reference_hand, reach_window, decimation: int, dt: float):
+    """``(rms, max)`` distance [m] of a hand path from its reference over the reaching phase.
+
+    Sample j (at ``j * decimation * dt``) counts while it is before ``reach_window``.
+    Broadcasts over leading axes (``hand`` (..., S, 3), ``reach_window`` (...));
+    JAX arrays give a differentiable JAX result, numpy arrays a numpy one in
+    their own precision (the sweep scores its chunks on the host this way).
+    """
+    if isinstance(hand, jax.Array) or isinstance(reference_hand, jax.Array):
+        xp, norm, div = jnp, safe_norm, safe_div
+    else:
+        xp = np
+        hand, reference_hand = np.asarray(hand), np.asarray(reference_hand)
+        dt = hand.dtype.type(dt)  # as JAX rounds it: the same instants, the same samples
+
+        def norm(x, axis):
+            return np.sqrt(np.sum(x * x, axis=axis))
+
+        def div(a, b):
+            return np.where(b != 0, a / np.where(b != 0, b, 1), 0).astype(hand.dtype)
+
+    sample_t = (xp.arange(hand.shape[-2]) * decimation).astype(hand.dtype) * dt
+    in_reach = (sample_t < xp.asarray(reach_window)[..., None]).astype(hand.dtype)
+    dev = norm(hand - reference_hand, axis=-1)
+    rms = xp.sqrt(div(xp.sum(in_reach * dev**2, axis=-1), xp.sum(in_reach, axis=-1)))
+    return rms, xp.max(in_reach * dev, axis=-1)
 
 
 def velocity_covariance(sums):

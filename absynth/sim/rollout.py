@@ -3,9 +3,10 @@
 ``rollout`` is a pure function of a ``Scenario`` (arrays only), so it vmaps
 over any of its leaves (gains, C, subject and plant parameters, targets, seeds)
 and differentiates with respect to any of them. It is one ``lax.scan`` at the
-control rate (1 kHz): an outer scan over 100 Hz samples, each a rematerialised
-(``jax.checkpoint``) inner scan of ``decimation`` control steps, so reverse mode
-stores one carry per sample, not per step.
+control rate (1 kHz): an outer scan over 100 Hz samples, each an inner scan of
+``decimation`` control steps; with ``SimConfig.remat`` each sample is
+rematerialised (``jax.checkpoint``), so reverse mode stores one carry per
+sample, not per step.
 
 Each control step, in order (seed Fig. 1):
 
@@ -354,10 +355,12 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
         )
         return carry, out
 
-    @jax.checkpoint
     def sample(c: _Carry, _):
         c, outs = jax.lax.scan(control_step, c, None, length=cfg.decimation, unroll=cfg.unroll)
         return c, jax.tree_util.tree_map(lambda x: x[0], outs)
+
+    if cfg.remat:
+        sample = jax.checkpoint(sample)
 
     q0 = sp.start_posture
     J0 = plant_lib.site_jacobian(plant, r.d0, "arm_pointer")

@@ -30,6 +30,10 @@ class SimConfig:
         seed's recording rate).
       max_delay: longest feedback delay the delay line can hold [s].
       record: keep full 100 Hz traces (memory); metrics never need them.
+      remat: rematerialise each 100 Hz sample (``jax.checkpoint``), so reverse
+        mode stores one carry per sample, not per step. Only for code that takes
+        reverse-mode gradients (``absynth tune``); it costs forward programs
+        compile time and nothing else.
       coupling_pair: the two joints (1-based, seed order) whose velocity
         regression gives ``coupling_slope`` / ``coupling_r2``: q4 on q2.
       reach_margin: time after the planned duration still counted as the
@@ -44,6 +48,7 @@ class SimConfig:
     decimation: int = 10
     max_delay: float = 0.1
     record: bool = False
+    remat: bool = False
     coupling_pair: tuple = (2, 4)
     reach_margin: float = 0.25
     speed_threshold: float = 0.05

@@ -7,8 +7,8 @@ none, and a resumed run picks up from the chunks that exist.
     DIR/manifest.json     versions, commit, devices, seed, config hash, timings, status
     DIR/config.toml       the effective config (file + --set), what --resume reads
     DIR/plan.json         the expanded axes, targets (and the dropped ones), chunks
-    DIR/refs/ref-NNNNN.npz      transparent-mode hand paths, one file per chunk
-    DIR/chunks/chunk-NNNNN.npz  metrics of each finished chunk
+    DIR/chunks/chunk-NNNNN.npz  each finished chunk: its references' hand paths,
+                          its points' metrics (and their traces, where asked)
     DIR/metrics.nc        the merged dataset (xarray, netCDF)
     DIR/traces.nc         100 Hz traces of the points [traces] asks for
     DIR/.lock             held (flock) by the process writing the run
@@ -76,9 +76,8 @@ def _json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x)}")
 
 
-def chunk_path(run_dir: Path, kind: str, i: int) -> Path:
-    folder, prefix = {"ref": ("refs", "ref"), "chunk": ("chunks", "chunk")}[kind]
-    return run_dir / folder / f"{prefix}-{i:05d}.npz"
+def chunk_path(run_dir: Path, i: int) -> Path:
+    return run_dir / "chunks" / f"chunk-{i:05d}.npz"
 
 
 def load_npz(path: Path) -> dict:
@@ -86,13 +85,12 @@ def load_npz(path: Path) -> dict:
         return {k: z[k] for k in z.files}
 
 
-def load_chunk(path: Path, keys, rows: int, stream=None) -> dict | None:
+def load_chunk(path: Path, expected: dict, stream=None) -> dict | None:
     """A chunk file's arrays if it is whole and as expected, else None (recompute it).
 
     Args:
       path: the chunk file.
-      keys: the arrays it must hold.
-      rows: the leading length each must have (the chunk's rollouts).
+      expected: ``{name: rows}``: the arrays it must hold and the leading length of each.
       stream: where to say why a file is not used (default: stderr).
     """
     if not path.is_file():
@@ -102,8 +100,8 @@ def load_chunk(path: Path, keys, rows: int, stream=None) -> dict | None:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
         why = f"unreadable ({type(e).__name__}: {e})"
     else:
-        missing = set(keys) - set(arrays)
-        short = [k for k in keys if k in arrays and len(arrays[k]) != rows]
+        missing = set(expected) - set(arrays)
+        short = [k for k, n in expected.items() if k in arrays and len(arrays[k]) != n]
         if not missing and not short:
             return arrays
         why = f"missing {sorted(missing)}" if missing else f"{short[0]} has the wrong length"

@@ -83,12 +83,19 @@ class Plan:
             return np.asarray(where, float), False
         return np.asarray(default, float), False
 
-    def scenarios(self, flat, plant: Plant, transparent=False):
+    def scenarios(self, flat, plant: Plant, transparent=None):
         """Host arrays for the given points, and the vmap ``in_axes`` of each leaf.
 
         Leaves that no axis varies stay unbatched (``in_axes`` None), so the
         compiled batch carries, and batches into the ``mjx.Model``, only what the
         sweep varies.
+
+        Args:
+          flat: flat indices of the points.
+          plant: the plant (its parameter defaults).
+          transparent: optional bool per point: those rows run at k = 0 (their
+            point's transparent reference). With it, k is always batched, so
+            every chunk of a sweep, whatever its mix of rows, has one ``in_axes``.
 
         Returns:
           ``(scenario, in_axes)``: two ``Scenario`` trees, numpy leaves and 0/None.
@@ -99,11 +106,9 @@ class Plan:
             name = key.split(".")[1]
             field[name], batched = self._values(key, idx, default)
             field_axes[name] = 0 if batched else None
-        if transparent:
-            field["k"], field_axes["k"] = np.asarray(0.0), None
-            for name in ("eps", "C", "alpha_max"):  # irrelevant at k = 0: never batched
-                if field_axes[name] == 0:
-                    field[name], field_axes[name] = field[name][0], None
+        if transparent is not None:
+            k = np.broadcast_to(field["k"], np.shape(flat))
+            field["k"], field_axes["k"] = np.where(transparent, 0.0, k), 0
         sub, sub_axes = self._subject(idx)
         plant_vals, plant_axes = {}, {}
         for name in PlantParams._fields:
@@ -242,14 +247,26 @@ def seeds_for(run_seed: int, reps: int) -> np.ndarray:
 def chunk_ranges(n_items: int, per_device: int, n_devices: int = 1):
     """``(size, [(start, stop), ...])``: the chunks of a pass over ``n_items``.
 
-    Each device gets ``min(per_device, n_items)`` lanes whatever the number of
-    devices, so every device runs the same program on 1 or N devices and the
-    results are identical (XLA's arithmetic may differ between batch shapes,
-    never between devices running one shape). ``size`` is the compiled batch
-    length; the last chunk is padded to it.
+    Each device gets ``min(per_device, bucket(n_items))`` lanes whatever the
+    number of devices, so every device runs the same program on 1 or N devices
+    and the results are identical (XLA's arithmetic may differ between batch
+    shapes, never between devices running one shape). A small pass is padded up
+    to the next of a few sizes (``bucket``), so editing a sweep's values, or the number of
+    its values, seldom makes a new shape to compile. ``size`` is the compiled
+    batch length; the last chunk is padded to it.
     """
-    size = min(per_device, n_items) * n_devices
+    size = min(per_device, bucket(n_items)) * n_devices
     return size, [(s, min(s + size, n_items)) for s in range(0, n_items, size)]
+
+
+def bucket(n: int) -> int:
+    """The compiled batch length for ``n`` rows: the next of 1, 2, 3, 4, 6, 8, 12, 16, 24, ...
+
+    (powers of two and 1.5 times them: at most 1.5 n rows, half as many shapes as n has values).
+    """
+    n = max(int(n), 1)
+    power = 1 << (n - 1).bit_length()  # the next power of two
+    return 3 * power // 4 if power >= 4 and 3 * power // 4 >= n else power
 
 
 def make_plan(spec: SweepSpec, check=None) -> Plan:

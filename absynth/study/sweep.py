@@ -1,21 +1,21 @@
 """Run a sweep: thousands of rollouts in compiled, sharded chunks; resumable.
 
-A sweep is two passes of the batch engine (``sim.batch``), each one compiled
-program over one chunk shape (the last chunk is padded, never recompiled):
+A sweep is one pass of the batch engine (``sim.batch``) over one compiled
+program and one chunk shape (the last chunk is padded, never recompiled). Its
+rows are the transparent-mode (k = 0) references of the reference points
+(non-controller axes x target x rep) first, then every point; a point's
+hand-path deviation is scored on the host, against its reference's path, as
+soon as its chunk is back (its reference ran in the same chunk or before).
+With ``[traces]``, the program also records 100 Hz traces and the chunks keep
+those of the selected points.
 
-* the reference pass: the transparent-mode (k = 0) reach of every reference
-  point (non-controller axes x target x rep), returning its 100 Hz hand path;
-* the main pass: every point's rollout and metrics, against its reference;
-
-and, for the points ``[traces]`` selects, their 100 Hz traces.
-
-The chunk layout (rollouts per chunk, the ranges) is fixed when a run starts
-and recorded in its manifest; ``--resume`` uses the recorded layout whatever
+The chunk layout (rows per chunk, the ranges) is fixed when a run starts and
+recorded in its manifest; ``--resume`` uses the recorded layout whatever
 devices the resuming machine has, re-runs every chunk whose file is missing or
 fails a verified load, and a second process writing the same run directory is
 refused (``rundir.lock``). With ``jax.distributed`` initialised first, the same
 code spans several hosts: every process builds the same plan, contributes its
-devices' shards, and process 0 writes the files.
+devices' shards, and process 0 scores and writes the files.
 """
 
 import contextlib
@@ -30,13 +30,15 @@ from jax.experimental import multihost_utils
 
 from absynth.sim import batch, metrics
 from absynth.sim import plant as plant_lib
+from absynth.sim.types import Trace
 from absynth.store import datasets, rundir, tomlfile
 from absynth.study import config as config_lib
 from absynth.study import grid
 from absynth.study.config import sim_config
 from absynth.study.progress import Progress
 
-REF_KEYS = ("hand", "diverged")
+REF_KEYS = ("ref_hand", "ref_diverged")
+TRACE_KEYS = tuple(f"trace_{f}" for f in Trace._fields) + ("trace_hand", "trace_window")
 
 
 def per_device_chunk(spec, devices) -> int:
@@ -45,12 +47,22 @@ def per_device_chunk(spec, devices) -> int:
 
 
 def chunk_layout(plan, per_device: int, n_devices: int) -> dict:
-    """The chunks of both passes: ``{"ref"|"main": {"size": L, "ranges": [[a, b], ...]}}``."""
-    out = {}
-    for kind, n in (("ref", plan.n_refs), ("main", plan.n_points)):
-        size, ranges = grid.chunk_ranges(n, per_device, n_devices)
-        out[kind] = {"size": size, "ranges": [list(r) for r in ranges]}
-    return out
+    """The one pass's chunks: ``{"size", "per_device", "ranges", "refs", "points"}``.
+
+    Rows ``[0, refs)`` are the references, ``[refs, refs + points)`` the points;
+    each chunk is ``size`` rows, run as ``per_device`` lanes on every device. A
+    resume on another number of devices keeps both: each device runs the same
+    lanes as before (padding the rest), so the same compiled arithmetic gives the
+    same numbers.
+    """
+    size, ranges = grid.chunk_ranges(plan.n_refs + plan.n_points, per_device, n_devices)
+    return {
+        "size": size,
+        "per_device": size // n_devices,
+        "ranges": [list(r) for r in ranges],
+        "refs": plan.n_refs,
+        "points": plan.n_points,
+    }
 
 
 def describe(plan, plant, layout) -> str:
@@ -74,12 +86,11 @@ def describe(plan, plant, layout) -> str:
     lines.append(f"  axis {'rep':<18} {'run.repetitions':<28} {plan.shape[-1]:>4} noise seeds")
     fixed = ", ".join(f"{k} = {_short(v)}" for k, v in spec.fixed.items()) or "none"
     lines.append(f"  fixed: {fixed}")
-    n_main, n_ref = len(layout["main"]["ranges"]), len(layout["ref"]["ranges"])
     per = estimate_bytes_per_rollout(plant, sim_config(spec))
-    size = layout["main"]["size"]
+    size = layout["size"]
     lines.append(
-        f"  chunks: {n_main} of {size} rollouts (+ {n_ref} reference chunks), "
-        f"{sim_config(spec).steps(plant.dt)} steps each"
+        f"  chunks: {len(layout['ranges'])} of {size} rollouts (references first), "
+        f"{sim_config(spec).steps(plant.dt)} steps each, one compiled program"
     )
     lines.append(
         f"  device memory per chunk: ~{per * size / 2**20:.0f} MiB "
@@ -87,6 +98,29 @@ def describe(plan, plant, layout) -> str:
     )
     lines.append(f"  metrics.nc: ~{plan.n_points * len(metrics.METRIC_NAMES) * 4 / 2**20:.1f} MiB")
     return "\n".join(lines)
+
+
+def program_of(plan) -> str:
+    """The one compiled program a sweep runs: with traces where ``[traces]`` selects any."""
+    return "sweep_traced" if len(select_trace_points(plan)) else "sweep"
+
+
+def cache_line(plan, plant, cfg, devices, layout) -> str:
+    """Whether the sweep's program is in the persistent compilation cache (lowers it: seconds)."""
+    engine = batch.Engine(plant, cfg, devices, log=None)
+    flat, mask, _, _ = _rows(plan, *layout["ranges"][0])
+    size = layout["per_device"] * engine.n_devices
+    found = engine.in_cache(program_of(plan), *plan.scenarios(flat, plant, mask), size=size)
+    if found is None:
+        return (
+            "  compilation cache: off (or not readable by this JAX): the run compiles its program"
+        )
+    if found:
+        return "  compilation cache: the program is cached: the run starts without compiling"
+    return (
+        "  compilation cache: the program is not cached: the run compiles it first "
+        "(tens of seconds), later runs of this shape reuse it"
+    )
 
 
 def _short(v):
@@ -113,8 +147,8 @@ def plan_summary(plan, layout) -> dict:
         "fixed": plan.spec.fixed,
         "rollouts": plan.n_points,
         "references": plan.n_refs,
-        "chunk_size": layout["main"]["size"],
-        "chunks": len(layout["main"]["ranges"]),
+        "chunk_size": layout["size"],
+        "chunks": len(layout["ranges"]),
     }
 
 
@@ -186,6 +220,7 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
     layout = chunk_layout(plan, per_device_chunk(spec, devices), len(devices))
     if dry_run:
         print(describe(plan, plant, layout))
+        print(cache_line(plan, plant, cfg, devices, layout))
         return None
     writer = jax.process_index() == 0
     run_dir = Path(run_dir)
@@ -196,12 +231,12 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, 
         engine = batch.Engine(plant, cfg, devices, log=stream)
         t_start = time.perf_counter()
         try:
-            ref_hand, ref_diverged = _reference_pass(engine, plan, layout, run_dir, writer, stream)
-            parts = _main_pass(engine, plan, layout, run_dir, writer, ref_hand, stream)
+            parts, ref_diverged, traced = _pass(engine, plan, layout, run_dir, writer, stream)
             if writer:
                 ds = merge(plan, parts, ref_diverged)
                 rundir.atomic_write_bytes(run_dir / "metrics.nc", datasets.to_netcdf(ds))
-            _traces(engine, plan, run_dir, writer)
+                if traced is not None:
+                    rundir.atomic_write_bytes(run_dir / "traces.nc", datasets.to_netcdf(traced))
         except BaseException as e:
             manifest["status"] = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
             manifest["error"] = repr(e)[:500]
@@ -241,6 +276,11 @@ def _start_manifest(spec, plan, run_dir, resume, writer, devices, layout):
             )
         if writer:
             layout = manifest.get("layout", layout)
+            if "per_device" not in layout:
+                raise config_lib.ConfigError(
+                    f"{run_dir}: started by an older absynth (a reference pass and a main "
+                    "pass); it cannot be resumed by this one: run the sweep again"
+                )
         if jax.process_count() > 1:
             layout = multihost_utils.broadcast_one_to_all(json.dumps(layout))
         manifest["status"] = "running"
@@ -263,12 +303,12 @@ def _start_manifest(spec, plan, run_dir, resume, writer, devices, layout):
     return manifest, layout
 
 
-def _finished(run_dir, kind, ranges, keys, writer):
+def _finished(run_dir, ranges, expected, writer):
     """The chunks already on disk and whole, ``{i: arrays}`` (process 0 reads them)."""
     done = {}
     if writer:
-        for i, (start, stop) in enumerate(ranges):
-            part = rundir.load_chunk(rundir.chunk_path(run_dir, kind, i), keys, stop - start)
+        for i in range(len(ranges)):
+            part = rundir.load_chunk(rundir.chunk_path(run_dir, i), expected(i))
             if part is not None:
                 done[i] = part
     if jax.process_count() > 1:
@@ -279,79 +319,94 @@ def _finished(run_dir, kind, ranges, keys, writer):
     return done
 
 
-def _chunk_scenarios(plan, plant, start, stop, points_of=None):
-    flat = np.arange(start, stop)
-    return plan.scenarios(
-        flat if points_of is None else points_of(flat), plant, points_of is not None
-    )
+def _rows(plan, start, stop):
+    """The chunk's rows: ``(flat points, transparent mask, ref indices, point indices)``."""
+    rows = np.arange(start, stop)
+    is_ref = rows < plan.n_refs
+    refs, points = rows[is_ref], rows[~is_ref] - plan.n_refs
+    flat = np.concatenate([plan.ref_representative(refs), points])
+    return flat, is_ref, refs, points
 
 
-def _reference_pass(engine, plan, layout, run_dir, writer, stream):
-    size, ranges = layout["ref"]["size"], layout["ref"]["ranges"]
-    done = _finished(run_dir, "ref", ranges, REF_KEYS, writer)
+def _pass(engine, plan, layout, run_dir, writer, stream):
+    """Run every chunk not on disk; ``(metrics per chunk, reference diverged, traces)``.
+
+    Process 0 gets the data (the others Nones): the references' hand paths stay
+    in memory, so each chunk's points are scored against them before its file
+    is written, and a resumed run reads them back from the chunks on disk.
+    """
+    ranges = layout["ranges"]
+    size = layout["per_device"] * engine.n_devices  # the recorded lanes on every device
+    selected = select_trace_points(plan)
+    program = program_of(plan)
+    dt, cfg = engine.plant.dt, engine.cfg
+
+    def expected(i):
+        _, _, refs, points = _rows(plan, *ranges[i])
+        n_traced = int(np.isin(points, selected).sum())
+        return (
+            dict.fromkeys(REF_KEYS, len(refs))
+            | dict.fromkeys(metrics.METRIC_NAMES, len(points))
+            | (dict.fromkeys(TRACE_KEYS, n_traced) if len(selected) else {})
+        )
+
+    done = _finished(run_dir, ranges, expected, writer)
     todo = [i for i in range(len(ranges)) if i not in done]
     if todo:  # compile before the clock of the progress line starts
-        sc, axes = _chunk_scenarios(plan, engine.plant, *ranges[todo[0]], plan.ref_representative)
-        engine.compile("reference", sc, axes, size=size)
-    progress = Progress(plan.n_refs, "references", "transparent", stream)
-    hand = np.zeros((plan.n_refs, engine.cfg.steps(engine.plant.dt) // engine.cfg.decimation, 3))
-    hand = hand.astype(np.float32)
-    diverged = np.zeros(plan.n_refs, bool)
+        flat, mask, _, _ = _rows(plan, *ranges[todo[0]])
+        engine.compile(program, *plan.scenarios(flat, engine.plant, mask), size=size)
+    n_samples = cfg.steps(dt) // cfg.decimation
+    ref_hand = np.zeros((plan.n_refs, n_samples, 3), np.float32)
+    ref_diverged = np.zeros(plan.n_refs, bool)
+    parts, traces = {}, {}
+    label = f"sweep ({plan.n_refs} references first)"
+    progress = Progress(plan.n_refs + plan.n_points, "rollouts", label, stream)
     for i, (start, stop) in enumerate(ranges):
+        flat, mask, refs, points = _rows(plan, start, stop)
         if i in todo:
-            sc, axes = _chunk_scenarios(plan, engine.plant, start, stop, plan.ref_representative)
-            h, dv = engine.run("reference", sc, axes, size=size)
-            part = {"hand": h, "diverged": dv}
-            if writer:
-                rundir.atomic_write_npz(rundir.chunk_path(run_dir, "ref", i), part)
+            out = engine.run(program, *plan.scenarios(flat, engine.plant, mask), size=size)
+            part = None
+            if writer:  # the references first: this chunk's points may need them
+                ref_hand[refs], ref_diverged[refs] = out["hand"][mask], out["diverged"][mask]
+                part = _score(out, mask, points, plan, selected, ref_hand, cfg, dt)
+                rundir.atomic_write_npz(rundir.chunk_path(run_dir, i), part)
         else:
             part = done[i]
-        if part is not None:  # None: another process's copy, filled in by the broadcast
-            hand[start:stop], diverged[start:stop] = part["hand"], part["diverged"]
+            if part is not None:  # None: another process's copy
+                ref_hand[refs], ref_diverged[refs] = part["ref_hand"], part["ref_diverged"]
+        if part is not None:
+            parts[i] = {k: part[k] for k in metrics.METRIC_NAMES}
+            if len(selected):
+                traces[i] = {k: part[k] for k in TRACE_KEYS}
         progress.update(stop - start, counted=i in todo)
     if jax.process_count() > 1:
-        hand, diverged = (
-            np.asarray(x) for x in multihost_utils.broadcast_one_to_all((hand, diverged))
-        )
-    return hand, diverged
-
-
-def _main_pass(engine, plan, layout, run_dir, writer, ref_hand, stream):
-    """Every chunk's metrics, ``[dict]`` in order (process 0; others get Nones)."""
-    size, ranges = layout["main"]["size"], layout["main"]["ranges"]
-    parts = _finished(run_dir, "chunk", ranges, metrics.METRIC_NAMES, writer)
-    todo = [i for i in range(len(ranges)) if i not in parts]
-    if todo:
-        start, stop = ranges[todo[0]]
-        sc, axes = _chunk_scenarios(plan, engine.plant, start, stop)
-        engine.compile(
-            "metrics", sc, axes, ref_hand[plan.ref_index(np.arange(start, stop))], size=size
-        )
-    progress = Progress(plan.n_points, "rollouts", "sweep", stream)
-    for i, (start, stop) in enumerate(ranges):
-        if i not in todo:
-            progress.update(stop - start, counted=False)
-            continue
-        sc, axes = _chunk_scenarios(plan, engine.plant, start, stop)
-        refs = ref_hand[plan.ref_index(np.arange(start, stop))]
-        parts[i] = engine.run("metrics", sc, axes, refs, size=size)
-        if writer:
-            rundir.atomic_write_npz(rundir.chunk_path(run_dir, "chunk", i), parts[i])
-        progress.update(stop - start)
-    if jax.process_count() > 1:
         multihost_utils.sync_global_devices("absynth chunk files written")
-    return [parts[i] for i in range(len(ranges))]
+    if not writer:
+        return None, None, None
+    traced = None
+    if len(selected):
+        rows = {k: np.concatenate([traces[i][k] for i in range(len(ranges))]) for k in TRACE_KEYS}
+        trace = Trace(*(rows[f"trace_{f}"] for f in Trace._fields))
+        traced = traces_dataset(  # chunk by chunk, the selected points in ascending order
+            plan, selected, trace, rows["trace_hand"], rows["trace_window"], dt, cfg
+        )
+    return [parts[i] for i in range(len(ranges))], ref_diverged, traced
 
 
-def _traces(engine, plan, run_dir, writer):
-    selected = select_trace_points(plan)
-    if not len(selected):
-        return
-    sc, axes = plan.scenarios(selected, engine.plant)
-    trace, hand, window = engine.run("traces", sc, axes)
-    if writer:
-        ds = traces_dataset(plan, selected, trace, hand, window, engine.plant.dt, engine.cfg)
-        rundir.atomic_write_bytes(run_dir / "traces.nc", datasets.to_netcdf(ds))
+def _score(out, mask, points, plan, selected, ref_hand, cfg, dt):
+    """A chunk's file: its references' paths, its points' metrics (and selected traces)."""
+    part = {"ref_hand": out["hand"][mask], "ref_diverged": out["diverged"][mask]}
+    part |= {k: out[k][~mask] for k in metrics.METRIC_NAMES if k not in metrics.REFERENCE_METRICS}
+    hand, window = out["hand"][~mask], out["reach_window"][~mask]
+    part["hand_path_dev_rms"], part["hand_path_dev_max"] = metrics.hand_deviation(
+        hand, ref_hand[plan.ref_index(points)], window, cfg.decimation, dt
+    )
+    if len(selected):
+        keep = np.isin(points, selected)
+        for f in Trace._fields:
+            part[f"trace_{f}"] = getattr(out["trace"], f)[~mask][keep]
+        part["trace_hand"], part["trace_window"] = hand[keep], window[keep]
+    return part
 
 
 # --- datasets ---------------------------------------------------------------

@@ -133,17 +133,25 @@ class Problem:
         return plan.scenarios(np.arange(plan.n_points), self.plant)
 
     def references(self, sc, axes):
-        """Transparent hand paths of the batch and the reference subject's covariances."""
+        """Transparent hand paths of the batch and the reference subject's covariances.
+
+        Both batches share one compiled program: the reference subject is
+        repeated on the rows the batch varies its subject on.
+        """
         ref_sc, ref_axes = batch.transparent(sc, axes)
-        hand, div = self.engine.run("reference", ref_sc, ref_axes)
+        own = self.engine.run("covariance", ref_sc, ref_axes)
         ref_subject = subj.PRESETS[self.weights["coordination_reference"]]()
-        unbatched = batch.unbatched(axes.subject)
-        _, cov, div2 = self.engine.run(
+        n = batch.batch_size(sc, axes)
+        other = self.engine.run(
             "covariance",
-            ref_sc._replace(subject=ref_subject),
-            ref_axes._replace(subject=unbatched),
+            ref_sc._replace(subject=batch.like(ref_subject, ref_axes.subject, n)),
+            ref_axes,
         )
-        return {"hand": hand, "cov": cov, "bad": div | div2}
+        return {
+            "hand": own["hand"],
+            "cov": other["normalized_cov"],
+            "bad": own["diverged"] | other["diverged"],
+        }
 
     # --- loss ------------------------------------------------------------
 
@@ -164,14 +172,18 @@ class Problem:
             values[name] = v
         return controller.FieldParams(**values)
 
-    def loss(self, theta, sc, axes, refs):
-        """``(total, terms)``: the batch-mean loss and each weighted term."""
+    def loss(self, theta, sc, axes, refs, remat=False):
+        """``(total, terms)``: the batch-mean loss and each weighted term.
+
+        ``remat``: rematerialise the rollouts' samples, for reverse mode.
+        """
         w = self.weights
+        cfg = dataclasses.replace(self.cfg, remat=remat)
         sc = sc._replace(field=self._field(theta))
         run_axes = axes._replace(field=batch.UNBATCHED_FIELD)
 
         def one(out, ref_hand, ref_cov):
-            m = metrics.reach_metrics(out, ref_hand, self.cfg, self.plant.dt)
+            m = metrics.reach_metrics(out, ref_hand, cfg, self.plant.dt)
             excess = jnp.maximum(m["constraint_residual"] - w["residual_target"], 0.0)
             coord = jnp.sum((metrics.normalized_covariance(out.sums) - ref_cov) ** 2)
             terms = {
@@ -182,7 +194,7 @@ class Problem:
             }
             return terms, m["diverged"]
 
-        f = batch.vmapped(self.plant, self.cfg, run_axes, one)
+        f = batch.vmapped(self.plant, cfg, run_axes, one)
         terms, diverged = f(sc, refs["hand"], refs["cov"])
         keep = ~(diverged | refs["bad"])
         count = jnp.maximum(jnp.sum(keep), 1)
@@ -196,7 +208,7 @@ class Problem:
 
                 def fn(theta, sc, refs):
                     (total, terms), grad = jax.value_and_grad(self.loss, has_aux=True)(
-                        theta, sc, axes, refs
+                        theta, sc, axes, refs, remat=True
                     )
                     return total, terms, grad
             else:

@@ -58,16 +58,16 @@ def coordination_report(problem, sc, axes, theta) -> dict:
     tuned = batch.field(*(np.asarray(v, float) for v in field))
     ref_name = problem.weights["coordination_reference"]
     off_sc, off_axes = batch.transparent(sc, axes)
-    unbatched = batch.unbatched(axes.subject)
-    runs = {
+    n = batch.batch_size(sc, axes)
+    runs = {  # one compiled program: the same in_axes for all three
         "subject_transparent": (off_sc, off_axes),
         "subject_tuned_field": batch.with_field(sc, axes, tuned),
         f"{ref_name}_transparent": (
-            off_sc._replace(subject=subj.PRESETS[ref_name]()),
-            off_axes._replace(subject=unbatched),
+            off_sc._replace(subject=batch.like(subj.PRESETS[ref_name](), off_axes.subject, n)),
+            off_axes,
         ),
     }
-    sets = {name: problem.engine.run("covariance", *args)[0].mean(0) for name, args in runs.items()}
+    sets = {name: problem.engine.run("covariance", *a)["cov"].mean(0) for name, a in runs.items()}
     report = {"tuned_C": np.asarray(field.C).tolist()}
     for name, c in sets.items():
         best = identify.most_linear_pair(c)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from absynth.sim import batch, rollout
+from absynth.sim import batch, metrics, rollout
 
 CFG = rollout.SimConfig(duration=0.2)
 
@@ -27,26 +27,26 @@ def _gain_batch(plant, ks, seeds):
 
 def test_a_padded_batch_equals_its_points_run_alone(plant, engine):
     sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1, 2])
-    hand, diverged = engine.run("reference", sc, axes, size=4)  # padded with the last point
-    assert hand.shape[0] == 3 and not diverged.any()
+    out = engine.run("sweep", sc, axes, size=4)  # padded with the last point
+    assert out["hand"].shape[0] == 3 and not out["diverged"].any()
     for i in range(3):
         one = sc._replace(field=sc.field._replace(k=sc.field.k[i : i + 1]), seed=sc.seed[i : i + 1])
-        h, _ = engine.run("reference", one, axes, size=4)
-        np.testing.assert_array_equal(h[0], hand[i])  # same program, same lane arithmetic
+        h = engine.run("sweep", one, axes, size=4)["hand"]
+        np.testing.assert_array_equal(h[0], out["hand"][i])  # same program, same lane arithmetic
 
 
 def test_changing_values_never_recompiles(plant, engine):
     sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1, 2])
-    engine.run("reference", sc, axes, size=4)
+    engine.run("sweep", sc, axes, size=4)
     compiled = dict(engine._compiled)
     again, _ = _gain_batch(plant, [0.3, 0.7, 5.0], [9, 8, 7])
-    engine.run("reference", again, axes, size=4)
+    engine.run("sweep", again, axes, size=4)
     assert engine._compiled.keys() == compiled.keys()
 
 
 def test_the_field_changes_the_reach_and_transparent_turns_it_off(plant, engine):
     sc, axes = _gain_batch(plant, [0.0, 3.0], [5, 5])
-    hand, _ = engine.run("reference", sc, axes, size=4)
+    hand = engine.run("sweep", sc, axes, size=4)["hand"]
     assert np.abs(hand[1] - hand[0]).max() > 1e-4
     off, off_axes = batch.transparent(sc, axes)
     assert off_axes.field == batch.UNBATCHED_FIELD and float(off.field.k) == 0.0
@@ -64,11 +64,38 @@ def test_host_floats_casts_float64_only():
     assert out["a"].dtype == np.float32 and out["b"].dtype == np.int32 and out["c"].dtype == bool
 
 
+def test_at_k_0_the_rest_of_the_field_changes_nothing(plant, engine):
+    """A sweep's reference rows run beside its points with their C and eps: at k = 0
+    those must not matter, bit for bit (the torque is exactly -0 k (...))."""
+    sc, axes = _gain_batch(plant, [0.0, 0.0], [4, 5])
+    other = sc._replace(
+        field=sc.field._replace(eps=np.asarray(0.8), C=np.asarray([[0.0, 0.75, 0.0, 1.0]]))
+    )
+    a = engine.run("sweep", sc, axes, size=4)  # the padded test's program, other values
+    b = engine.run("sweep", other, axes, size=4)
+    np.testing.assert_array_equal(a["hand"], b["hand"])
+    assert (a["mean_power"] == 0.0).all() and (b["mean_power"] == 0.0).all()
+
+
 def test_programs_reduce_the_same_rollout(plant, engine):
     sc, axes = _gain_batch(plant, [1.0, 2.0], [0, 1])
-    hand, _ = engine.run("reference", sc, axes, size=4)
+    swept = engine.run("sweep", sc, axes, size=4)
     out = engine.run("outcome", sc, axes, size=4)
     assert out.trace is not None  # the outcome program records traces
-    np.testing.assert_allclose(out.hand, hand, atol=1e-6)
-    m = engine.run("metrics", sc, axes, hand, size=4)
-    np.testing.assert_allclose(m["hand_path_dev_rms"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(out.hand, swept["hand"], atol=1e-6)
+    scored = engine.score(out, swept["hand"][::-1])  # JAX, against the other's path
+    for name in metrics.METRIC_NAMES:
+        if name not in metrics.REFERENCE_METRICS:
+            np.testing.assert_allclose(swept[name], scored[name], rtol=1e-5, atol=1e-7)
+    rms, peak = metrics.hand_deviation(  # numpy, on the host, as the sweep scores
+        swept["hand"], swept["hand"][::-1], swept["reach_window"], CFG.decimation, plant.dt
+    )
+    assert rms.dtype == np.float32 and rms.min() > 1e-4
+    np.testing.assert_allclose(rms, scored["hand_path_dev_rms"], rtol=1e-5)
+    np.testing.assert_allclose(peak, scored["hand_path_dev_max"], rtol=1e-5)
+
+
+def test_like_repeats_a_tree_where_the_batch_varies():
+    axes = {"a": 0, "b": None}
+    out = batch.like({"a": np.asarray([1.0, 2.0]), "b": np.asarray(3.0)}, axes, 3)
+    assert out["a"].shape == (3, 2) and np.shape(out["b"]) == ()

@@ -62,11 +62,16 @@ def test_scenarios_carry_the_axis_values_and_batch_only_what_varies():
     # Noise seeds depend on the rep only: paired across every other axis.
     assert len(np.unique(sc.seed)) == 2
     np.testing.assert_array_equal(sc.seed, p.seeds[idx[-1]])
-    # The transparent pass never batches the controller.
-    ref_sc, ref_axes = p.scenarios(
-        p.ref_representative(np.arange(p.n_refs)), _FakePlant(), transparent=True
-    )
-    assert float(ref_sc.field.k) == 0.0 and ref_axes.field.k is None and ref_axes.field.C is None
+    # A chunk of references and points: the reference rows at k = 0, the batching of
+    # every leaf as the points' (k always batched), so one program runs both.
+    refs = p.ref_representative(np.arange(3))
+    flat = np.concatenate([refs, [5, 6]])
+    mixed, mixed_axes = p.scenarios(flat, _FakePlant(), np.arange(5) < 3)
+    np.testing.assert_array_equal(mixed.field.k[:3], 0.0)
+    np.testing.assert_array_equal(mixed.field.k[3:], sc.field.k[[5, 6]])
+    assert mixed_axes.field.k == 0
+    assert mixed_axes._replace(field=None) == axes._replace(field=None)
+    assert mixed_axes.field._replace(k=None) == axes.field._replace(k=None)
 
 
 def test_random_axes_are_reproducible_from_the_run_seed():
@@ -144,6 +149,14 @@ def test_chunking_pads_nothing_more_than_the_devices_need():
     assert size == 10 and chunks[0] == (0, 10) and chunks[-1] == (90, 96) and len(chunks) == 10
     assert grid.chunk_ranges(p.n_points, 10, 2)[0] == 20  # 10 per device
     assert grid.chunk_ranges(3, 10, 2)[0] == 6  # each device the 3-lane program of one device
+
+
+def test_small_passes_share_a_few_compiled_shapes():
+    sizes = [grid.bucket(n) for n in range(1, 1025)]
+    assert all(n <= b <= 1.5 * n for n, b in zip(range(1, 1025), sizes))
+    assert len(set(sizes)) == 20  # 1, 2, 3, 4, 6, 8, ..., 768, 1024
+    # quickstart-sized sweeps with 4 or 5 gains pad to one program
+    assert grid.chunk_ranges(102, 256)[0] == grid.chunk_ranges(126, 256)[0] == 128
 
 
 @pytest.mark.parametrize(

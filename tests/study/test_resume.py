@@ -1,5 +1,5 @@
 """Resume that survives anything a real run meets: another machine, a torn or corrupt
-chunk file, a kill during the reference pass, a second writer.
+chunk file, a kill while the references run, a second writer.
 
 Each starts from a copy of the uninterrupted tiny sweep (``reference_run``) or a
 killed run of it, and must end with its dataset.
@@ -27,28 +27,27 @@ def _open(path):
         return ds.load()
 
 
-def _unfinished_copy(reference_run, tmp_path, drop_chunks=(), drop_refs=()):
+def _unfinished_copy(reference_run, tmp_path, drop_chunks=()):
     """The reference run as a killed run would leave it: some chunk files gone."""
     out = tmp_path / "run"
     shutil.copytree(reference_run, out)
     for name in ("metrics.nc", "traces.nc", ".lock"):
         (out / name).unlink(missing_ok=True)
     for i in drop_chunks:
-        rundir.chunk_path(out, "chunk", i).unlink()
-    for i in drop_refs:
-        rundir.chunk_path(out, "ref", i).unlink()
+        rundir.chunk_path(out, i).unlink()
     return out
 
 
 def test_the_manifest_records_the_chunk_layout(reference_run):
     layout = json.loads((reference_run / "manifest.json").read_text())["layout"]
-    # tiny: 32 rollouts and 8 references, chunk_size 3 on one device
-    assert layout["main"]["size"] == 3 and len(layout["main"]["ranges"]) == 11
-    assert layout["ref"]["ranges"][-1] == [6, 8]
+    # tiny: 8 references then 32 points, chunk_size 3 on one device
+    assert layout["size"] == layout["per_device"] == 3 and len(layout["ranges"]) == 14
+    assert (layout["refs"], layout["points"]) == (8, 32) and layout["ranges"][-1] == [39, 40]
 
 
 def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(reference_run, tmp_path):
-    out = _unfinished_copy(reference_run, tmp_path, drop_chunks=(2, 7, 10), drop_refs=(1,))
+    # chunk 1: references only; 2: references and points; 7, 10: points (7 with traces)
+    out = _unfinished_copy(reference_run, tmp_path, drop_chunks=(1, 2, 7, 10))
     before = json.loads((out / "manifest.json").read_text())["layout"]
     r = subprocess.run(
         [sys.executable, "-m", "absynth", "sweep", "--resume", str(out)],
@@ -61,19 +60,19 @@ def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(refere
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["layout"] == before  # not re-chunked for 2 devices (6 a chunk)
     assert manifest["resumed"][-1]["devices"] == ["cpu (cpu:0)", "cpu (cpu:1)"]
-    for i, (start, stop) in enumerate(before["main"]["ranges"]):
-        assert len(np.load(rundir.chunk_path(out, "chunk", i))["diverged"]) == stop - start
-    # The re-run chunks ran 2 lanes a device instead of 3: the same rollouts, compiled
-    # for another batch shape, so equal to float32 rounding, not bit for bit.
-    new, ref = _open(out / "metrics.nc"), _open(reference_run / "metrics.nc")
-    for name in ref.data_vars:
-        np.testing.assert_allclose(new[name], ref[name], rtol=1e-4, atol=1e-6, err_msg=name)
+    for i, (start, stop) in enumerate(before["ranges"]):
+        points = max(stop, 8) - max(start, 8)
+        assert len(np.load(rundir.chunk_path(out, i))["diverged"]) == points
+    # Each device ran the recorded 3 lanes (the second device padding): the program
+    # and the arithmetic of the first run, so the very same dataset.
+    assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+    assert _open(out / "traces.nc").identical(_open(reference_run / "traces.nc"))
 
 
 @pytest.mark.parametrize("damage", ["truncated", "bit_flip", "wrong_length"])
 def test_a_corrupt_chunk_is_recomputed_never_merged(reference_run, tmp_path, capsys, damage):
     out = _unfinished_copy(reference_run, tmp_path)
-    path = rundir.chunk_path(out, "chunk", 4)
+    path = rundir.chunk_path(out, 4)
     data = bytearray(path.read_bytes())
     if damage == "truncated":
         path.write_bytes(data[: len(data) // 2])
@@ -88,12 +87,12 @@ def test_a_corrupt_chunk_is_recomputed_never_merged(reference_run, tmp_path, cap
     assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
 
 
-def test_kill_9_during_the_reference_pass_resumes(reference_run, tiny_file, tmp_path):
+def test_kill_9_while_the_references_run_resumes(reference_run, tiny_file, tmp_path):
     out = tmp_path / "killed"
-    r = sweep_killed_after(tiny_file, out, "ref-00001.npz")  # in the reference pass
+    r = sweep_killed_after(tiny_file, out, "chunk-00001.npz")  # rows 3-5: references
     assert r.returncode == -signal.SIGKILL, r.stderr
-    assert sorted(p.name for p in (out / "refs").iterdir()) == ["ref-00000.npz", "ref-00001.npz"]
-    assert not (out / "chunks").exists()
+    names = sorted(p.name for p in (out / "chunks").iterdir())
+    assert names == ["chunk-00000.npz", "chunk-00001.npz"]
     assert main(["sweep", "--resume", str(out)]) == 0
     assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
 
@@ -108,4 +107,4 @@ def test_a_second_writer_is_refused_and_the_run_left_alone(reference_run, tmp_pa
         err = capsys.readouterr().err.strip()
         assert f"process {os.getpid()}" in err and "is writing this run directory" in err
     assert sorted(p.name for p in out.rglob("*")) == listing
-    assert not rundir.chunk_path(out, "chunk", 0).exists()
+    assert not rundir.chunk_path(out, 0).exists()

@@ -2,7 +2,9 @@
 after kill -9, and identical results on 1 device, 2 devices and 2 processes.
 
 The sweeps are small (0.5 s reaches) and every variant shares the persistent
-compilation cache; the multi-device runs compile their own programs.
+compilation cache; the multi-device runs compile their own programs (the 2-device
+one is the one ``test_resume`` resumes on). Commands run in this process where
+they can; the ones that need their own devices or a kill -9 in a subprocess.
 """
 
 import json
@@ -14,7 +16,7 @@ import sys
 import numpy as np
 import xarray as xr
 from conftest import TINY_SWEEP as TINY
-from conftest import cli_env, sweep_killed_after
+from conftest import cli_env, run_cli, sweep_killed_after
 
 from absynth.sim import metrics
 
@@ -46,7 +48,8 @@ def test_dataset_is_labelled_by_every_axis_with_units(reference_run):
     assert manifest["status"] == "complete" and manifest["rollouts"] == 32
     assert manifest["references"] == 8  # cuff_damping x target x rep, not once per gain point
     assert {"jax", "mujoco", "mujoco_mjx", "absynth"} <= set(manifest["versions"])
-    assert set(manifest["timings"]["compile_s"]) >= {"reference", "metrics", "traces"}
+    # One compiled program for the references, the points and the traces.
+    assert set(manifest["timings"]["compile_s"]) == {"sweep_traced"}
     assert (reference_run / "config.toml").is_file() and (reference_run / "plan.json").is_file()
 
 
@@ -79,16 +82,18 @@ def test_traces_hold_only_the_points_asked_for(reference_run):
     assert tr.sizes["time"] == 50 and tr["q"].attrs["units"] == "rad"
 
 
-def test_a_non_empty_out_is_refused_and_left_alone(reference_run, tiny_file):
+def test_a_non_empty_out_is_refused_and_left_alone(reference_run, tiny_file, capsys):
     before = (reference_run / "metrics.nc").read_bytes()
-    r = _cli(["sweep", str(tiny_file), "--out", str(reference_run)])
-    assert r.returncode == 2 and "not empty; nothing is overwritten" in r.stderr
+    status, _, err = run_cli(capsys, "sweep", str(tiny_file), "--out", str(reference_run))
+    assert status == 2 and "not empty; nothing is overwritten" in err
     assert (reference_run / "metrics.nc").read_bytes() == before
 
 
-def test_kill_9_then_resume_gives_the_uninterrupted_dataset(reference_run, tiny_file, tmp_path):
+def test_kill_9_then_resume_gives_the_uninterrupted_dataset(
+    reference_run, tiny_file, tmp_path, capsys
+):
     out = tmp_path / "killed"
-    # Die by SIGKILL right after the third chunk file of the main pass is on disk.
+    # Die by SIGKILL right after the third chunk file (references and points) is on disk.
     r = sweep_killed_after(tiny_file, out, "chunk-00002.npz")
     assert r.returncode == -signal.SIGKILL, r.stderr
     assert len(list((out / "chunks").glob("chunk-*.npz"))) == 3
@@ -96,18 +101,18 @@ def test_kill_9_then_resume_gives_the_uninterrupted_dataset(reference_run, tiny_
     assert json.loads((out / "manifest.json").read_text())["status"] == "running"
     (out / "chunks" / ".chunk-00003.npz.half.tmp").write_bytes(b"torn write")  # ignored
 
-    r = _cli(["sweep", "--resume", str(out)])
-    assert r.returncode == 0, r.stderr
+    status, _, err = run_cli(capsys, "sweep", "--resume", str(out))
+    assert status == 0, err
     assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and len(manifest["resumed"]) == 1
 
 
-def test_resume_refuses_another_config(reference_run, tmp_path):
+def test_resume_refuses_another_config(reference_run, tmp_path, capsys):
     other = tmp_path / "other.toml"
     other.write_text(TINY.replace("repetitions = 2", "repetitions = 3"))
-    r = _cli(["sweep", "--resume", str(reference_run), str(other)])
-    assert r.returncode == 2 and "differs from the config of" in r.stderr
+    status, _, err = run_cli(capsys, "sweep", "--resume", str(reference_run), str(other))
+    assert status == 2 and "differs from the config of" in err
 
 
 def test_two_cpu_devices_give_the_same_dataset(reference_run, tiny_file, tmp_path):
@@ -159,31 +164,46 @@ def test_two_processes_under_jax_distributed_give_the_same_dataset(
     assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
 
 
-def test_dry_run_prints_the_plan_and_writes_nothing(tiny_file, tmp_path):
+def test_dry_run_prints_the_plan_and_writes_nothing(reference_run, tiny_file, tmp_path, capsys):
     out = tmp_path / "dry"
-    r = _cli(
-        [
-            "sweep",
-            str(tiny_file),
-            "--out",
-            str(out),
-            "--dry-run",
-            "--set",
-            "controller.k=[0.5, 1.0]",
-        ],
-        timeout=120,
+    status, stdout, err = run_cli(
+        capsys,
+        "sweep",
+        str(tiny_file),
+        "--out",
+        str(out),
+        "--dry-run",
+        "--set",
+        "controller.k=[0.5, 1.0]",
     )
-    assert r.returncode == 0, r.stderr
-    assert "32 rollouts (+ 8 transparent references)" in r.stdout
-    assert "device memory per chunk" in r.stdout
+    assert status == 0, err
+    assert "32 rollouts (+ 8 transparent references)" in stdout
+    assert "device memory per chunk" in stdout
+    # other gain values, the same program: compiled by the reference run, so cached
+    assert "the program is cached: the run starts without compiling" in stdout
     assert not out.exists()
 
 
-def test_bad_config_exits_2_before_any_work(tiny_file, tmp_path):
-    out = tmp_path / "bad"
-    r = _cli(
-        ["sweep", str(tiny_file), "--out", str(out), "--set", "controller.eps=[0, 2]"], timeout=120
+def test_dry_run_says_when_the_program_is_not_cached(tiny_file, capsys):
+    # 0.4 s reaches: another program, which no test compiles (a dry run never does)
+    status, stdout, err = run_cli(
+        capsys, "sweep", str(tiny_file), "--dry-run", "--set", "sim.duration=0.4"
     )
-    assert r.returncode == 2
-    assert "controller.eps = 2: must be a number in [0, 1]" in r.stderr
+    assert status == 0, err
+    assert "the program is not cached: the run compiles it first" in stdout
+
+
+def test_the_cache_can_be_turned_off(tiny_file):
+    r = _cli(["sweep", str(tiny_file), "--dry-run", "--cache", "off"], timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "compilation cache: off" in r.stdout
+
+
+def test_bad_config_exits_2_before_any_work(tiny_file, tmp_path, capsys):
+    out = tmp_path / "bad"
+    status, _, err = run_cli(
+        capsys, "sweep", str(tiny_file), "--out", str(out), "--set", "controller.eps=[0, 2]"
+    )
+    assert status == 2
+    assert "controller.eps = 2: must be a number in [0, 1]" in err
     assert not out.exists()
