@@ -132,33 +132,32 @@ def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
     d.qpos[:] = qpos
     mujoco.mj_forward(composed, d)  # qvel = 0: qfrc_bias is gravity alone
     lay = plant64.layout
+    sid = lay.site["exo_cuff_wrist"]
+    # A point fixed to the body but off the site (a cuff's rest offset).
+    point = d.site_xpos[sid] + d.site_xmat[sid].reshape(3, 3) @ np.array([0.01, -0.02, 0.005])
+    sites = ("exo_cuff_upper", "exo_cuff_wrist", "arm_cuff_upper", "arm_pointer")
+
+    @jax.jit  # one program, not MJX op by op
+    def kinematics(m, qpos, point):
+        d0 = plant_lib.initial_data(plant64, np.zeros(4), np.zeros(4))
+        dx = plant_lib.evaluate(m, d0.replace(qpos=qpos))
+        jacobians = {site: plant_lib.site_jacobian(plant64, dx, site) for site in sites}
+        off_site = plant_lib.site_jacobian(plant64, dx, "exo_cuff_wrist", point)
+        return plant_lib.exo_gravity_torque(m, dx, lay), jacobians, off_site
+
     with jax.enable_x64(True):
-        m = _subject_model(plant64)
-        dx = plant_lib.evaluate(
-            m,
-            plant_lib.initial_data(plant64, np.zeros(4), np.zeros(4)).replace(
-                qpos=jnp.asarray(qpos)
-            ),
+        gravity, jacobians, off_site = kinematics(
+            _subject_model(plant64), jnp.asarray(qpos), jnp.asarray(point)
         )
-        gravity = plant_lib.exo_gravity_torque(m, dx, lay)
-        np.testing.assert_allclose(gravity, -d.qfrc_bias[lay.exo_dof], atol=1e-10)
-        for site in ("exo_cuff_upper", "exo_cuff_wrist", "arm_cuff_upper", "arm_pointer"):
-            jacp = np.zeros((3, composed.nv))
-            mujoco.mj_jacSite(composed, d, jacp, None, lay.site[site])
-            dofs = lay.exo_dof if site.startswith("exo_") else lay.arm_dof
-            np.testing.assert_allclose(
-                plant_lib.site_jacobian(plant64, dx, site), jacp[:, dofs], atol=1e-12, err_msg=site
-            )
-        # A point fixed to the body but off the site (a cuff's rest offset).
-        sid = lay.site["exo_cuff_wrist"]
-        point = d.site_xpos[sid] + d.site_xmat[sid].reshape(3, 3) @ np.array([0.01, -0.02, 0.005])
+    np.testing.assert_allclose(gravity, -d.qfrc_bias[lay.exo_dof], atol=1e-10)
+    for site in sites:
         jacp = np.zeros((3, composed.nv))
-        mujoco.mj_jac(composed, d, jacp, None, point, composed.site_bodyid[sid])
-        np.testing.assert_allclose(
-            plant_lib.site_jacobian(plant64, dx, "exo_cuff_wrist", jnp.asarray(point)),
-            jacp[:, lay.exo_dof],
-            atol=1e-12,
-        )
+        mujoco.mj_jacSite(composed, d, jacp, None, lay.site[site])
+        dofs = lay.exo_dof if site.startswith("exo_") else lay.arm_dof
+        np.testing.assert_allclose(jacobians[site], jacp[:, dofs], atol=1e-12, err_msg=site)
+    jacp = np.zeros((3, composed.nv))
+    mujoco.mj_jac(composed, d, jacp, None, point, composed.site_bodyid[sid])
+    np.testing.assert_allclose(off_site, jacp[:, lay.exo_dof], atol=1e-12)
 
 
 def test_cuff_force_is_a_spring_damper():

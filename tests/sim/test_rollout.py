@@ -1,8 +1,11 @@
 """Closed-loop rollouts: vmap against a loop, determinism, and the physics they must show.
 
 One compiled single-reach function and one compiled batch function serve every
-test here (module-scoped); the default 2 s reach costs milliseconds once compiled.
+test here (module-scoped), both recording traces; the default 2 s reach costs
+milliseconds once compiled.
 """
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +24,7 @@ VMAP_RTOL, VMAP_ATOL = 2e-3, 1e-5
 
 @pytest.fixture(scope="module")
 def cfg():
-    return rollout.SimConfig()
+    return rollout.SimConfig(record=True)
 
 
 @pytest.fixture(scope="module")
@@ -92,12 +95,10 @@ def test_same_seed_same_result_other_seed_other_result(run_one, scenarios):
     assert float(jnp.max(jnp.abs(other.hand - a.hand))) > 1e-4
 
 
-def test_unrolling_the_inner_scan_changes_nothing_but_speed(plant, scenarios):
-    cfg = rollout.SimConfig(duration=0.3)
-    one, three = (
-        jax.jit(lambda sc, c=c: rollout.rollout(plant, c, sc))(scenarios[4])
-        for c in (cfg, rollout.SimConfig(duration=0.3, unroll=3))  # 3 does not divide 10
-    )
+def test_unrolling_the_inner_scan_changes_nothing_but_speed(plant, cfg, run_one, scenarios):
+    unrolled = dataclasses.replace(cfg, unroll=3)  # 3 does not divide 10
+    one = run_one(scenarios[4])
+    three = jax.jit(lambda sc: rollout.rollout(plant, unrolled, sc))(scenarios[4])
     for name, a, b in zip(rollout.ReachSums._fields, one.sums, three.sums):
         np.testing.assert_allclose(a, b, rtol=VMAP_RTOL, atol=VMAP_ATOL, err_msg=name)
     np.testing.assert_allclose(one.hand, three.hand, rtol=VMAP_RTOL, atol=VMAP_ATOL)
@@ -175,14 +176,13 @@ def test_batched_subject_and_misalignment_rollout_is_sane(plant, cfg, batch):
     assert float(jnp.linalg.norm(out.start)) < float(jnp.linalg.norm(batch.start[0]))
 
 
-def test_recorded_traces_agree_with_the_sums(plant):
-    cfg = rollout.SimConfig(duration=0.5, record=True)
-    out = jax.jit(lambda sc: rollout.rollout(plant, cfg, sc))(
-        rollout.make_scenario(plant, k=1.0, C=MODIFIED_C)
-    )
+def test_recorded_traces_agree_with_the_sums(run_one, scenarios):
+    out = run_one(scenarios[1])
     tr = out.trace
-    assert tr.q.shape == (50, 4) and out.hand.shape == (50, 3)
+    assert tr.q.shape == (200, 4) and out.hand.shape == (200, 3)
     np.testing.assert_allclose(tr.power, jnp.sum(tr.tau_c * tr.qdot, axis=1), rtol=1e-5, atol=1e-7)
-    # The exo and the arm move together through the cuffs.
-    np.testing.assert_allclose(tr.q, tr.arm_q, atol=0.02)
+    # The exo and the arm move together through the cuffs (in the first 0.5 s within
+    # 0.02 rad; at the end of the movement the field's torque bends the cuffs ~0.024).
+    np.testing.assert_allclose(tr.q[:50], tr.arm_q[:50], atol=0.02)
+    np.testing.assert_allclose(tr.q, tr.arm_q, atol=0.05)
     assert float(jnp.abs(tr.cuff_force_wrist).max()) > 0.0

@@ -88,17 +88,16 @@ GRAD = TINY.replace("duration = 0.6", "duration = 0.2").replace(
 )
 
 
-@pytest.mark.parametrize(
-    "mode, free",
-    [
-        ("forward", ["controller.k", "controller.eps"]),
-        ("reverse", ["controller.k", "controller.eps", "controller.C"]),
-    ],
-)
-def test_tuning_gradient_equals_central_differences(mode, free):
+CHECKS = [("k", ()), ("eps", ()), ("C", (0, 3)), ("C", (0, 1))]
+
+
+@pytest.fixture(scope="module")
+def gradient_problem():
+    """One float64 problem (k, eps and C free) and its central differences, shared
+    by the forward- and reverse-mode checks: one batch, one set of references, and
+    three compiled programs (references, reverse mode, forward mode)."""
     overrides = [
-        f"tune.free={free!r}".replace("'", '"'),
-        f'tune.gradient="{mode}"',
+        'tune.free=["controller.k", "controller.eps", "controller.C"]',
         "tune.loss.coordination=20.0",
         "tune.loss.constraint=0.0",
         "controller.k=0.8",
@@ -106,27 +105,38 @@ def test_tuning_gradient_equals_central_differences(mode, free):
         "plant.encoder_resolution=1e-12",
     ]
     with jax.enable_x64(True):
-        spec = config.loads(GRAD, overrides)
-        problem = tune.Problem(spec, check=no_check)
-        assert problem.mode == mode
+        problem = tune.Problem(config.loads(GRAD, overrides), check=no_check)
         sc, axes = problem.batch()
         refs = problem.references(sc, axes)
         theta = {n: jnp.asarray(v) for n, v in problem.theta0.items()}
-        total, terms, grad = problem.value_and_grad(theta, sc, axes, refs)
-        assert float(total) > 0 and float(terms["coordination"]) > 0
-        h = 1e-5
-        checks = [("k", ()), ("eps", ())] + ([("C", (0, 3)), ("C", (0, 1))] if "C" in theta else [])
-        for name, idx in checks:
-            plus = {n: v for n, v in theta.items()}
-            minus = {n: v for n, v in theta.items()}
+        problem.mode = "reverse"  # its loss value serves the differences: no third program
+
+        def loss(t):
+            return problem.value_and_grad(t, sc, axes, refs)[0]
+
+        h, fd = 1e-5, {}
+        for name, idx in CHECKS:
+            plus, minus = dict(theta), dict(theta)
             plus[name] = theta[name].at[idx].add(h)
             minus[name] = theta[name].at[idx].add(-h)
-            fd = (
-                problem.evaluate(plus, sc, axes, refs)[0]
-                - problem.evaluate(minus, sc, axes, refs)[0]
-            ) / (2 * h)
+            fd[name, idx] = (loss(plus) - loss(minus)) / (2 * h)
+        yield problem, (theta, sc, axes, refs), fd
+
+
+@pytest.mark.parametrize("mode", ["forward", "reverse"])
+def test_tuning_gradient_equals_central_differences(gradient_problem, mode):
+    problem, args, fd = gradient_problem
+    with jax.enable_x64(True):
+        problem.mode = mode  # the same problem, differentiated the other way
+        total, terms, grad = problem.value_and_grad(*args)
+        assert float(total) > 0 and float(terms["coordination"]) > 0
+        for name, idx in CHECKS:
             np.testing.assert_allclose(
-                grad[name][idx], fd, rtol=2e-4, atol=1e-8, err_msg=f"{mode} dL/d{name}{idx}"
+                grad[name][idx],
+                fd[name, idx],
+                rtol=2e-4,
+                atol=1e-8,
+                err_msg=f"{mode} dL/d{name}{idx}",
             )
 
 
