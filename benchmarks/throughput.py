@@ -221,7 +221,7 @@ def time_grads(n, duration, repeats, sets=("2", "6")):
             if "loss_s" not in entry:
                 problem.evaluate(theta, sc, axes, refs)
                 fn = problem._fns[("eval", batch.axes_key(axes))]
-                mem = _memory(fn, theta, batch.host_floats(sc), refs)
+                mem = _memory(fn, theta, batch.host_floats(sc), refs, problem.loss_weights())
                 entry["loss_s"], _ = _median_time(
                     partial(problem.evaluate, theta, sc, axes, refs), repeats
                 )
@@ -230,7 +230,7 @@ def time_grads(n, duration, repeats, sets=("2", "6")):
             jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
             compile_s = time.perf_counter() - t0
             fn = problem._fns[("grad", mode, batch.axes_key(axes))]
-            mem = _memory(fn, theta, batch.host_floats(sc), refs)
+            mem = _memory(fn, theta, batch.host_floats(sc), refs, problem.loss_weights())
             run_s, _ = _median_time(partial(problem.value_and_grad, theta, sc, axes, refs), repeats)
             steps = problem.cfg.steps(problem.plant.dt)
             entry[mode] = {

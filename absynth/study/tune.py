@@ -49,7 +49,7 @@ from absynth.sim import subject as subj
 from absynth.sim.numerics import safe_norm
 from absynth.store import rundir, tomlfile
 from absynth.study import config as config_lib
-from absynth.study import grid, optim
+from absynth.study import grid, optim, tune_config
 from absynth.study.config import sim_config
 from absynth.study.progress import Progress
 
@@ -59,6 +59,8 @@ TERMS = ("hand_path", "energy", "constraint", "coordination")
 # (benchmarks/results/h100.json); memory is small either way.
 FORWARD_MODE_MAX = 8
 FIELD = ("k", "eps", "C", "alpha_max")
+# The numeric loss weights: arguments of the compiled loss, not constants in it.
+LOSS_WEIGHTS = tuple(k for k, v in tune_config.LOSS_KEYS.items() if not isinstance(v, str))
 
 
 def _free_name(key):
@@ -172,12 +174,19 @@ class Problem:
             values[name] = v
         return controller.FieldParams(**values)
 
-    def loss(self, theta, sc, axes, refs, remat=False):
+    def loss_weights(self) -> dict:
+        """The config's numeric loss weights, as the arrays the compiled loss takes."""
+        return batch.host_floats({k: np.asarray(self.weights[k], float) for k in LOSS_WEIGHTS})
+
+    def loss(self, theta, sc, axes, refs, weights=None, remat=False):
         """``(total, terms)``: the batch-mean loss and each weighted term.
 
-        ``remat``: rematerialise the rollouts' samples, for reverse mode.
+        ``weights``: the numeric loss weights (``LOSS_WEIGHTS``; default the
+        config's), arrays of the compiled program, so a config that changes only
+        weights compiles nothing new. ``remat``: rematerialise the rollouts'
+        samples, for reverse mode.
         """
-        w = self.weights
+        w = self.loss_weights() if weights is None else weights
         cfg = dataclasses.replace(self.cfg, remat=remat)
         sc = sc._replace(field=self._field(theta))
         run_axes = axes._replace(field=batch.UNBATCHED_FIELD)
@@ -201,36 +210,38 @@ class Problem:
         means = {k: jnp.sum(jnp.where(keep, v, 0.0)) / count for k, v in terms.items()}
         return sum(means.values()), means | {"diverged": jnp.sum(~keep)}
 
-    def value_and_grad(self, theta, sc, axes, refs):
+    def value_and_grad(self, theta, sc, axes, refs, weights=None):
         key = ("grad", self.mode, batch.axes_key(axes))
         if key not in self._fns:
             if self.mode == "reverse":
 
-                def fn(theta, sc, refs):
+                def fn(theta, sc, refs, weights):
                     (total, terms), grad = jax.value_and_grad(self.loss, has_aux=True)(
-                        theta, sc, axes, refs, remat=True
+                        theta, sc, axes, refs, weights, remat=True
                     )
                     return total, terms, grad
             else:
 
-                def fn(theta, sc, refs):
+                def fn(theta, sc, refs, weights):
                     flat, unravel = ravel_pytree(theta)
 
                     def f(x):
-                        total, terms = self.loss(unravel(x), sc, axes, refs)
+                        total, terms = self.loss(unravel(x), sc, axes, refs, weights)
                         return total, (total, terms)
 
                     jac, (total, terms) = jax.jacfwd(f, has_aux=True)(flat)
                     return total, terms, unravel(jac)
 
             self._fns[key] = jax.jit(fn)
-        return self._fns[key](theta, batch.host_floats(sc), refs)
+        weights = self.loss_weights() if weights is None else weights
+        return self._fns[key](theta, batch.host_floats(sc), refs, weights)
 
-    def evaluate(self, theta, sc, axes, refs):
+    def evaluate(self, theta, sc, axes, refs, weights=None):
         key = ("eval", batch.axes_key(axes))
         if key not in self._fns:
-            self._fns[key] = jax.jit(lambda t, s, r: self.loss(t, s, axes, r))
-        return self._fns[key](theta, batch.host_floats(sc), refs)
+            self._fns[key] = jax.jit(lambda t, s, r, w: self.loss(t, s, axes, r, w))
+        weights = self.loss_weights() if weights is None else weights
+        return self._fns[key](theta, batch.host_floats(sc), refs, weights)
 
 
 def project_to_bounds(theta, lower, upper):

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from absynth.sim import batch
 from absynth.study import config, optim, tune
 
 TINY = """
@@ -82,20 +83,39 @@ def test_schedules():
 
 
 # --- the gradient -----------------------------------------------------------
+#
+# Autodiff through the closed-loop rollout and the tuning loss against central
+# finite differences, in float64 (the encoder quantum made negligible: a
+# quantiser is piecewise constant, and straight-through gradients are exact only
+# for the unquantised signal). Reverse mode runs as tune takes it (through
+# rematerialised samples), forward mode as one jacfwd; both against the same
+# differences, for two weightings of the loss that one compiled program serves
+# (the weights are its arguments).
 
 GRAD = TINY.replace("duration = 0.6", "duration = 0.2").replace(
     "reach_margin = 0.1", "reach_margin = 0.0"
 )
-
-
 CHECKS = [("k", ()), ("eps", ()), ("C", (0, 3)), ("C", (0, 1))]
+WEIGHTINGS = {
+    # the hand path and the field's energy alone: each visible in the gradient
+    "hand_and_energy": {
+        "hand_path": 1e4,
+        "energy": 50.0,
+        "constraint": 0.0,
+        "residual_target": 0.0,
+        "coordination": 0.0,
+    },
+    # the config's: the coordination term on top
+    "with_coordination": None,
+}
+FD_STEP, GRAD_RTOL = 1e-5, 2e-4
 
 
 @pytest.fixture(scope="module")
 def gradient_problem():
     """One float64 problem (k, eps and C free) and its central differences, shared
-    by the forward- and reverse-mode checks: one batch, one set of references, and
-    three compiled programs (references, reverse mode, forward mode)."""
+    by every gradient check: one batch, one set of references, and three compiled
+    programs (references, reverse mode, forward mode)."""
     overrides = [
         'tune.free=["controller.k", "controller.eps", "controller.C"]',
         "tune.loss.coordination=20.0",
@@ -109,34 +129,43 @@ def gradient_problem():
         sc, axes = problem.batch()
         refs = problem.references(sc, axes)
         theta = {n: jnp.asarray(v) for n, v in problem.theta0.items()}
+        weights = {
+            name: problem.loss_weights()
+            if w is None
+            else batch.host_floats({k: np.asarray(v, float) for k, v in w.items()})
+            for name, w in WEIGHTINGS.items()
+        }
         problem.mode = "reverse"  # its loss value serves the differences: no third program
+        fd = {}
+        for wname, w in weights.items():
+            for name, idx in CHECKS:
+                plus, minus = dict(theta), dict(theta)
+                plus[name] = theta[name].at[idx].add(FD_STEP)
+                minus[name] = theta[name].at[idx].add(-FD_STEP)
+                fd[wname, name, idx] = (
+                    problem.value_and_grad(plus, sc, axes, refs, w)[0]
+                    - problem.value_and_grad(minus, sc, axes, refs, w)[0]
+                ) / (2 * FD_STEP)
+        yield problem, (theta, sc, axes, refs), weights, fd
 
-        def loss(t):
-            return problem.value_and_grad(t, sc, axes, refs)[0]
 
-        h, fd = 1e-5, {}
-        for name, idx in CHECKS:
-            plus, minus = dict(theta), dict(theta)
-            plus[name] = theta[name].at[idx].add(h)
-            minus[name] = theta[name].at[idx].add(-h)
-            fd[name, idx] = (loss(plus) - loss(minus)) / (2 * h)
-        yield problem, (theta, sc, axes, refs), fd
-
-
+@pytest.mark.parametrize("weighting", list(WEIGHTINGS))
 @pytest.mark.parametrize("mode", ["forward", "reverse"])
-def test_tuning_gradient_equals_central_differences(gradient_problem, mode):
-    problem, args, fd = gradient_problem
+def test_gradients_through_the_rollout_equal_central_differences(gradient_problem, mode, weighting):
+    problem, args, weights, fd = gradient_problem
     with jax.enable_x64(True):
         problem.mode = mode  # the same problem, differentiated the other way
-        total, terms, grad = problem.value_and_grad(*args)
-        assert float(total) > 0 and float(terms["coordination"]) > 0
+        total, terms, grad = problem.value_and_grad(*args, weights[weighting])
+        assert np.isfinite(float(total)) and float(total) > 0
+        assert float(terms["hand_path"]) > 0 and float(terms["energy"]) > 0  # it dissipates
+        assert (float(terms["coordination"]) > 0) == (weighting == "with_coordination")
         for name, idx in CHECKS:
             np.testing.assert_allclose(
                 grad[name][idx],
-                fd[name, idx],
-                rtol=2e-4,
+                fd[weighting, name, idx],
+                rtol=GRAD_RTOL,
                 atol=1e-8,
-                err_msg=f"{mode} dL/d{name}{idx}",
+                err_msg=f"{mode}, {weighting}: dL/d{name}{idx}",
             )
 
 
