@@ -39,6 +39,7 @@ from absynth.study.progress import Progress
 
 REF_KEYS = ("ref_hand", "ref_diverged")
 TRACE_KEYS = tuple(f"trace_{f}" for f in Trace._fields) + ("trace_hand", "trace_window")
+TRACE_FLOATS = 48  # floats in one 100 Hz sample of a types.Trace
 
 
 def per_device_chunk(spec, devices) -> int:
@@ -86,7 +87,7 @@ def describe(plan, plant, layout) -> str:
     lines.append(f"  axis {'rep':<18} {'run.repetitions':<28} {plan.shape[-1]:>4} noise seeds")
     fixed = ", ".join(f"{k} = {_short(v)}" for k, v in spec.fixed.items()) or "none"
     lines.append(f"  fixed: {fixed}")
-    per = estimate_bytes_per_rollout(plant, sim_config(spec))
+    per = estimate_bytes_per_rollout(plant, sim_config(spec), program_of(plan) == "sweep_traced")
     size = layout["size"]
     lines.append(
         f"  chunks: {len(layout['ranges'])} of {size} rollouts (references first), "
@@ -129,12 +130,13 @@ def _short(v):
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def estimate_bytes_per_rollout(plant, cfg) -> int:
-    """Rough device memory of one rollout in a batch (carry, paths, temporaries)."""
+def estimate_bytes_per_rollout(plant, cfg, traced=False) -> int:
+    """Rough device memory of one rollout in a batch (carry, paths, traces, temporaries)."""
     d = plant_lib.initial_data(plant, np.zeros(4), np.zeros(4))
     carry = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(d))
-    path = cfg.steps(plant.dt) // cfg.decimation * 3 * 4
-    return int(4 * carry + 3 * path)
+    samples = cfg.steps(plant.dt) // cfg.decimation
+    per_sample = 3 + (TRACE_FLOATS if traced else 0)
+    return int(4 * carry + 3 * samples * per_sample * 4)
 
 
 def plan_summary(plan, layout) -> dict:
