@@ -72,12 +72,12 @@ def measure(rows, work: Path) -> dict:
         caches[name] = Path(tempfile.mkdtemp(prefix=f"absynth-cache-{name}-", dir=work))
         return caches[name]
 
+    if "quickstart_warm" in rows and "quickstart_cold" not in rows[: rows.index("quickstart_warm")]:
+        rows = ["quickstart_cold", *rows]  # the warm run needs the cold one's cache
     for row in rows:
         log = work / f"{row}.log"
         print(f"{row} ...", file=sys.stderr, flush=True)
         if row in ("quickstart_cold", "quickstart_warm"):
-            if row == "quickstart_warm" and "quickstart" not in caches:
-                measure(["quickstart_cold"], work)  # the warm run needs the cold one's cache
             cache = fresh("quickstart") if row == "quickstart_cold" else caches["quickstart"]
             run_dir = work / row
             wall, _ = _run(

@@ -78,6 +78,19 @@ PROGRAMS = {
 UNBATCHED_FIELD = FieldParams(None, None, None, None)
 
 
+def scored(rows: dict, reference_hand, cfg: SimConfig, dt: float) -> dict:
+    """Every metric (``metrics.METRIC_NAMES``) of rows of the ``"sweep"`` program.
+
+    The program leaves out the metrics against a reference; they are scored here,
+    on the host, against ``reference_hand`` ((n, S, 3), or (1, S, 3) for one).
+    """
+    m = {k: rows[k] for k in metrics.METRIC_NAMES if k not in metrics.REFERENCE_METRICS}
+    m["hand_path_dev_rms"], m["hand_path_dev_max"] = metrics.hand_deviation(
+        rows["hand"], reference_hand, rows["reach_window"], cfg.decimation, dt
+    )
+    return {k: m[k] for k in metrics.METRIC_NAMES}
+
+
 def host_floats(tree):
     """The one float cast: float64 host leaves to JAX's default float type."""
     floats = jnp.result_type(float)

@@ -26,11 +26,8 @@ def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
     axes = batch.unbatched(sc)._replace(field=rollout.FieldParams(k=0, eps=0, C=0, alpha_max=None))
     engine = batch.Engine(plant, cfg, log=None)
     t0 = time.perf_counter()
-    values = engine.run("sweep", sc, axes)  # the sweep's program: no traces to compile
-    hand = values.pop("hand")
-    values["hand_path_dev_rms"], values["hand_path_dev_max"] = metrics.hand_deviation(
-        hand, hand[:1], values.pop("reach_window"), cfg.decimation, plant.dt
-    )
+    rows = engine.run("sweep", sc, axes)  # the sweep's program: no traces to compile
+    values = batch.scored(rows, rows["hand"][:1], cfg, plant.dt)
     seconds = time.perf_counter() - t0
     per_reach = [{name: values[name][i] for name in metrics.METRIC_NAMES} for i in (0, 1)]
     return per_reach[0], per_reach[1], seconds

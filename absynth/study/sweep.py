@@ -397,17 +397,14 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
 
 def _score(out, mask, points, plan, selected, ref_hand, cfg, dt):
     """A chunk's file: its references' paths, its points' metrics (and selected traces)."""
+    rows = jax.tree_util.tree_map(lambda x: x[~mask], out)
     part = {"ref_hand": out["hand"][mask], "ref_diverged": out["diverged"][mask]}
-    part |= {k: out[k][~mask] for k in metrics.METRIC_NAMES if k not in metrics.REFERENCE_METRICS}
-    hand, window = out["hand"][~mask], out["reach_window"][~mask]
-    part["hand_path_dev_rms"], part["hand_path_dev_max"] = metrics.hand_deviation(
-        hand, ref_hand[plan.ref_index(points)], window, cfg.decimation, dt
-    )
+    part |= batch.scored(rows, ref_hand[plan.ref_index(points)], cfg, dt)
     if len(selected):
         keep = np.isin(points, selected)
         for f in Trace._fields:
-            part[f"trace_{f}"] = getattr(out["trace"], f)[~mask][keep]
-        part["trace_hand"], part["trace_window"] = hand[keep], window[keep]
+            part[f"trace_{f}"] = getattr(rows["trace"], f)[keep]
+        part["trace_hand"], part["trace_window"] = rows["hand"][keep], rows["reach_window"][keep]
     return part
 
 
