@@ -33,7 +33,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from absynth.sim import metrics, rollout
+from absynth.sim import learning, metrics, protocol, rollout
 from absynth.sim.controller import FieldParams
 from absynth.sim.plant import Plant
 from absynth.sim.rollout import Scenario, SimConfig
@@ -180,7 +180,9 @@ def vmapped(plant: Plant, cfg: SimConfig, axes: Scenario, reduce: Callable | Non
 class Engine:
     """Compiled, sharded batches of one plant and ``SimConfig`` over the local mesh."""
 
-    def __init__(self, plant: Plant, cfg: SimConfig, devices=None, log=sys.stderr):
+    def __init__(self, plant: Plant, cfg: SimConfig, devices=None, log="stderr"):
+        """``log``: a stream for compile notes, None for none, "stderr" for whatever
+        ``sys.stderr`` is when one is written (not when this module was imported)."""
         self.plant, self.cfg = plant, cfg
         self.devices = list(devices or jax.devices())
         self.mesh = Mesh(np.array(self.devices), ("batch",))
@@ -211,6 +213,29 @@ class Engine:
         """
         fn, args, n = self._prepare(program, sc, axes, extras, size)
         return jax.tree_util.tree_map(lambda x: self._fetch(x)[:n], fn(*args))
+
+    def run_trials(
+        self, program: str, sc: Scenario, axes: Scenario, rows, state: learning.LearnerState
+    ):
+        """``program`` over ordered trials (``protocol.trials``), the lanes learning.
+
+        Args:
+          program: a key of ``PROGRAMS``: what each trial keeps of each reach.
+          sc, axes: the lanes, as for ``run``.
+          rows: ``protocol.Trials`` of the block (host arrays, leading axis trial).
+          state: each lane's learner at the block's start (leaves of ``n`` rows).
+
+        Returns:
+          ``(state, outputs)``: each lane's learner after the block, and per lane and
+          trial ``{"outcome": the program's reduction, "learnt", "felt"}`` (host
+          arrays, ``(n, T, ...)``).
+        """
+        args, n = self._args(sc, axes, (state,), None)
+        args = args + (self._put(rows, None),)
+        fn = self._program(program, axes, args, trials=True)
+        final, outs = fn(args[0], args[2], args[1])
+        fetch = lambda x: self._fetch(x)[:n]  # noqa: E731
+        return jax.tree_util.tree_map(fetch, final), jax.tree_util.tree_map(fetch, outs)
 
     def compile(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None):
         """Compile what ``run`` with these arguments would run, and run nothing."""
@@ -247,26 +272,30 @@ class Engine:
         )
         return args, n
 
-    def _program(self, name, axes, args):
-        key = self._key(name, axes, args)
+    def _program(self, name, axes, args, trials=False):
+        key = self._key(name, axes, args) + (trials,)
         if key not in self._compiled:
             t0 = time.perf_counter()  # tracing and lowering count as compiling
-            self._compiled[key] = self._lower(name, axes, args).compile()
+            self._compiled[key] = self._lower(name, axes, args, trials).compile()
             seconds = time.perf_counter() - t0
             self.compile_s[name] = self.compile_s.get(name, 0.0) + seconds
             if self.log is not None:
-                print(f"compiled the {name} program in {seconds:.1f} s", file=self.log)
+                log = sys.stderr if self.log == "stderr" else self.log
+                print(f"compiled the {name} program in {seconds:.1f} s", file=log)
         return self._compiled[key]
 
     @staticmethod
     def _key(name, axes, args):
         return (name, axes_key(axes), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(args)))
 
-    def _lower(self, name, axes, args):
+    def _lower(self, name, axes, args, trials=False):
         prog = PROGRAMS[name]
         # Never differentiated: no rematerialisation (it only costs compile time).
         cfg = dataclasses.replace(self.cfg, record=prog.record, remat=False)
         dt = self.plant.dt
+        if trials:  # args: (lanes, learner, rows)
+            f = protocol.trials(self.plant, cfg, axes, lambda out: prog.reduce(out, cfg, dt))
+            return jax.jit(f).lower(args[0], args[2], args[1])
         f = vmapped(self.plant, cfg, axes, lambda out, *e: prog.reduce(out, *e, cfg, dt))
         return jax.jit(f).lower(*args)
 

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from absynth.sim import anthropometry, controller, exo_loop
+from absynth.sim import anthropometry, controller, exo_loop, learning
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.controller import FieldParams
@@ -58,11 +58,17 @@ class _Carry(NamedTuple):
     step: jax.Array
 
 
-def rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
-    """Simulate one reach (see module docstring). Pure; jit/vmap/grad-able."""
+def rollout(plant: Plant, cfg: SimConfig, sc: Scenario, learnt=0.0, probe=0.0) -> Outcome:
+    """Simulate one reach (see module docstring). Pure; jit/vmap/grad-able.
+
+    ``learnt`` is what the subject expects to feel along its arm's redundant
+    direction from earlier trials, ``probe`` a test perturbation along it (both at
+    peak planned speed, shaped by it; ``absynth.sim.learning``) [N m]. The reach
+    returns, in its sums, what it felt there (``felt``, ``felt_basis``).
+    """
     # Full float32 products: a GPU's default (TF32) would cost the physics 3 digits.
     with jax.default_matmul_precision("highest"):
-        return _rollout(plant, cfg, sc)
+        return _rollout(plant, cfg, sc, learnt, probe)
 
 
 CUFFS = (("exo_cuff_upper", "arm_cuff_upper"), ("exo_cuff_wrist", "arm_cuff_wrist"))
@@ -226,6 +232,8 @@ def _accumulate(
     P,
     fp,
     cfg,
+    phi,
+    felt,
 ) -> ReachSums:
     """The reaching phase's reductions after one step (``w``: 1 inside it, else 0)."""
     power = controller.field_power(tau_c, v_e)
@@ -254,6 +262,8 @@ def _accumulate(
         end_position=jnp.where(reaching, hand, s.end_position),
         diverged=s.diverged | bad,
         diverged_step=jnp.where(bad & ~s.diverged, step, s.diverged_step),
+        felt=s.felt + w * phi * felt * dt,
+        felt_basis=s.felt_basis + w * phi**2 * dt,
     )
 
 
@@ -294,7 +304,7 @@ def _trace(plant: Plant, d, arm, est, tau_c, tau_m, tau_h, forces, x_plan) -> Tr
     )
 
 
-def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
+def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, learnt, probe) -> Outcome:
     dt = plant.dt
     n_steps = cfg.steps(dt)
     lay = plant.layout
@@ -308,12 +318,17 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
         tau_exo, tau_c, tau_m, capped, est, exo_residual = _exo(plant, r, d, c.estimator, sc)
         tau_arm_cuffs, tau_exo, forces = _cuffs(plant, r, d, tau_exo, pp)
         arm = _arm_state(plant, r, d, exo_residual)
-        tau_h, subject_state = subj.muscle_torque(
-            sp, r.plan, c.subject, arm, t, c.step, r.noise_key, dt
+        tau_h, subject_state, (n, expected) = subj.muscle_torque(
+            sp, r.plan, c.subject, arm, t, c.step, r.noise_key, dt, learnt
         )
+        phi = learning.speed_profile(r.plan, t)
+        tau_probe = probe * phi * n
+        # What the subject feels along n beyond what its internal model expected.
+        felt = jnp.dot(n, tau_arm_cuffs + tau_probe - expected)
         tau_arm = (
             tau_h
             + tau_arm_cuffs
+            + tau_probe
             + soft_limit_torque(
                 arm.q,
                 plant.arm_range[:, 0],
@@ -346,6 +361,8 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario) -> Outcome:
             P=r.P,
             fp=sc.field,
             cfg=cfg,
+            phi=phi,
+            felt=felt,
         )
         out = arm.hand
         if cfg.record:

@@ -55,6 +55,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from absynth.sim import learning
 from absynth.sim.numerics import det3, safe_norm, spd_solve
 from absynth.sim.params import Info, check_table
 
@@ -93,6 +94,10 @@ class SubjectParams(NamedTuple):
         the state ``feedback_delay`` ago); the rest is intrinsic muscle impedance,
         which acts at once [-].
       joint_damping: passive joint viscosity of the arm [N m s/rad].
+      retention_fast, retention_slow: per-trial retention A_f, A_s of the two-rate
+        learner (``absynth.sim.learning``) [-].
+      learning_rate_fast, learning_rate_slow: its learning rates B_f, B_s; 0 and 0
+        switch learning off [-].
     """
 
     height: jax.Array
@@ -116,6 +121,10 @@ class SubjectParams(NamedTuple):
     feedback_delay: jax.Array
     reflex_share: jax.Array
     joint_damping: jax.Array
+    retention_fast: jax.Array
+    retention_slow: jax.Array
+    learning_rate_fast: jax.Array
+    learning_rate_slow: jax.Array
 
 
 SUBJECT_INFO = {
@@ -140,6 +149,10 @@ SUBJECT_INFO = {
     "feedback_delay": Info("s", 0.0, 0.3, "reflex delay; must not exceed sim.max_delay"),
     "reflex_share": Info("-", 0.0, 1.0, "share of the impedance that is reflexive (delayed)"),
     "joint_damping": Info("N m s/rad", 0.0, 5.0, "passive joint damping of the arm"),
+    "retention_fast": Info("-", 0.0, 1.0, "per-trial retention of the fast learnt state"),
+    "retention_slow": Info("-", 0.0, 1.0, "per-trial retention of the slow learnt state"),
+    "learning_rate_fast": Info("-", 0.0, 1.0, "learning rate of the fast state (0: off)"),
+    "learning_rate_slow": Info("-", 0.0, 1.0, "learning rate of the slow state (0: off)"),
 }
 check_table(SUBJECT_INFO, SubjectParams._fields, "SubjectParams")
 
@@ -181,6 +194,12 @@ def healthy() -> SubjectParams:
         feedback_delay=0.05,  # literature: long-latency reflex, 50-100 ms (Pruszynski & Scott 2012)
         reflex_share=0.5,  # assumed: reflexes ~double intrinsic stiffness (Nichols & Houk 1976)
         joint_damping=0.1,  # assumed: passive joint viscosity
+        # The two-rate learner: Smith, Ghazizadeh & Shadmehr 2006's fit to force-field
+        # adaptation (A_f 0.59, A_s 0.992, B_f 0.21, B_s 0.02).
+        retention_fast=0.59,  # literature: Smith et al. 2006
+        retention_slow=0.992,  # literature: Smith et al. 2006
+        learning_rate_fast=0.21,  # literature: Smith et al. 2006
+        learning_rate_slow=0.02,  # literature: Smith et al. 2006
     )
 
 
@@ -257,6 +276,7 @@ class ArmState(NamedTuple):
 class SubjectState(NamedTuple):
     noise: jax.Array  # (4,) unit-variance OU state
     jacobian_prev: jax.Array  # (3, 4), for the Jdot qdot term
+    qdot_prev: jax.Array  # (4,) the arm's velocity a step ago, for what it feels [rad/s]
     feedback: jax.Array  # (L, 8) ring buffer of hand pos/vel, synergy error/rate
 
 
@@ -264,6 +284,7 @@ def initial_state(jacobian, delay_buffer: int) -> SubjectState:
     return SubjectState(
         noise=jnp.zeros(4, jacobian.dtype),
         jacobian_prev=jacobian,
+        qdot_prev=jnp.zeros(4, jacobian.dtype),
         feedback=jnp.zeros((delay_buffer, 8), jacobian.dtype),
     )
 
@@ -294,6 +315,7 @@ def muscle_torque(
     step,
     noise_key,
     dt: float,
+    learnt=0.0,
 ):
     """The subject's joint torques at one control step.
 
@@ -306,9 +328,14 @@ def muscle_torque(
       step: integer control step (indexes the delay line and the noise draws).
       noise_key: this trial's motor-noise key.
       dt: control period [s].
+      learnt: the interaction the subject expects along its redundant direction,
+        at peak planned speed (``absynth.sim.learning``) [N m].
 
     Returns:
-      ``(torque, next_state)``: (4,) muscle torques [N m], seed order.
+      ``(torque, next_state, felt)``: (4,) muscle torques [N m], seed order; and
+      ``(n, expected)``: the arm's redundant direction and the cuff torque the
+      internal model expects the exo to exert on the arm (4,) [N m], the
+      reference against which the subject feels the unexpected.
     """
     x_plan, v_plan, a_plan = min_jerk(plan, t)
     J = arm.jacobian
@@ -349,10 +376,17 @@ def muscle_torque(
     inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
     tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias)
     tau_ff = tau_ff + subject.exo_adaptation * arm.exo_residual
+    # What it has learnt across trials to expect along n, it compensates.
+    tau_ff = tau_ff - learnt * learning.speed_profile(plan, t) * n
+    # What it expects the cuffs to exert: the exo's learnt dynamics at the movement it
+    # senses (proprioception: the arm's acceleration over the last step).
+    qdd_felt = (arm.qdot - state.qdot_prev) / dt
+    expected = -subject.exo_adaptation * (arm.exo_inertia @ qdd_felt + arm.exo_residual)
 
     torque = tau_ff + J.T @ f_hand + tau_null
     decay = dt / subject.noise_time_constant
     w = jax.random.normal(jax.random.fold_in(noise_key, step), (4,), dtype=J.dtype)
     eta = state.noise * (1.0 - decay) + jnp.sqrt(2.0 * decay) * w
     torque = torque + (subject.noise_floor + subject.noise_sd * jnp.abs(torque)) * eta
-    return torque, SubjectState(noise=eta, jacobian_prev=J, feedback=feedback)
+    next_state = SubjectState(noise=eta, jacobian_prev=J, qdot_prev=arm.qdot, feedback=feedback)
+    return torque, next_state, (n, expected)

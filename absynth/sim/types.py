@@ -123,6 +123,8 @@ class ReachSums(NamedTuple):
     end_position: jax.Array  # (3,) hand position at the stop (or now, before it) [m]
     diverged: jax.Array  # bool
     diverged_step: jax.Array  # first diverged control step, -1 if none
+    felt: jax.Array  # sum phi u dt: u the unexpected interaction along n [N m s]
+    felt_basis: jax.Array  # sum phi^2 dt, phi the normalised planned speed [s]
 
 
 class Trace(NamedTuple):

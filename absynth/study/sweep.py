@@ -213,8 +213,9 @@ def summary(ds, manifest, run_dir) -> str:
 # --- running ----------------------------------------------------------------
 
 
-def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=sys.stderr, check=None) -> Path:
+def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=None, check=None) -> Path:
     """Run (or resume) a sweep into ``run_dir``; returns the path of metrics.nc."""
+    stream = sys.stderr if stream is None else stream  # the one at call time
     plant = plant_lib.build_plant(dt=spec.sim["dt"])
     cfg = sim_config(spec)
     devices = jax.devices()

@@ -260,8 +260,9 @@ def acceptable(theta) -> bool:
     return "C" not in theta or np.linalg.matrix_rank(theta["C"], tol=1e-3) == theta["C"].shape[0]
 
 
-def run(spec, run_dir: Path, stream=sys.stderr, check=None) -> Path:
+def run(spec, run_dir: Path, stream=None, check=None) -> Path:
     """Tune, log, evaluate on held-out seeds and targets; returns run_dir."""
+    stream = sys.stderr if stream is None else stream  # the one at call time
     if spec.tune is None:
         raise config_lib.ConfigError("this config has no [tune] section: nothing is free")
     rundir.prepare_run_dir(Path(run_dir), resume=False)

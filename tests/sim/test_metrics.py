@@ -29,6 +29,8 @@ def _sums(qdot):
         end_position=np.zeros(3, np.float32),
         diverged=np.bool_(False),
         diverged_step=np.int32(-1),
+        felt=zero,
+        felt_basis=zero,
     )
 
 

@@ -1,0 +1,93 @@
+"""A protocol: ordered trials of vmapped reaches, the subject learning between them.
+
+``trials(plant, cfg, axes, reduce)`` is one ``lax.scan`` over trials whose body
+is the batch of reaches of ``batch.vmapped`` (lanes: gains, subjects, targets,
+seeds, as any batch), each lane carrying its subject's two-rate learner
+(``absynth.sim.learning``) from one trial to the next. No Python loop per trial:
+a block of any length is one compiled program, and it differentiates like a
+single reach (so ``absynth tune`` can tune for what remains after a wash-out).
+
+Per trial, a ``Trials`` row may set the controller (``use_field`` 1: its own
+``k``, ``eps``, ``C`` for every lane; 0: each lane's own), offsets each lane's
+noise seed (so the trials of a lane differ, and paired blocks can repeat the
+same seeds), and applies a probe perturbation along the arm's redundant
+direction (the known answer of the learner's tests; 0 in the seed's protocol).
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from absynth.sim import learning, rollout
+
+
+class Trials(NamedTuple):
+    """One row per trial (leading axis: trial)."""
+
+    use_field: jax.Array  # (T,) 1: this row's field for every lane; 0: the lane's own
+    k: jax.Array  # (T,) [N m s/rad]
+    eps: jax.Array  # (T,) [-]
+    C: jax.Array  # (T, rows, 4) [-]
+    seed_offset: jax.Array  # (T,) uint32, added to each lane's noise seed
+    probe: jax.Array  # (T,) perturbation along n at peak planned speed [N m]
+
+
+def block(n_trials: int, C_rows: int = 1, *, k=None, eps=0.0, C=None, seed_offsets=None, probe=0.0):
+    """Host ``Trials`` of one block: the lanes' own field (``k`` None) or a given one."""
+    own = k is None
+    C = np.zeros((C_rows, 4)) if C is None else np.asarray(C, float).reshape(-1, 4)
+    offsets = np.arange(n_trials) if seed_offsets is None else np.asarray(seed_offsets)
+    return Trials(
+        use_field=np.full(n_trials, 0.0 if own else 1.0),
+        k=np.full(n_trials, 0.0 if own else float(k)),
+        eps=np.full(n_trials, float(eps)),
+        C=np.broadcast_to(C, (n_trials,) + C.shape).copy(),
+        seed_offset=offsets.astype(np.uint32),
+        probe=np.broadcast_to(np.asarray(probe, float), (n_trials,)).copy(),
+    )
+
+
+def concat(*blocks: Trials) -> Trials:
+    """Blocks one after another."""
+    return Trials(*(np.concatenate(leaves) for leaves in zip(*blocks, strict=True)))
+
+
+def _trial_scenario(s, tr: Trials):
+    f = s.field
+    on = tr.use_field > 0
+    field = f._replace(
+        k=jnp.where(on, tr.k, f.k),
+        eps=jnp.where(on, tr.eps, f.eps),
+        C=jnp.where(on, tr.C, f.C),
+    )
+    return s._replace(field=field, seed=s.seed + tr.seed_offset)
+
+
+def trials(plant, cfg, axes, reduce=None):
+    """``f(scenario, trials, learner) -> (learner, per-lane, per-trial outputs)``.
+
+    Outputs are lane-major, ``(lanes, T, ...)``: ``reduce(outcome)`` (default: the
+    outcome) and, per trial, ``learnt`` (what the subject expected, x(n)) and
+    ``felt`` (f_hat(n)) [N m]. A lane whose reach diverged learns nothing from it.
+    """
+
+    def one(s, x, tr):
+        s = _trial_scenario(s, tr)
+        out = rollout.rollout(plant, cfg, s, x, tr.probe)
+        felt = learning.felt_amplitude(out.sums)
+        error = jnp.where(out.sums.diverged, 0.0, felt - x)
+        kept = out if reduce is None else reduce(out)
+        return kept, felt, error
+
+    def f(sc, rows: Trials, state: learning.LearnerState):
+        def step(state, tr):
+            kept, felt, error = jax.vmap(one, in_axes=(axes, 0, None))(sc, state.total, tr)
+            new = learning.update(state, error, sc.subject)
+            return new, {"outcome": kept, "learnt": state.total, "felt": felt}
+
+        final, outs = jax.lax.scan(step, state, rows)
+        return final, jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), outs)
+
+    return f
