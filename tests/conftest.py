@@ -72,15 +72,22 @@ def reference_run(tmp_path_factory):
 
 # Eight pointings, as the seed: enough that every statistical claim can pass or fail.
 PAPER_POINTINGS = 8
+PAPER_PRACTICE = 2  # practice trials per mode (the wash-out: a mode's block, 10 trials)
 
 
 @pytest.fixture(scope="session")
 def paper_run(tmp_path_factory):
-    """The seed's protocol, 1.5 s reaches (shared by the paper and report tests)."""
+    """The seed's protocol, 1.5 s reaches, 2 practice trials a mode (shared by the paper
+    and report tests)."""
     from absynth.study import paper
 
     out = tmp_path_factory.mktemp("paper") / "run"
-    paper.run("healthy", out, [f"run.repetitions={PAPER_POINTINGS}", "sim.duration=1.5"])
+    paper.run(
+        "healthy",
+        out,
+        [f"run.repetitions={PAPER_POINTINGS}", "sim.duration=1.5"],
+        familiarisation=PAPER_PRACTICE,
+    )
     return out
 
 

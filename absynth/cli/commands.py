@@ -216,7 +216,13 @@ def cmd_paper(args) -> int:
 
     jaxenv.enable_compilation_cache(args.cache)
     try:
-        paper.run(args.subject, run_dir, args.set)
+        paper.run(
+            args.subject,
+            run_dir,
+            args.set,
+            familiarisation=args.familiarisation,
+            washout=args.washout,
+        )
     except (config_lib.ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     if not args.no_report:

@@ -188,6 +188,7 @@ def report(sub):
 
 def paper(sub):
     from absynth.sim import subject as subj
+    from absynth.study import paper as paper_lib
 
     pp = sub.add_parser(
         "paper",
@@ -216,6 +217,22 @@ def paper(sub):
         pp,
         "results/paper-<subject>-<timestamp>",
         "override a subject., plant., sim. or run. key (TOML value), e.g. --set run.repetitions=4",
+    )
+    pp.add_argument(
+        "--familiarisation",
+        type=int,
+        default=paper_lib.FAMILIARISATION,
+        metavar="N",
+        help="practice trials before each mode's recorded pointings, in its field "
+        f"(default {paper_lib.FAMILIARISATION}; the seed does not say how many)",
+    )
+    pp.add_argument(
+        "--washout",
+        type=int,
+        default=None,
+        metavar="N",
+        help="transparent trials after mode 3, whose after-effect is a prediction beyond "
+        "the seed (default: a mode's block, familiarisation + pointings)",
     )
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
     _add_cache(pp)

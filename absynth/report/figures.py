@@ -402,3 +402,38 @@ def tune_trajectory(log, landscape, x="controller.k", y="controller.eps"):
     ax.set_title("the gains' path" + (" over the sweep's loss" if landscape is not None else ""))
     ax.legend()
     return fig
+
+
+def learning_curves(ds):
+    """Per trial, every block in order: what was learnt and what it did (``learning.nc``)."""
+    panels = (
+        ("learnt", "learnt expectation along n [N m]"),
+        ("residual_imposed", "residual of mode 3's C [-]"),
+        ("cuff_force", "cuff force, upper + wrist [N]"),
+        ("subject_effort", "subject effort [N^2 m^2 s]"),
+        ("hand_path_dev_rms", "hand dev. from mean mode-1 reach [m]"),
+        ("movement_time", "movement time [s]"),
+    )
+    blocks = list(dict.fromkeys(ds["block"].values))
+    colours = condition_colours(blocks)
+    fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.2), sharex=True, constrained_layout=True)
+    trial = ds["trial"].values
+    recorded = ds["recorded"].values.astype(bool)
+    for ax, (key, ylabel) in zip(axes.flat, panels, strict=True):
+        y = ds[key].values
+        for b in blocks:
+            inb = ds["block"].values == b
+            ax.plot(trial[inb], y[inb], "-", color=colours[b], lw=1.0)
+            ax.plot(trial[inb & recorded], y[inb & recorded], "o", ms=3, color=colours[b], label=b)
+            ax.plot(
+                trial[inb & ~recorded], y[inb & ~recorded], "o", ms=3, mfc="none", color=colours[b]
+            )
+        ax.set_ylabel(ylabel)
+    for ax in axes[1]:
+        ax.set_xlabel("trial")
+    axes[0, 0].legend(loc="best", ncols=2)
+    fig.suptitle(
+        "learning across the protocol's trials (open: practice, filled: recorded pointings "
+        "and wash-out)"
+    )
+    return fig

@@ -81,6 +81,15 @@ def write(run_dir, render=True) -> Path:
             filmstrip.add_to(rep, tr, manifest)
     if (rep.run_dir / "tune_log.csv").exists():
         _tune_figures(rep)
+    if (rep.run_dir / "learning.nc").exists():
+        rep.add(
+            "learning",
+            "learning_curves",
+            figures.learning_curves(_open(rep.run_dir / "learning.nc")),
+            "Learning curves over the protocol's trials: what the subject learnt to expect "
+            "along its redundant direction, the residual of the imposed coupling, the cuff "
+            "force, its effort, its hand's deviation and its movement time, per block.",
+        )
     extra = _read_text(rep.run_dir / "claims.md")
     index = rep.out / "index.html"
     index.write_text(_html(rep, manifest, table, extra))

@@ -428,3 +428,57 @@ def claims_markdown(table, p: Protocol, ident, n, geometry) -> str:
         cells = [row[k].replace("|", "\\|") for k in ("claim", "kind", "numbers", "test")]
         lines.append("| " + " | ".join(cells) + f" | **{row['verdict']}** |")
     return "\n".join(lines) + "\n"
+
+
+def learning_markdown(pred: dict, familiarisation: int, washout: int) -> str:
+    """Predictions beyond the seed: learning across the trials, the wash-out's after-effect."""
+    a = pred["after_effect"]
+    lines = [
+        "",
+        "## Learning across trials (predictions beyond the seed)",
+        "",
+        f"Each mode's {familiarisation} practice trials come before its recorded pointings, "
+        f"in that mode's field, and {washout} transparent wash-out trials follow mode 3. "
+        "The subject carries a two-rate learner (Smith, Ghazizadeh & Shadmehr 2006) of the "
+        "interaction it feels along its arm's redundant direction beyond what it expected "
+        "(absynth/sim/learning.py). `learnt` is what it expects there at peak speed [N m]; "
+        "'trials to 90 %' counts the trials to 90 % of the block's own change of it.",
+        "",
+        "| block | trials | learnt first -> last [N m] | trials to 90 % | "
+        "residual of mode 3's C first -> last | cuff force first -> last [N] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, b in pred.items():
+        if name == "after_effect":
+            continue
+        t90 = b["trials_to_90pct_of_block_change"]
+        lines.append(
+            f"| {name} | {b['trials']} | {b['learnt_first_N_m']:+.3f} -> "
+            f"{b['learnt_last_N_m']:+.3f} | {'-' if t90 is None else t90} | "
+            f"{b['residual_imposed_first']:.3f} -> {b['residual_imposed_last']:.3f} | "
+            f"{b['cuff_force_first_N']:.2f} -> {b['cuff_force_last_N']:.2f} |"
+        )
+    decay = a["trials_to_decay"]
+    # An after-effect is a residual below mode 1's by more than its trial-to-trial
+    # spread (2 SD of mode 1's recorded pointings); otherwise none is seen.
+    seen = a["after_effect_first"] < -2 * a["mode_1_residual_sd"]
+    lines += [
+        "",
+        f"After-effect: mode 1's residual of C = {a['imposed_C']} is "
+        f"{a['mode_1_residual_mean']:.3f} (SD {a['mode_1_residual_sd']:.3f}); the first "
+        f"wash-out trial's is {a['washout_first_residual']:.3f} "
+        f"({a['after_effect_first']:+.3f}), the last {a['washout_last_residual']:.3f}. "
+        + (
+            "The imposed coordination persists once the field is off: "
+            + (
+                f"back within 2 SD of mode 1 after {decay} trial(s)."
+                if decay is not None
+                else f"not back within 2 SD of mode 1 in {washout} trials."
+            )
+            if seen
+            else "No after-effect beyond mode 1's trial-to-trial spread (2 SD): the imposed "
+            "coordination does not persist once the field is off."
+        ),
+        "",
+    ]
+    return "\n".join(lines)

@@ -25,8 +25,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from absynth.sim import batch, metrics
+from absynth.sim import batch, learning, metrics
 from absynth.sim import plant as plant_lib
+from absynth.sim import protocol as trials_lib
 from absynth.sim import subject as subj
 from absynth.store import datasets, rundir, tomlfile
 from absynth.study import claims as claims_lib
@@ -78,7 +79,34 @@ def protocol_spec(subject_name, overrides=()):
     return spec
 
 
-def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
+# Practice trials before each mode's recorded pointings. The seed does not say how
+# many its subject had ("installed in the exoskeleton"); assumed, a parameter.
+FAMILIARISATION = 10
+# Seed offsets of the unrecorded trials, apart from the recorded pointings' seeds.
+_PRACTICE_SEEDS = 1_000_003
+
+
+def run(
+    subject_name,
+    run_dir: Path,
+    overrides=(),
+    stream=None,
+    familiarisation: int = FAMILIARISATION,
+    washout: int | None = None,
+) -> Path:
+    """Run the protocol into ``run_dir``.
+
+    ``familiarisation`` practice trials precede each mode's recorded pointings, in
+    that mode's field; ``washout`` transparent trials follow mode 3 (default: as
+    many as a mode's block, so one compiled program serves every block). The
+    subject learns across every trial (``absynth.sim.learning``).
+    """
+    stream = sys.stderr if stream is None else stream  # the one at call time
+    if familiarisation < 0 or (washout is not None and washout < 1):
+        raise config_lib.ConfigError(
+            f"familiarisation = {familiarisation}, washout = {washout}: familiarisation "
+            "is a whole number >= 0, washout >= 1"
+        )
     spec = protocol_spec(subject_name, overrides)
     rundir.prepare_run_dir(Path(run_dir), resume=False)
     run_dir = Path(run_dir)
@@ -93,13 +121,39 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
 
     engine = batch.Engine(p, cfg, jax.devices()[:1], log=None)
+    washout = n + familiarisation if washout is None else washout
+    # One subject, one lane: its pointings are ordered trials, the learnt state carried.
+    lane_sc, lane_axes = batch.with_field(
+        jax.tree_util.tree_map(
+            lambda a, x: np.asarray(x)[:1] if a == 0 else x, axes, sc, is_leaf=_is_none
+        ),
+        axes,
+        batch.field(0.0, 0.0, HEALTHY_C),
+    )
+    lane_sc = lane_sc._replace(seed=np.zeros_like(lane_sc.seed))
+    learner = [learning.naive((1,), np.float32)]
+    blocks = []  # (name, recorded from trial, per-trial outputs)
 
-    def simulate(k, eps, C):
-        return engine.run("outcome", *batch.with_field(sc, axes, batch.field(k, eps, C)))
+    def simulate(name, k, eps, C, trials=None):
+        """A mode's block: practice trials, then the recorded pointings (paired seeds)."""
+        practice = familiarisation if trials is None else trials
+        recorded = 0 if trials is not None else n
+        offsets = np.concatenate(
+            [_PRACTICE_SEEDS * (len(blocks) + 1) + np.arange(practice), plan.seeds[:recorded]]
+        )
+        rows = trials_lib.block(practice + recorded, k=k, eps=eps, C=C, seed_offsets=offsets)
+        learner[0], out = engine.run_trials("outcome", lane_sc, lane_axes, rows, learner[0])
+        out = jax.tree_util.tree_map(lambda x: x[0], out)  # the one lane: (T, ...)
+        blocks.append((name, practice, C, out))
+        return jax.tree_util.tree_map(lambda x: x[practice:], out["outcome"])
 
-    print(f"the seed's protocol, {subject_name} subject, {n} pointings per mode", file=stream)
+    print(
+        f"the seed's protocol, {subject_name} subject, {n} pointings per mode after "
+        f"{familiarisation} practice trials, {washout} wash-out trials after mode 3",
+        file=stream,
+    )
     t_start = time.perf_counter()
-    outs = {"mode 1": simulate(0.0, 0.0, HEALTHY_C)}
+    outs = {"mode 1": simulate("mode 1", 0.0, 0.0, HEALTHY_C)}
     cov1 = metrics.velocity_covariance(metrics.pooled(outs["mode 1"].sums))
     pairs = identify.pairwise(cov1)
     best = identify.most_linear_pair(cov1)
@@ -107,8 +161,11 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
     identified_C = [best["C"]]
     protocol = modes(identified_C, pca_C.tolist(), subject_name)
     for name, _, k, eps, C in protocol[1:]:
-        outs[name] = simulate(k, eps, C)
+        outs[name] = simulate(name, k, eps, C)
         print(f"  {name} done", file=stream)
+        if name == "mode 3":
+            simulate("wash-out", 0.0, 0.0, C, trials=washout)
+            print("  wash-out done", file=stream)
     simulated_s = time.perf_counter() - t_start
     ref = outs["mode 1"].hand
     values = {}
@@ -131,6 +188,8 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
         "pairwise_by_mode": {m: identify.pairwise(c) for m, c in covs.items()},
     }
     rundir.atomic_write_json(run_dir / "identification.json", ident)
+    curves = learning_curves(blocks, engine, ref, protocol[3][4], subject_name)
+    rundir.atomic_write_bytes(run_dir / "learning.nc", datasets.to_netcdf(curves))
     geometry = protocol_geometry(plan, outs["mode 1"], protocol[3][4])
     data = claims_lib.Protocol(
         modes=protocol,
@@ -146,6 +205,8 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
     )
     table = claims_lib.claims(data)
     text = claims_lib.claims_markdown(table, data, ident, n, geometry)
+    predictions = learning_predictions(curves, protocol[3][4])
+    text += claims_lib.learning_markdown(predictions, familiarisation, washout)
     if subject_name == "patient":
         text += claims_lib.patient_predictions(protocol, values, covs, outs)
     rundir.atomic_write_text(run_dir / "claims.md", text)
@@ -156,6 +217,9 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
         geometry=geometry,
         verdicts={c["claim"]: c["verdict"] for c in table},
         summary=claims_lib.summary_line(table),
+        familiarisation=familiarisation,
+        washout=washout,
+        learning=predictions,
     )
     compile_s = sum(engine.compile_s.values())
     manifest["timings"] = {
@@ -166,6 +230,128 @@ def run(subject_name, run_dir: Path, overrides=(), stream=sys.stderr) -> Path:
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(text, file=stream)
     return run_dir
+
+
+def _is_none(x):
+    return x is None
+
+
+def learning_curves(blocks, engine, reference, imposed_C, subject_name):
+    """Per trial, every block in order: what was learnt and what a lab would plot.
+
+    The hand deviation is against the mean transparent reach of mode 1's recorded
+    pointings (the practice trials have no paired transparent reach).
+    """
+    import xarray as xr
+
+    mean_ref = np.mean(reference, axis=0, keepdims=True)
+    cols = {
+        k: []
+        for k in (
+            "learnt",
+            "felt",
+            "residual_own",
+            "residual_imposed",
+            "cuff_force",
+            "subject_effort",
+            "hand_path_dev_rms",
+            "plan_dev_rms",
+            "movement_time",
+            "diverged",
+        )
+    }
+    block_of, recorded, within = [], [], []
+    for name, practice, C, out in blocks:
+        o = out["outcome"]
+        T = len(out["learnt"])
+        m = engine.score(o, np.broadcast_to(mean_ref, (T,) + mean_ref.shape[1:]))
+        cols["learnt"].append(out["learnt"])
+        cols["felt"].append(out["felt"])
+        cols["residual_own"].append(metrics.constraint_residual_of(C, o.sums))
+        cols["residual_imposed"].append(metrics.constraint_residual_of(imposed_C, o.sums))
+        cols["cuff_force"].append(m["cuff_force_upper"] + m["cuff_force_wrist"])
+        for k in ("subject_effort", "hand_path_dev_rms", "plan_dev_rms", "movement_time"):
+            cols[k].append(m[k])
+        cols["diverged"].append(m["diverged"])
+        block_of += [name] * T
+        recorded += [t >= practice for t in range(T)] if name != "wash-out" else [True] * T
+        within += list(range(T))
+    data = {k: ("trial", np.concatenate(v)) for k, v in cols.items()}
+    units = {
+        "learnt": "N m",
+        "felt": "N m",
+        "residual_own": "-",
+        "residual_imposed": "-",
+        "cuff_force": "N",
+        "subject_effort": "N^2 m^2 s",
+        "hand_path_dev_rms": "m",
+        "plan_dev_rms": "m",
+        "movement_time": "s",
+        "diverged": "bool",
+    }
+    ds = xr.Dataset(
+        data,
+        coords={
+            "trial": np.arange(len(block_of)),
+            "block": ("trial", np.array(block_of)),
+            "recorded": ("trial", np.array(recorded)),
+            "trial_in_block": ("trial", np.array(within)),
+        },
+        attrs={
+            "title": f"absynth paper learning curves, {subject_name}",
+            "imposed_C": json.dumps(np.asarray(imposed_C, float).tolist()),
+        },
+    )
+    for k, u in units.items():
+        ds[k].attrs["units"] = u
+    ds["learnt"].attrs["description"] = (
+        "interaction the subject expected along its redundant direction (two-rate learner)"
+    )
+    ds["felt"].attrs["description"] = "the unexpected interaction it felt there, f_hat"
+    ds["residual_own"].attrs["description"] = "constraint residual of the block's own C"
+    ds["residual_imposed"].attrs["description"] = "constraint residual of mode 3's C"
+    return ds
+
+
+def learning_predictions(curves, imposed_C) -> dict:
+    """Numbers beyond the seed: learning within the field blocks, the wash-out's after-effect."""
+
+    def block(name):
+        return curves.where(curves.block == name, drop=True)
+
+    out = {}
+    for name in dict.fromkeys(curves.block.values.tolist()):
+        b = block(name)
+        x = b.learnt.values
+        change = x[-1] - x[0]
+        reached = np.flatnonzero(np.abs(x - x[0]) >= 0.9 * abs(change)) if change else []
+        out[name] = {
+            "trials": int(len(x)),
+            "learnt_first_N_m": float(x[0]),
+            "learnt_last_N_m": float(x[-1]),
+            "trials_to_90pct_of_block_change": int(reached[0]) if len(reached) else None,
+            "residual_imposed_first": float(b.residual_imposed.values[0]),
+            "residual_imposed_last": float(b.residual_imposed.values[-1]),
+            "cuff_force_first_N": float(b.cuff_force.values[0]),
+            "cuff_force_last_N": float(b.cuff_force.values[-1]),
+        }
+    base = block("mode 1").where(lambda d: d.recorded, drop=True).residual_imposed.values
+    wash = block("wash-out").residual_imposed.values
+    mean, sd = float(np.mean(base)), float(np.std(base, ddof=1)) if len(base) > 1 else 0.0
+    # After-effect: how much of mode 3's imposition remains when the field is off,
+    # trial by trial, against mode 1's residual of the same C; it has decayed once the
+    # residual is back within 2 SD of mode 1's recorded pointings.
+    inside = np.flatnonzero(np.abs(wash - mean) <= 2 * sd) if sd > 0 else []
+    out["after_effect"] = {
+        "mode_1_residual_mean": mean,
+        "mode_1_residual_sd": sd,
+        "washout_first_residual": float(wash[0]),
+        "washout_last_residual": float(wash[-1]),
+        "after_effect_first": float(wash[0] - mean),
+        "trials_to_decay": int(inside[0]) if len(inside) else None,
+        "imposed_C": np.asarray(imposed_C, float).tolist(),
+    }
+    return out
 
 
 def dataset(protocol, values, plan, spec):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import xarray as xr
 from conftest import PAPER_POINTINGS as POINTINGS  # noqa: E402
+from conftest import PAPER_PRACTICE  # noqa: E402
 
 from absynth.study import claims, paper
 from absynth.study.config import ConfigError
@@ -43,6 +44,37 @@ def test_the_run_directory_holds_the_protocol(paper_run):
     assert manifest["verdicts"]["mode 1 identifies the subject's built-in q2-q4, slope -0.75"] == (
         claims.HOLDS
     )
+
+
+def test_the_subject_learns_across_the_protocols_trials(paper_run):
+    curves = _open(paper_run / "learning.nc")
+    blocks = list(dict.fromkeys(curves["block"].values))
+    assert blocks == ["mode 1", "mode 2", "mode 2b", "mode 3", "wash-out", "mode 4"]
+    block = PAPER_PRACTICE + POINTINGS
+    assert curves.sizes["trial"] == 5 * block + block  # the wash-out as long as a block
+    learnt = curves["learnt"].values
+    assert learnt[0] == 0.0 and np.all(np.isfinite(learnt))  # naive at the first trial
+    # Carried from block to block, never reset: every block but the first starts learnt.
+    starts = [int(np.flatnonzero(curves["block"].values == b)[0]) for b in blocks[1:]]
+    assert np.all(learnt[starts] != 0.0)
+    practice = ~curves["recorded"].values
+    assert practice.sum() == 5 * PAPER_PRACTICE  # the wash-out is recorded whole
+    # The recorded pointings of metrics.nc are the learning curve's recorded trials.
+    ds = _open(paper_run / "metrics.nc")
+    mode_3 = (curves["block"] == "mode 3") & curves["recorded"]
+    np.testing.assert_allclose(
+        curves["movement_time"].values[mode_3.values], ds["movement_time"].sel(mode="mode 3")
+    )
+    manifest = json.loads((paper_run / "manifest.json").read_text())
+    assert manifest["familiarisation"] == PAPER_PRACTICE and manifest["washout"] == block
+    assert set(manifest["learning"]) == set(blocks) | {"after_effect"}
+    assert "## Learning across trials" in (paper_run / "claims.md").read_text()
+
+
+def test_bad_protocol_lengths_are_refused_before_any_work(tmp_path):
+    with pytest.raises(ConfigError, match="familiarisation"):
+        paper.run("healthy", tmp_path / "run", familiarisation=-1)
+    assert not (tmp_path / "run").exists()
 
 
 # --- verdicts that follow the numbers ----------------------------------------
