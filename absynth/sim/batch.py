@@ -137,6 +137,13 @@ def like(tree, axes, n: int):
     )
 
 
+def rows(sc: Scenario, axes: Scenario, index) -> Scenario:
+    """The batch's rows ``index`` (an integer array) of every batched leaf; the rest as is."""
+    return jax.tree_util.tree_map(
+        lambda a, x: np.asarray(x)[index] if a == 0 else x, axes, sc, is_leaf=lambda x: x is None
+    )
+
+
 def unbatched(tree):
     """The ``in_axes`` of a tree none of whose leaves is batched (None everywhere)."""
     return jax.tree_util.tree_map(lambda _: None, tree, is_leaf=lambda x: x is None)
@@ -232,8 +239,7 @@ class Engine:
         """
         args, n = self._args(sc, axes, (state,), None)
         args = args + (self._put(rows, None),)
-        fn = self._program(program, axes, args, trials=True)
-        final, outs = fn(args[0], args[2], args[1])
+        final, outs = self._program(program, axes, args, trials=True)(*args)
         fetch = lambda x: self._fetch(x)[:n]  # noqa: E731
         return jax.tree_util.tree_map(fetch, final), jax.tree_util.tree_map(fetch, outs)
 
@@ -260,15 +266,8 @@ class Engine:
         n = batch_size(sc, axes)
         size = self.padded_size(max(size or n, n))
         pad = np.concatenate([np.arange(n), np.full(size - n, n - 1)])
-
-        def rows(x):
-            return np.asarray(x)[pad]
-
-        sc = jax.tree_util.tree_map(
-            lambda a, x: rows(x) if a == 0 else x, axes, sc, is_leaf=lambda x: x is None
-        )
-        args = (self._put(sc, axes),) + tuple(
-            self._put(jax.tree_util.tree_map(rows, e), 0) for e in extras
+        args = (self._put(rows(sc, axes, pad), axes),) + tuple(
+            self._put(jax.tree_util.tree_map(lambda x: np.asarray(x)[pad], e), 0) for e in extras
         )
         return args, n
 
@@ -295,8 +294,8 @@ class Engine:
         dt = self.plant.dt
         if trials:  # args: (lanes, learner, rows)
             f = protocol.trials(self.plant, cfg, axes, lambda out: prog.reduce(out, cfg, dt))
-            return jax.jit(f).lower(args[0], args[2], args[1])
-        f = vmapped(self.plant, cfg, axes, lambda out, *e: prog.reduce(out, *e, cfg, dt))
+        else:
+            f = vmapped(self.plant, cfg, axes, lambda out, *e: prog.reduce(out, *e, cfg, dt))
         return jax.jit(f).lower(*args)
 
     def in_cache(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None):

@@ -66,7 +66,7 @@ def _trial_scenario(s, tr: Trials):
 
 
 def trials(plant, cfg, axes, reduce=None):
-    """``f(scenario, trials, learner) -> (learner, per-lane, per-trial outputs)``.
+    """``f(scenario, learner, trials) -> (learner, per-lane, per-trial outputs)``.
 
     Outputs are lane-major, ``(lanes, T, ...)``: ``reduce(outcome)`` (default: the
     outcome) and, per trial, ``learnt`` (what the subject expected, x(n)) and
@@ -81,7 +81,7 @@ def trials(plant, cfg, axes, reduce=None):
         kept = out if reduce is None else reduce(out)
         return kept, felt, error
 
-    def f(sc, rows: Trials, state: learning.LearnerState):
+    def f(sc, state: learning.LearnerState, rows: Trials):
         def step(state, tr):
             kept, felt, error = jax.vmap(one, in_axes=(axes, 0, None))(sc, state.total, tr)
             new = learning.update(state, error, sc.subject)

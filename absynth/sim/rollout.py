@@ -318,10 +318,10 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, learnt, probe) -> Outco
         tau_exo, tau_c, tau_m, capped, est, exo_residual = _exo(plant, r, d, c.estimator, sc)
         tau_arm_cuffs, tau_exo, forces = _cuffs(plant, r, d, tau_exo, pp)
         arm = _arm_state(plant, r, d, exo_residual)
-        tau_h, subject_state, (n, expected) = subj.muscle_torque(
-            sp, r.plan, c.subject, arm, t, c.step, r.noise_key, dt, learnt
-        )
         phi = learning.speed_profile(r.plan, t)
+        tau_h, subject_state, (n, expected) = subj.muscle_torque(
+            sp, r.plan, c.subject, arm, t, c.step, r.noise_key, dt, learnt * phi
+        )
         tau_probe = probe * phi * n
         # What the subject feels along n beyond what its internal model expected.
         felt = jnp.dot(n, tau_arm_cuffs + tau_probe - expected)

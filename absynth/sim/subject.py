@@ -55,7 +55,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from absynth.sim import learning
 from absynth.sim.numerics import det3, safe_norm, spd_solve
 from absynth.sim.params import Info, check_table
 
@@ -315,7 +314,7 @@ def muscle_torque(
     step,
     noise_key,
     dt: float,
-    learnt=0.0,
+    learnt_now=0.0,
 ):
     """The subject's joint torques at one control step.
 
@@ -328,14 +327,15 @@ def muscle_torque(
       step: integer control step (indexes the delay line and the noise draws).
       noise_key: this trial's motor-noise key.
       dt: control period [s].
-      learnt: the interaction the subject expects along its redundant direction,
-        at peak planned speed (``absynth.sim.learning``) [N m].
+      learnt_now: the interaction the subject has learnt to expect along its
+        redundant direction at this instant (``absynth.sim.learning``: its learnt
+        state times the planned speed profile) [N m].
 
     Returns:
-      ``(torque, next_state, felt)``: (4,) muscle torques [N m], seed order; and
-      ``(n, expected)``: the arm's redundant direction and the cuff torque the
-      internal model expects the exo to exert on the arm (4,) [N m], the
-      reference against which the subject feels the unexpected.
+      ``(torque, next_state, (n, expected))``: (4,) muscle torques [N m], seed
+      order; the subject's next state; the arm's redundant direction and the
+      cuff torque the internal model expects the exo to exert on the arm (4,)
+      [N m], the reference against which the subject feels the unexpected.
     """
     x_plan, v_plan, a_plan = min_jerk(plan, t)
     J = arm.jacobian
@@ -377,7 +377,7 @@ def muscle_torque(
     tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias)
     tau_ff = tau_ff + subject.exo_adaptation * arm.exo_residual
     # What it has learnt across trials to expect along n, it compensates.
-    tau_ff = tau_ff - learnt * learning.speed_profile(plan, t) * n
+    tau_ff = tau_ff - learnt_now * n
     # What it expects the cuffs to exert: the exo's learnt dynamics at the movement it
     # senses (proprioception: the arm's acceleration over the last step).
     qdd_felt = (arm.qdot - state.qdot_prev) / dt

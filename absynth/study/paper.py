@@ -124,27 +124,25 @@ def run(
     washout = n + familiarisation if washout is None else washout
     # One subject, one lane: its pointings are ordered trials, the learnt state carried.
     lane_sc, lane_axes = batch.with_field(
-        jax.tree_util.tree_map(
-            lambda a, x: np.asarray(x)[:1] if a == 0 else x, axes, sc, is_leaf=_is_none
-        ),
-        axes,
-        batch.field(0.0, 0.0, HEALTHY_C),
+        batch.rows(sc, axes, [0]), axes, batch.field(0.0, 0.0, HEALTHY_C)
     )
     lane_sc = lane_sc._replace(seed=np.zeros_like(lane_sc.seed))
-    learner = [learning.naive((1,), np.float32)]
-    blocks = []  # (name, recorded from trial, per-trial outputs)
+    learner = learning.naive((1,), np.float32)
+    blocks = []  # (name, first recorded trial, C, per-trial outputs)
 
     def simulate(name, k, eps, C, trials=None):
-        """A mode's block: practice trials, then the recorded pointings (paired seeds)."""
+        """A mode's block: practice trials, then the recorded pointings (paired seeds);
+        with ``trials``, that many trials all recorded, on seeds of their own (wash-out)."""
+        nonlocal learner
         practice = familiarisation if trials is None else trials
         recorded = 0 if trials is not None else n
         offsets = np.concatenate(
             [_PRACTICE_SEEDS * (len(blocks) + 1) + np.arange(practice), plan.seeds[:recorded]]
         )
         rows = trials_lib.block(practice + recorded, k=k, eps=eps, C=C, seed_offsets=offsets)
-        learner[0], out = engine.run_trials("outcome", lane_sc, lane_axes, rows, learner[0])
+        learner, out = engine.run_trials("outcome", lane_sc, lane_axes, rows, learner)
         out = jax.tree_util.tree_map(lambda x: x[0], out)  # the one lane: (T, ...)
-        blocks.append((name, practice, C, out))
+        blocks.append((name, practice if trials is None else 0, C, out))
         return jax.tree_util.tree_map(lambda x: x[practice:], out["outcome"])
 
     print(
@@ -232,10 +230,6 @@ def run(
     return run_dir
 
 
-def _is_none(x):
-    return x is None
-
-
 def learning_curves(blocks, engine, reference, imposed_C, subject_name):
     """Per trial, every block in order: what was learnt and what a lab would plot.
 
@@ -261,7 +255,7 @@ def learning_curves(blocks, engine, reference, imposed_C, subject_name):
         )
     }
     block_of, recorded, within = [], [], []
-    for name, practice, C, out in blocks:
+    for name, first_recorded, C, out in blocks:
         o = out["outcome"]
         T = len(out["learnt"])
         m = engine.score(o, np.broadcast_to(mean_ref, (T,) + mean_ref.shape[1:]))
@@ -274,21 +268,18 @@ def learning_curves(blocks, engine, reference, imposed_C, subject_name):
             cols[k].append(m[k])
         cols["diverged"].append(m["diverged"])
         block_of += [name] * T
-        recorded += [t >= practice for t in range(T)] if name != "wash-out" else [True] * T
+        recorded += [t >= first_recorded for t in range(T)]
         within += list(range(T))
     data = {k: ("trial", np.concatenate(v)) for k, v in cols.items()}
+    # Units of the columns that are not metrics of their own name (metrics.METRICS).
     units = {
         "learnt": "N m",
         "felt": "N m",
         "residual_own": "-",
         "residual_imposed": "-",
         "cuff_force": "N",
-        "subject_effort": "N^2 m^2 s",
-        "hand_path_dev_rms": "m",
-        "plan_dev_rms": "m",
-        "movement_time": "s",
-        "diverged": "bool",
     }
+    units |= {k: metrics.METRICS[k].unit for k in cols if k not in units}
     ds = xr.Dataset(
         data,
         coords={

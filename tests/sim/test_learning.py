@@ -55,16 +55,21 @@ def run_trials(plant):
     def run(rows, subj=None):
         s = sc if subj is None else sc._replace(subject=batch.host_floats(subj))
         s = jax.tree_util.tree_map(jnp.asarray, batch.host_floats(s))
-        _, outs = f(s, batch.host_floats(rows), learning.naive((1,)))
+        _, outs = f(s, learning.naive((1,)), batch.host_floats(rows))
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[0], outs)
 
     return sc, run
 
 
-def _rows(probe_trials, free_trials):
-    exposure = protocol.block(probe_trials, probe=PROBE)
-    washout = protocol.block(free_trials, seed_offsets=np.arange(free_trials) + probe_trials)
-    return protocol.concat(exposure, washout)
+@pytest.fixture(scope="module")
+def probed(run_trials):
+    """EXPOSURE trials with the probe, then WASHOUT without; and the same trials (same
+    seeds) with neither the probe nor learning: what the subject feels regardless."""
+    _, run = run_trials
+    exposure = protocol.block(EXPOSURE, probe=PROBE)
+    washout = protocol.block(WASHOUT, seed_offsets=np.arange(WASHOUT) + EXPOSURE)
+    rows = protocol.concat(exposure, washout)
+    return run(rows), run(rows._replace(probe=0 * rows.probe), _subject(**NOT_LEARNING))
 
 
 def test_with_learning_off_every_trial_is_the_reach_it_would_be_alone(plant, run_trials):
@@ -83,35 +88,29 @@ def test_with_learning_off_every_trial_is_the_reach_it_would_be_alone(plant, run
     np.testing.assert_array_equal(outs["outcome"].qdot_outer[0], outs["outcome"].qdot_outer[2])
 
 
-def test_a_constant_probe_is_learnt_at_the_two_rate_models_rates(run_trials):
+def test_a_constant_probe_is_learnt_at_the_two_rate_models_rates(probed):
     """x(n) follows the closed form for f = probe + what the reach feels without it."""
-    sc, run = run_trials
     s = _subject()
-    rows = _rows(EXPOSURE, WASHOUT)
-    outs = run(rows)
-    # What the subject feels without the probe (its cuffs, the inertia it mispredicts),
-    # trial by trial, with learning off and the same seeds.
-    quiet = run(rows._replace(probe=0 * rows.probe), _subject(**NOT_LEARNING))
+    # quiet: what the subject feels without the probe (its cuffs, the inertia it
+    # mispredicts), trial by trial, with learning off and the same seeds.
+    outs, quiet = probed
     felt_probe = outs["felt"][:EXPOSURE] - quiet["felt"][:EXPOSURE]
     # The probe is felt as itself (n . n phi = phi; projected onto phi): 2 % tolerance
     # for the feedback's own change of what the cuffs transmit as the reach changes.
     np.testing.assert_allclose(felt_probe, PROBE, rtol=0.02)
     bias = float(np.mean(quiet["felt"]))
-    expected, z_end = _closed_form(PROBE + bias, EXPOSURE, s)
+    expected, _ = _closed_form(PROBE + bias, EXPOSURE, s)
     np.testing.assert_allclose(outs["learnt"][:EXPOSURE], expected, atol=0.03 * PROBE)
-    # Wash-out: with the probe gone the learnt state decays as the model says.
-    z_next = np.diag([s.retention_fast, s.retention_slow]) @ z_end + np.array(
-        [s.learning_rate_fast, s.learning_rate_slow]
-    ) * (PROBE + bias - expected[-1])
+    # Wash-out: with the probe gone the learnt state decays as the model says, from
+    # the state the last exposure trial left (z after EXPOSURE updates).
+    _, z_next = _closed_form(PROBE + bias, EXPOSURE + 1, s)
     decay, _ = _closed_form(bias, WASHOUT, s, z0=z_next)
     np.testing.assert_allclose(outs["learnt"][EXPOSURE:], decay, atol=0.03 * PROBE)
 
 
-def test_the_after_effect_opposes_the_first_exposure_and_decays(run_trials):
-    sc, run = run_trials
-    rows = _rows(EXPOSURE, WASHOUT)
-    sums = run(rows)["outcome"]
-    quiet = run(rows._replace(probe=0 * rows.probe), _subject(**NOT_LEARNING))["outcome"]
+def test_the_after_effect_opposes_the_first_exposure_and_decays(run_trials, probed):
+    sc, _ = run_trials
+    sums, quiet = (outs["outcome"] for outs in probed)
     c = np.asarray(sc.subject.synergy) / np.linalg.norm(sc.subject.synergy)
     # The net violation of the subject's synergy over the reach, c . (delta q) [rad],
     # against the same trial without probe or learning.
@@ -141,7 +140,7 @@ def test_gradients_through_a_learning_block_equal_central_differences():
         state0 = learning.naive((1,), jnp.float64)
 
         def outputs(k):
-            final, outs = run(sc._replace(field=sc.field._replace(k=k)), rows, state0)
+            final, outs = run(sc._replace(field=sc.field._replace(k=k)), state0, rows)
             return jnp.stack([final.total[0], outs["outcome"][0, -1]])
 
         k0, h = jnp.float64(1.0), 1e-5
