@@ -34,6 +34,9 @@ MODE4_KEEPS = 0.5  # mode 4 keeps >= half of mode 3's residual reduction; assume
 HAND_SPEED = 0.10  # "not significantly modified": peak speed within 10 % of mode 1; assumed
 HAND_PATH_DEV = 0.010  # m: the path "not modified": RMS deviation below 10 mm; assumed
 MOVEMENT_TIME = 0.10  # prediction: movement time within 10 % of mode 1's; assumed
+# An after-effect: the first wash-out residual of mode 3's C lies more than this many
+# SDs of mode 1's pointings below mode 1's mean; it has decayed once back within them.
+AFTER_EFFECT_SDS = 2.0  # assumed: about the 95 % range of one trial
 
 REPRODUCED, DIFFERS, UNTESTABLE = "reproduced", "differs from the seed", "not testable"
 HOLDS, FAILS = "holds", "does not hold"
@@ -458,10 +461,7 @@ def learning_markdown(pred: dict, familiarisation: int, washout: int) -> str:
             f"{b['residual_imposed_first']:.3f} -> {b['residual_imposed_last']:.3f} | "
             f"{b['cuff_force_first_N']:.2f} -> {b['cuff_force_last_N']:.2f} |"
         )
-    decay = a["trials_to_decay"]
-    # An after-effect is a residual below mode 1's by more than its trial-to-trial
-    # spread (2 SD of mode 1's recorded pointings); otherwise none is seen.
-    seen = a["after_effect_first"] < -2 * a["mode_1_residual_sd"]
+    decay, sds = a["trials_to_decay"], f"{AFTER_EFFECT_SDS:g} SD"
     lines += [
         "",
         f"After-effect: mode 1's residual of C = {a['imposed_C']} is "
@@ -471,12 +471,12 @@ def learning_markdown(pred: dict, familiarisation: int, washout: int) -> str:
         + (
             "The imposed coordination persists once the field is off: "
             + (
-                f"back within 2 SD of mode 1 after {decay} trial(s)."
+                f"back within {sds} of mode 1 after {decay} trial(s)."
                 if decay is not None
-                else f"not back within 2 SD of mode 1 in {washout} trials."
+                else f"not back within {sds} of mode 1 in {washout} trials."
             )
-            if seen
-            else "No after-effect beyond mode 1's trial-to-trial spread (2 SD): the imposed "
+            if a["seen"]
+            else f"No after-effect beyond mode 1's trial-to-trial spread ({sds}): the imposed "
             "coordination does not persist once the field is off."
         ),
         "",

@@ -330,15 +330,16 @@ def learning_predictions(curves, imposed_C) -> dict:
     wash = block("wash-out").residual_imposed.values
     mean, sd = float(np.mean(base)), float(np.std(base, ddof=1)) if len(base) > 1 else 0.0
     # After-effect: how much of mode 3's imposition remains when the field is off,
-    # trial by trial, against mode 1's residual of the same C; it has decayed once the
-    # residual is back within 2 SD of mode 1's recorded pointings.
-    inside = np.flatnonzero(np.abs(wash - mean) <= 2 * sd) if sd > 0 else []
+    # trial by trial, against mode 1's residual of the same C (claims.AFTER_EFFECT_SDS).
+    spread = claims_lib.AFTER_EFFECT_SDS * sd
+    inside = np.flatnonzero(np.abs(wash - mean) <= spread) if sd > 0 else []
     out["after_effect"] = {
         "mode_1_residual_mean": mean,
         "mode_1_residual_sd": sd,
         "washout_first_residual": float(wash[0]),
         "washout_last_residual": float(wash[-1]),
         "after_effect_first": float(wash[0] - mean),
+        "seen": bool(wash[0] - mean < -spread),
         "trials_to_decay": int(inside[0]) if len(inside) else None,
         "imposed_C": np.asarray(imposed_C, float).tolist(),
     }
