@@ -85,9 +85,12 @@ def sweep(sub):
         "targets, repetitions) into rollouts, run them in compiled chunks sharded over all "
         "devices, and write DIR/metrics.nc (xarray, netCDF): one dimension per axis plus "
         "target and rep, one variable per metric with its units. Each finished chunk is "
-        "saved at once, so a killed sweep resumes where it stopped (--resume DIR).",
+        "saved at once, so a killed sweep resumes where it stopped (--resume DIR). With a "
+        "[protocol] section each point is ordered trials of a learning subject (practice, "
+        "blocks with their own field) and metrics.nc gets a trial dimension.",
         epilog="Examples:\n"
         "  absynth sweep sweeps/quickstart.toml\n"
+        "  absynth sweep sweeps/learning_washout.toml    # practice, exposure, wash-out\n"
         "  absynth sweep sweeps/quickstart.toml --set controller.k=[0.5,1.0] --dry-run\n"
         "  absynth sweep sweeps/workspace_k_eps.toml --out results/ws\n"
         "  absynth sweep --resume results/ws\n\n"

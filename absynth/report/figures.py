@@ -17,7 +17,7 @@ from absynth.sim.metrics import METRICS  # noqa: E402
 
 JOINTS = ("q1 abduction", "q2 int. rotation", "q3 flexion", "q4 elbow")
 PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
-NON_GRID = ("target", "rep")
+NON_GRID = ("target", "rep", "trial")  # a [protocol]'s trials have their own figure
 plt.rcParams.update(
     {
         "figure.dpi": 110,
@@ -436,4 +436,57 @@ def learning_curves(ds):
         "learning across the protocol's trials (open: practice, filled: recorded pointings "
         "and wash-out)"
     )
+    return fig
+
+
+SWEEP_LEARNING_PANELS = (
+    "constraint_residual",
+    "cuff_force_wrist",
+    "subject_effort",
+    "hand_path_dev_rms",
+    "learnt",
+    "movement_time",
+)
+MAX_CURVES = 8
+
+
+def sweep_learning(ds):
+    """A ``[protocol]`` sweep against trial: one curve per setting (mean over targets, seeds)."""
+    if "trial" not in ds.dims:
+        return None
+    grid = [d for d in ds["hand_path_dev_rms"].dims if d not in NON_GRID]
+    mean = ds[list(SWEEP_LEARNING_PANELS)].mean([d for d in ("target", "rep") if d in ds.dims])
+    settings = list(np.ndindex(*[ds.sizes[d] for d in grid]))
+    shown = settings[:MAX_CURVES]
+    colours = condition_colours(range(len(shown)))
+    fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.2), sharex=True, constrained_layout=True)
+    trial = ds["trial"].values
+    blocks = ds["block"].values
+    starts = [i for i in range(len(blocks)) if i == 0 or blocks[i] != blocks[i - 1]]
+    for ax, key in zip(axes.flat, SWEEP_LEARNING_PANELS, strict=True):
+        for c, idx in enumerate(shown):
+            y = mean[key].isel(dict(zip(grid, idx, strict=True))).values
+            name = " ".join(_dim_label(ds, d, i) for d, i in zip(grid, idx, strict=True))
+            ax.plot(trial, y, "o-", ms=3, lw=1.0, color=colours[c], label=name or "all")
+        for i in starts[1:]:
+            ax.axvline(trial[i] - 0.5, color="0.6", lw=0.8, ls="--")
+        unit = ds[key].attrs.get("units", "-")
+        ax.set_ylabel(f"{key} [{unit}]")
+    for i in starts:
+        axes[0, 0].annotate(
+            str(blocks[i]),
+            (trial[i], 1.0),
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            va="bottom",
+        )
+    for ax in axes[1]:
+        ax.set_xlabel("recorded trial")
+    axes[0, 1].legend(loc="best", fontsize=7)
+    more = (
+        f" (the first {MAX_CURVES} of {len(settings)} settings)"
+        if len(settings) > len(shown)
+        else ""
+    )
+    fig.suptitle(f"the protocol's recorded trials, mean over targets and seeds{more}")
     return fig

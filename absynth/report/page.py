@@ -156,6 +156,15 @@ def _sweep_figures(rep, ds):
             figures.distributions(ds, metric),
             f"Spread of {metric} over targets and noise seeds, one box per setting.",
         )
+    if "trial" in ds.dims:
+        rep.add(
+            "learning",
+            "sweep_learning",
+            figures.sweep_learning(ds),
+            "Each setting's recorded trials of its [protocol] in order (dashed: a new "
+            "block), mean over targets and noise seeds; the subject's learnt state carries "
+            f"across blocks. {ds.attrs.get('protocol', '')}.",
+        )
     rep.add(
         "diverged",
         "diverged",

@@ -222,7 +222,14 @@ class Engine:
         return jax.tree_util.tree_map(lambda x: self._fetch(x)[:n], fn(*args))
 
     def run_trials(
-        self, program: str, sc: Scenario, axes: Scenario, rows, state: learning.LearnerState
+        self,
+        program: str,
+        sc: Scenario,
+        axes: Scenario,
+        rows,
+        state: learning.LearnerState,
+        transparent=None,
+        size: int | None = None,
     ):
         """``program`` over ordered trials (``protocol.trials``), the lanes learning.
 
@@ -231,21 +238,33 @@ class Engine:
           sc, axes: the lanes, as for ``run``.
           rows: ``protocol.Trials`` of the block (host arrays, leading axis trial).
           state: each lane's learner at the block's start (leaves of ``n`` rows).
+          transparent: optional bool per lane: lanes at k = 0 in every trial.
+          size: pad the lanes to this length, as for ``run``.
 
         Returns:
           ``(state, outputs)``: each lane's learner after the block, and per lane and
           trial ``{"outcome": the program's reduction, "learnt", "felt"}`` (host
           arrays, ``(n, T, ...)``).
         """
-        args, n = self._args(sc, axes, (state,), None)
-        args = args + (self._put(rows, None),)
-        final, outs = self._program(program, axes, args, trials=True)(*args)
+        fn, args, n = self._prepare_trials(program, sc, axes, rows, state, transparent, size)
+        final, outs = fn(*args)
         fetch = lambda x: self._fetch(x)[:n]  # noqa: E731
         return jax.tree_util.tree_map(fetch, final), jax.tree_util.tree_map(fetch, outs)
 
-    def compile(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None):
-        """Compile what ``run`` with these arguments would run, and run nothing."""
-        self._prepare(program, sc, axes, extras, size)
+    def _prepare_trials(self, program, sc, axes, rows, state, transparent, size):
+        n = batch_size(sc, axes)
+        off = np.zeros(n, bool) if transparent is None else np.asarray(transparent, bool)
+        args, n = self._args(sc, axes, (state, off), size)
+        args = args + (self._put(rows, None),)
+        return self._program(program, axes, args, trials=True), args, n
+
+    def compile(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None, trials=None):
+        """Compile what ``run`` (or, with ``trials=(rows, state, transparent)``,
+        ``run_trials``) with these arguments would run, and run nothing."""
+        if trials is None:
+            self._prepare(program, sc, axes, extras, size)
+        else:
+            self._prepare_trials(program, sc, axes, *trials, size)
 
     def score(self, outcome, reference_hand):
         """Every metric of the outcomes of an ``"outcome"`` run, against reference paths."""
@@ -292,13 +311,13 @@ class Engine:
         # Never differentiated: no rematerialisation (it only costs compile time).
         cfg = dataclasses.replace(self.cfg, record=prog.record, remat=False)
         dt = self.plant.dt
-        if trials:  # args: (lanes, learner, rows)
+        if trials:  # args: (lanes, learner, transparent, rows)
             f = protocol.trials(self.plant, cfg, axes, lambda out: prog.reduce(out, cfg, dt))
         else:
             f = vmapped(self.plant, cfg, axes, lambda out, *e: prog.reduce(out, *e, cfg, dt))
         return jax.jit(f).lower(*args)
 
-    def in_cache(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None):
+    def in_cache(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None, trials=None):
         """Whether the persistent compilation cache holds what ``run`` would compile.
 
         True or False, found by lowering the program (seconds) and asking XLA's
@@ -309,8 +328,15 @@ class Engine:
 
         if not compilation_cache.is_persistent_cache_enabled() or jax.process_count() > 1:
             return None  # (several processes would wait on process 0's compile)
-        args, _ = self._args(sc, axes, extras, size)
-        lowered = self._lower(program, axes, args)
+        if trials is None:
+            args, _ = self._args(sc, axes, extras, size)
+        else:
+            rows, state, transparent = trials
+            n = batch_size(sc, axes)
+            off = np.zeros(n, bool) if transparent is None else np.asarray(transparent, bool)
+            args, _ = self._args(sc, axes, (state, off), size)
+            args = args + (self._put(rows, None),)
+        lowered = self._lower(program, axes, args, trials is not None)
 
         class Missing(Exception):
             pass

@@ -8,7 +8,8 @@ a block of any length is one compiled program, and it differentiates like a
 single reach (so ``absynth tune`` can tune for what remains after a wash-out).
 
 Per trial, a ``Trials`` row may set the controller (``use_field`` 1: its own
-``k``, ``eps``, ``C`` for every lane; 0: each lane's own), offsets each lane's
+``k`` and ``eps`` for every lane, ``use_C`` 1: its own ``C``; 0: each lane's
+own), offsets each lane's
 noise seed (so the trials of a lane differ, and paired blocks can repeat the
 same seeds), and applies a probe perturbation along the arm's redundant
 direction (the known answer of the learner's tests; 0 in the seed's protocol).
@@ -26,7 +27,8 @@ from absynth.sim import learning, rollout
 class Trials(NamedTuple):
     """One row per trial (leading axis: trial)."""
 
-    use_field: jax.Array  # (T,) 1: this row's field for every lane; 0: the lane's own
+    use_field: jax.Array  # (T,) 1: this row's k and eps for every lane; 0: the lane's own
+    use_C: jax.Array  # (T,) 1: this row's C for every lane; 0: the lane's own
     k: jax.Array  # (T,) [N m s/rad]
     eps: jax.Array  # (T,) [-]
     C: jax.Array  # (T, rows, 4) [-]
@@ -35,12 +37,18 @@ class Trials(NamedTuple):
 
 
 def block(n_trials: int, C_rows: int = 1, *, k=None, eps=0.0, C=None, seed_offsets=None, probe=0.0):
-    """Host ``Trials`` of one block: the lanes' own field (``k`` None) or a given one."""
+    """Host ``Trials`` of one block: the lanes' own field (``k`` None) or a given one.
+
+    A given ``k`` without a ``C`` keeps each lane's own C (a transparent block at
+    ``k = 0``: the lanes' constraint residuals stay those of their own C).
+    """
     own = k is None
-    C = np.zeros((C_rows, 4)) if C is None else np.asarray(C, float).reshape(-1, 4)
+    given_C = C is not None and not own
+    C = np.eye(C_rows, 4) if C is None else np.asarray(C, float).reshape(-1, 4)  # unused
     offsets = np.arange(n_trials) if seed_offsets is None else np.asarray(seed_offsets)
     return Trials(
         use_field=np.full(n_trials, 0.0 if own else 1.0),
+        use_C=np.full(n_trials, 1.0 if given_C else 0.0),
         k=np.full(n_trials, 0.0 if own else float(k)),
         eps=np.full(n_trials, float(eps)),
         C=np.broadcast_to(C, (n_trials,) + C.shape).copy(),
@@ -54,36 +62,41 @@ def concat(*blocks: Trials) -> Trials:
     return Trials(*(np.concatenate(leaves) for leaves in zip(*blocks, strict=True)))
 
 
-def _trial_scenario(s, tr: Trials):
+def _trial_scenario(s, tr: Trials, transparent):
     f = s.field
     on = tr.use_field > 0
     field = f._replace(
-        k=jnp.where(on, tr.k, f.k),
+        k=jnp.where(transparent, 0.0, jnp.where(on, tr.k, f.k)),
         eps=jnp.where(on, tr.eps, f.eps),
-        C=jnp.where(on, tr.C, f.C),
+        C=jnp.where(tr.use_C > 0, tr.C, f.C),
     )
     return s._replace(field=field, seed=s.seed + tr.seed_offset)
 
 
 def trials(plant, cfg, axes, reduce=None):
-    """``f(scenario, learner, trials) -> (learner, per-lane, per-trial outputs)``.
+    """``f(scenario, learner, transparent, trials) -> (learner, per-lane, per-trial outputs)``.
 
-    Outputs are lane-major, ``(lanes, T, ...)``: ``reduce(outcome)`` (default: the
-    outcome) and, per trial, ``learnt`` (what the subject expected, x(n)) and
-    ``felt`` (f_hat(n)) [N m]. A lane whose reach diverged learns nothing from it.
+    ``transparent`` (bool per lane): lanes that run every trial at k = 0, whatever
+    the trial's field (a sweep's references: the same subject's protocol with the
+    field off throughout). Outputs are lane-major, ``(lanes, T, ...)``:
+    ``reduce(outcome)`` (default: the outcome) and, per trial, ``learnt`` (what
+    the subject expected, x(n)) and ``felt`` (f_hat(n)) [N m]. A lane whose
+    reach diverged learns nothing from it.
     """
 
-    def one(s, x, tr):
-        s = _trial_scenario(s, tr)
+    def one(s, x, off, tr):
+        s = _trial_scenario(s, tr, off)
         out = rollout.rollout(plant, cfg, s, x, tr.probe)
         felt = learning.felt_amplitude(out.sums)
         error = jnp.where(out.sums.diverged, 0.0, felt - x)
         kept = out if reduce is None else reduce(out)
         return kept, felt, error
 
-    def f(sc, state: learning.LearnerState, rows: Trials):
+    def f(sc, state: learning.LearnerState, transparent, rows: Trials):
         def step(state, tr):
-            kept, felt, error = jax.vmap(one, in_axes=(axes, 0, None))(sc, state.total, tr)
+            kept, felt, error = jax.vmap(one, in_axes=(axes, 0, 0, None))(
+                sc, state.total, transparent, tr
+            )
             new = learning.update(state, error, sc.subject)
             return new, {"outcome": kept, "learnt": state.total, "felt": felt}
 

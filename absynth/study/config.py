@@ -6,8 +6,9 @@ overrides them; an unknown key, a wrong type or a value out of range is a
 before any work.
 
 Sections: ``[run]``, ``[sim]``, ``[controller]``, ``[subject]``, ``[plant]``,
-``[targets]``, ``[[zip]]``, ``[traces]``. Any numeric parameter of the
-controller, subject or plant is either fixed or an axis:
+``[targets]``, ``[[zip]]``, ``[traces]``, ``[protocol]`` (``protocol_config``).
+Any numeric parameter of the controller, subject or plant is either fixed or
+an axis:
 
     k = 1.0                                      # fixed
     k = [0.2, 0.4, 1.0]                          # an axis of three values
@@ -31,8 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from absynth.sim import subject as subj
+from absynth.study import protocol_config, tune_config
 from absynth.study import targets as targets_lib
-from absynth.study import tune_config
 from absynth.study import values as values_lib
 from absynth.study.schema import (  # noqa: F401 - ConfigError and SCHEMA are this module's API too
     DEFAULT_RUN,
@@ -79,6 +80,7 @@ class SweepSpec:
     check_reachability: bool
     traces: dict = field(default_factory=dict)
     tune: dict = None  # the validated [tune] section, if any
+    protocol: dict = None  # the validated [protocol] section, if any (else one naive reach)
 
     @property
     def name(self) -> str:
@@ -234,6 +236,18 @@ def resolve(raw: dict) -> SweepSpec:
     if not isinstance(traces["limit"], int) or traces["limit"] < 1:
         raise ConfigError(f"traces.limit = {traces['limit']!r}: a positive integer")
     tune = tune_config.parse(raw["tune"], axes) if "tune" in raw else None
+    protocol = None
+    if "protocol" in raw:
+        protocol = protocol_config.parse(raw["protocol"], fixed, axes)
+        if traces["match"] is not None:
+            raise ConfigError(
+                "[traces] with [protocol]: traces are recorded for single-reach sweeps "
+                "only; drop [traces] (metrics.nc has every trial)"
+            )
+        if tune is not None:
+            raise ConfigError(
+                "[protocol] with [tune]: absynth tune runs single reaches; drop one of them"
+            )
     effective = {k: v for k, v in raw.items()}
     return SweepSpec(
         effective=effective,
@@ -245,6 +259,7 @@ def resolve(raw: dict) -> SweepSpec:
         check_reachability=check,
         traces=traces,
         tune=tune,
+        protocol=protocol,
     )
 
 

@@ -128,6 +128,7 @@ SECTIONS = (
     "zip",
     "traces",
     "tune",
+    "protocol",
 )
 TARGET_KEYS = ("points", "grid", "sample", "check_reachability")
 TRACE_KEYS = ("match", "limit")

@@ -28,16 +28,17 @@ import jax
 import numpy as np
 from jax.experimental import multihost_utils
 
-from absynth.sim import batch, metrics
+from absynth.sim import batch, learning, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim.types import Trace
 from absynth.store import datasets, rundir, tomlfile
 from absynth.study import config as config_lib
-from absynth.study import grid
+from absynth.study import grid, protocol_config
 from absynth.study.config import sim_config
 from absynth.study.progress import Progress
 
 REF_KEYS = ("ref_hand", "ref_diverged")
+LEARNING_KEYS = ("learnt", "felt")  # per recorded trial, with a [protocol]
 TRACE_KEYS = tuple(f"trace_{f}" for f in Trace._fields) + ("trace_hand", "trace_window")
 TRACE_FLOATS = 48  # floats in one 100 Hz sample of a types.Trace
 
@@ -69,8 +70,9 @@ def chunk_layout(plan, per_device: int, n_devices: int) -> dict:
 def describe(plan, plant, layout) -> str:
     """The expanded plan, for --dry-run."""
     spec = plan.spec
+    what = "protocols" if spec.protocol else "rollouts"
     lines = [
-        f"sweep {spec.name!r}: {plan.n_points} rollouts "
+        f"sweep {spec.name!r}: {plan.n_points} {what} "
         f"(+ {plan.n_refs} transparent references), dims {dict(zip(plan.dims, plan.shape))}"
     ]
     for a in plan.axes:
@@ -89,15 +91,34 @@ def describe(plan, plant, layout) -> str:
     lines.append(f"  fixed: {fixed}")
     per = estimate_bytes_per_rollout(plant, sim_config(spec), program_of(plan) == "sweep_traced")
     size = layout["size"]
+    n_trials, recorded = 1, 1
+    if spec.protocol:
+        p = spec.protocol
+        trials = protocol_of(plan, plant)
+        n_trials, recorded = len(trials.rows.k), trials.n
+        blocks = ", ".join(
+            f"{b['name']} ({b['trials']}, "
+            + ("the point's own field" if b["field"] is None else f"k = {b['field']['k']:g}")
+            + ")"
+            for b in p["blocks"]
+        )
+        lines.append(
+            f"  protocol: {p['familiarisation']} practice trials, then {blocks}: each point "
+            f"is {n_trials} ordered trials of a learning subject; the trial dimension has "
+            f"the {recorded} recorded ones"
+        )
+        per = per + 3 * recorded * (sim_config(spec).steps(plant.dt) // 10) * 3 * 4
     lines.append(
-        f"  chunks: {len(layout['ranges'])} of {size} rollouts (references first), "
-        f"{sim_config(spec).steps(plant.dt)} steps each, one compiled program"
+        f"  chunks: {len(layout['ranges'])} of {size} "
+        f"{'protocols' if spec.protocol else 'rollouts'} (references first), "
+        f"{sim_config(spec).steps(plant.dt) * n_trials} steps each, one compiled program"
     )
     lines.append(
         f"  device memory per chunk: ~{per * size / 2**20:.0f} MiB "
         f"(estimate: {per / 1024:.1f} KiB per rollout)"
     )
-    lines.append(f"  metrics.nc: ~{plan.n_points * len(metrics.METRIC_NAMES) * 4 / 2**20:.1f} MiB")
+    values = plan.n_points * recorded * len(metrics.METRIC_NAMES)
+    lines.append(f"  metrics.nc: ~{values * 4 / 2**20:.1f} MiB")
     return "\n".join(lines)
 
 
@@ -111,7 +132,13 @@ def cache_line(plan, plant, cfg, devices, layout) -> str:
     engine = batch.Engine(plant, cfg, devices, log=None)
     flat, mask, _, _ = _rows(plan, *layout["ranges"][0])
     size = layout["per_device"] * engine.n_devices
-    found = engine.in_cache(program_of(plan), *plan.scenarios(flat, plant, mask), size=size)
+    trials = protocol_of(plan, plant)
+    found = engine.in_cache(
+        program_of(plan),
+        *plan.scenarios(flat, plant, mask),
+        size=size,
+        trials=trials and trials.args(mask),
+    )
     if found is None:
         return (
             "  compilation cache: off (or not readable by this JAX): the run compiles its program"
@@ -192,10 +219,11 @@ def select_trace_points(plan) -> np.ndarray:
 
 
 def summary(ds, manifest, run_dir) -> str:
-    n = int(np.prod([ds.sizes[d] for d in ds["diverged"].dims]))
+    n = manifest["rollouts"] * manifest.get("trials_per_point", 1)
     t = manifest["timings"]
+    recorded = f", {ds.sizes['trial']} recorded trials per point" if "trial" in ds.dims else ""
     lines = [
-        f"\n{n} rollouts in {t['wall_s']:.1f} s (compile "
+        f"\n{n} rollouts{recorded} in {t['wall_s']:.1f} s (compile "
         f"{sum(t['compile_s'].values()):.1f} s, run {t['run_s']:.1f} s"
         + (f", {t['rollouts_per_s']:.4g} rollouts/s" if t.get("rollouts_per_s") else "")
         + f"); diverged: {manifest['diverged']} (excluded from the means below)"
@@ -255,7 +283,9 @@ def run(spec, run_dir: Path, *, resume=False, dry_run=False, stream=None, check=
                 "compile_s": engine.compile_s,
                 "run_s": wall - compile_total,
                 "wall_s": wall,
-                "rollouts_per_s": plan.n_points / max(wall - compile_total, 1e-9),
+                "rollouts_per_s": manifest["rollouts"]
+                * manifest["trials_per_point"]
+                / max(wall - compile_total, 1e-9),
             },
         )
         mem = jax.local_devices()[0].memory_stats() or {}
@@ -292,9 +322,11 @@ def _start_manifest(spec, plan, run_dir, resume, writer, devices, layout):
         )
     else:
         manifest = rundir.new_manifest("sweep", spec, devices, config_hash)
+    trials = protocol_config.trials(spec.protocol, 1)[0] if spec.protocol else None
     manifest.update(
         rollouts=plan.n_points,
         references=plan.n_refs,
+        trials_per_point=1 if trials is None else len(trials.k),  # practice trials included
         layout=layout,
         process_count=jax.process_count(),
         dropped_targets=[{"offset": t, "reason": r} for t, r in plan.dropped],
@@ -331,43 +363,90 @@ def _rows(plan, start, stop):
     return flat, is_ref, refs, points
 
 
+class Trials:
+    """A sweep's ``[protocol]`` as the engine runs it (None without one)."""
+
+    def __init__(self, plan, plant):
+        sc, _ = plan.scenarios(np.zeros(1, int), plant)
+        rows = np.shape(sc.field.C)[-2]
+        self.rows, self.recorded, self.block, self.in_block = protocol_config.trials(
+            plan.spec.protocol, rows
+        )
+
+    @property
+    def n(self) -> int:
+        """Recorded trials per point."""
+        return len(self.recorded)
+
+    def args(self, mask):
+        """``run_trials``'s ``(rows, state, transparent)`` for a chunk's lanes."""
+        zeros = np.zeros(len(mask))
+        return self.rows, learning.LearnerState(zeros, zeros), mask
+
+    def recorded_of(self, out):
+        """The recorded trials of a ``run_trials`` output, as a flat dict per lane."""
+        keep = lambda x: x[:, self.recorded]  # noqa: E731
+        return jax.tree_util.tree_map(keep, out["outcome"]) | {
+            k: keep(out[k]) for k in LEARNING_KEYS
+        }
+
+
+def protocol_of(plan, plant):
+    return Trials(plan, plant) if plan.spec.protocol else None
+
+
 def _pass(engine, plan, layout, run_dir, writer, stream):
     """Run every chunk not on disk; ``(metrics per chunk, reference diverged, traces)``.
 
     Process 0 gets the data (the others Nones): the references' hand paths stay
     in memory, so each chunk's points are scored against them before its file
-    is written, and a resumed run reads them back from the chunks on disk.
+    is written, and a resumed run reads them back from the chunks on disk. With
+    a ``[protocol]``, every lane is a protocol of ordered trials (references:
+    the same protocol at k = 0) and each point's trial is scored against its
+    reference's same trial.
     """
     ranges = layout["ranges"]
     size = layout["per_device"] * engine.n_devices  # the recorded lanes on every device
     selected = select_trace_points(plan)
     program = program_of(plan)
     dt, cfg = engine.plant.dt, engine.cfg
+    trials = protocol_of(plan, engine.plant)
+    per_point = metrics.METRIC_NAMES + (LEARNING_KEYS if trials else ())
 
     def expected(i):
         _, _, refs, points = _rows(plan, *ranges[i])
         n_traced = int(np.isin(points, selected).sum())
         return (
             dict.fromkeys(REF_KEYS, len(refs))
-            | dict.fromkeys(metrics.METRIC_NAMES, len(points))
+            | dict.fromkeys(per_point, len(points))
             | (dict.fromkeys(TRACE_KEYS, n_traced) if len(selected) else {})
         )
+
+    def simulate(flat, mask):
+        sc, axes = plan.scenarios(flat, engine.plant, mask)
+        if trials is None:
+            return engine.run(program, sc, axes, size=size)
+        _, out = engine.run_trials(program, sc, axes, *trials.args(mask), size=size)
+        return trials.recorded_of(out)
 
     done = _finished(run_dir, ranges, expected, writer)
     todo = [i for i in range(len(ranges)) if i not in done]
     if todo:  # compile before the clock of the progress line starts
         flat, mask, _, _ = _rows(plan, *ranges[todo[0]])
-        engine.compile(program, *plan.scenarios(flat, engine.plant, mask), size=size)
+        sc, axes = plan.scenarios(flat, engine.plant, mask)
+        engine.compile(program, sc, axes, size=size, trials=trials and trials.args(mask))
     n_samples = cfg.steps(dt) // cfg.decimation
-    ref_hand = np.zeros((plan.n_refs, n_samples, 3), np.float32)
-    ref_diverged = np.zeros(plan.n_refs, bool)
+    per_trial = (trials.n,) if trials else ()
+    ref_hand = np.zeros((plan.n_refs,) + per_trial + (n_samples, 3), np.float32)
+    ref_diverged = np.zeros((plan.n_refs,) + per_trial, bool)
     parts, traces = {}, {}
     label = f"sweep ({plan.n_refs} references first)"
-    progress = Progress(plan.n_refs + plan.n_points, "rollouts", label, stream)
+    unit = f"protocols of {len(trials.rows.k)} trials" if trials else "rollouts"
+    progress = Progress(plan.n_refs + plan.n_points, unit, label, stream)
     for i, (start, stop) in enumerate(ranges):
         flat, mask, refs, points = _rows(plan, start, stop)
         if i in todo:
-            out = engine.run(program, *plan.scenarios(flat, engine.plant, mask), size=size)
+            out = simulate(flat, mask)
             part = None
             if writer:  # the references first: this chunk's points may need them
                 ref_hand[refs], ref_diverged[refs] = out["hand"][mask], out["diverged"][mask]
@@ -378,7 +457,7 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
             if part is not None:  # None: another process's copy
                 ref_hand[refs], ref_diverged[refs] = part["ref_hand"], part["ref_diverged"]
         if part is not None:
-            parts[i] = {k: part[k] for k in metrics.METRIC_NAMES}
+            parts[i] = {k: part[k] for k in per_point}
             if len(selected):
                 traces[i] = {k: part[k] for k in TRACE_KEYS}
         progress.update(stop - start, counted=i in todo)
@@ -397,10 +476,19 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
 
 
 def _score(out, mask, points, plan, selected, ref_hand, cfg, dt):
-    """A chunk's file: its references' paths, its points' metrics (and selected traces)."""
+    """A chunk's file: its references' paths, its points' metrics (and selected traces).
+
+    With a ``[protocol]`` the rows are ``(points, trials, ...)``: each trial is
+    scored against its reference's same trial.
+    """
     rows = jax.tree_util.tree_map(lambda x: x[~mask], out)
     part = {"ref_hand": out["hand"][mask], "ref_diverged": out["diverged"][mask]}
-    part |= batch.scored(rows, ref_hand[plan.ref_index(points)], cfg, dt)
+    ref = ref_hand[plan.ref_index(points)]
+    lead = rows["diverged"].shape  # (points,) or (points, trials)
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[len(lead) :]), rows)
+    m = batch.scored(flat, ref.reshape((-1,) + ref.shape[len(lead) :]), cfg, dt)
+    part |= {k: v.reshape(lead) for k, v in m.items()}
+    part |= {k: rows[k] for k in LEARNING_KEYS if k in rows}
     if len(selected):
         keep = np.isin(points, selected)
         for f in Trace._fields:
@@ -413,12 +501,23 @@ def _score(out, mask, points, plan, selected, ref_hand, cfg, dt):
 
 
 def merge(plan, parts, ref_diverged):
-    """The metrics of every chunk as one labelled xarray Dataset."""
-    data = {
-        k: np.concatenate([p[k] for p in parts]).reshape(plan.shape) for k in metrics.METRIC_NAMES
-    }
+    """The metrics of every chunk as one labelled xarray Dataset (``trial`` last with a
+    ``[protocol]``)."""
+    protocol = plan.spec.protocol
+    dims, shape, coords = plan.dims, plan.shape, grid.coordinates(plan)
+    if protocol:
+        _, recorded, block, in_block = protocol_config.trials(protocol, 1)
+        dims, shape = dims + ("trial",), shape + (len(recorded),)
+        coords |= {
+            "trial": ("trial", np.arange(len(recorded))),
+            "block": ("trial", block),
+            "trial_in_block": ("trial", in_block),
+            "trial_of_protocol": ("trial", recorded),
+        }
+    names = metrics.METRIC_NAMES + (LEARNING_KEYS if protocol else ())
+    data = {k: np.concatenate([p[k] for p in parts]).reshape(shape) for k in names}
     # A diverged rollout (or one whose reference diverged) is data, never an average.
-    ref_bad = ref_diverged[plan.ref_index(np.arange(plan.n_points))].reshape(plan.shape)
+    ref_bad = ref_diverged[plan.ref_index(np.arange(plan.n_points))].reshape(shape)
     excluded = data["diverged"].astype(bool) | ref_bad
     attrs = {
         "title": f"absynth sweep {plan.spec.name}",
@@ -427,13 +526,30 @@ def merge(plan, parts, ref_diverged):
         "absynth_version": rundir.versions()["absynth"],
         "note": "float metrics of diverged rollouts are NaN (excluded from aggregates)",
     }
-    ds = datasets.metrics_dataset(plan.dims, grid.coordinates(plan), data, excluded, attrs)
+    if protocol:
+        attrs["protocol"] = (
+            f"{protocol['familiarisation']} practice trials (not recorded), then blocks "
+            + ", ".join(f"{b['name']} ({b['trials']})" for b in protocol["blocks"])
+        )
+    ds = datasets.metrics_dataset(dims, coords, data, excluded, attrs)
     ds["reference_diverged"] = (
-        plan.dims,
+        dims,
         ref_bad,
         {"description": "the transparent reference of this point diverged (metrics set to NaN)"},
     )
+    if protocol:
+        for name, what in LEARNING_DESCRIPTIONS.items():
+            values = np.where(excluded, np.nan, data[name]).astype(np.float32)
+            ds[name] = (dims, values, {"units": "N m", "description": what})
     return ds
+
+
+LEARNING_DESCRIPTIONS = {
+    "learnt": "what the subject expected along its arm's redundant direction at this "
+    "trial's start, at peak planned speed (two-rate learner, sim/learning.py)",
+    "felt": "the interaction it felt along that direction beyond its internal model, "
+    "projected on the planned speed profile (the learner's error is felt - learnt)",
+}
 
 
 def traces_dataset(plan, flat, trace, hand, window, dt, cfg):

@@ -55,7 +55,7 @@ def run_trials(plant):
     def run(rows, subj=None):
         s = sc if subj is None else sc._replace(subject=batch.host_floats(subj))
         s = jax.tree_util.tree_map(jnp.asarray, batch.host_floats(s))
-        _, outs = f(s, learning.naive((1,)), batch.host_floats(rows))
+        _, outs = f(s, learning.naive((1,)), jnp.zeros(1, bool), batch.host_floats(rows))
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[0], outs)
 
     return sc, run
@@ -140,7 +140,9 @@ def test_gradients_through_a_learning_block_equal_central_differences():
         state0 = learning.naive((1,), jnp.float64)
 
         def outputs(k):
-            final, outs = run(sc._replace(field=sc.field._replace(k=k)), state0, rows)
+            final, outs = run(
+                sc._replace(field=sc.field._replace(k=k)), state0, jnp.zeros(1, bool), rows
+            )
             return jnp.stack([final.total[0], outs["outcome"][0, -1]])
 
         k0, h = jnp.float64(1.0), 1e-5

@@ -200,6 +200,29 @@ def test_small_passes_share_a_few_compiled_shapes():
         ("[targets]\npoints = [[1, 2, 3]]\n", "offsets are in metres"),
         ("[targets]\ngrid = { x = 0 }\n", "targets.grid = {'x': 0}: needs x, y, z"),
         ("[traces]\nlimit = 0\n", "traces.limit = 0: a positive integer"),
+        (
+            "[protocol]\ntrails = 3\n",
+            "protocol.trails: unknown key (did you mean protocol.trials?)",
+        ),
+        ("[protocol]\ntrials = 0\n", "protocol.trials = 0: a whole number of recorded trials"),
+        ("[protocol]\nfamiliarisation = -1\n", "protocol.familiarisation = -1: a whole number"),
+        (
+            "[protocol]\n[[protocol.blocks]]\nk = 1.0\n",
+            "protocol.blocks[0].C: required where k > 0",
+        ),
+        (
+            "[protocol]\n[[protocol.blocks]]\nk = 1.0\nC = [[0, 1, 0, 3], [1, 0, 0, 0]]\n",
+            "protocol.blocks[0].C = [[0, 1, 0, 3], [1, 0, 0, 0]]: a 1 x 4 matrix",
+        ),
+        ("[protocol]\n[[protocol.blocks]]\neps = 0.5\n", "a block sets its own field with k"),
+        (
+            '[protocol]\n[[protocol.blocks]]\nname = "a"\n[[protocol.blocks]]\nname = "a"\n',
+            "protocol.blocks[1].name = 'a': a name no other block has",
+        ),
+        (
+            "[protocol]\n[traces]\nmatch = { rep = 0 }\n",
+            "[traces] with [protocol]: traces are recorded for single-reach sweeps only",
+        ),
         ("[run\n", "not valid TOML"),
     ],
 )
@@ -237,3 +260,12 @@ def test_a_synergy_infeasible_from_the_start_posture_is_refused():
     with pytest.raises(ConfigError, match=r"subject.synergy = \[1.0, -1.0, 0.0, 0.0\]: infeasible"):
         grid.make_plan(spec)
     assert grid.make_plan(config.loads("[subject]\nsynergy = [0, 0.5, 0, 1]\n")).n_points == 1
+
+
+def test_every_shipped_sweep_file_is_valid():
+    from pathlib import Path
+
+    files = sorted((Path(__file__).parents[2] / "sweeps").glob("*.toml"))
+    assert len(files) >= 5
+    for path in files:
+        config.load(path)  # raises ConfigError naming the key
