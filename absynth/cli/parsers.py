@@ -141,7 +141,9 @@ def tune(sub):
         "holds the start values and whose [tune] section names the free ones, their bounds, "
         "the steps and the loss weights. Writes DIR/tune_log.csv (every term, every "
         "parameter, per step), DIR/tuned.toml (a fragment a sweep can include) and "
-        "DIR/holdout.json (start and tuned parameters on held-out seeds and targets).",
+        "DIR/holdout.json (start and tuned parameters on held-out seeds and targets). With "
+        "a [protocol] the loss runs each row's learning protocol and averages the recorded "
+        "trials of tune.blocks (a wash-out: what the subject keeps once the field is off).",
         epilog="Examples:\n"
         "  absynth tune sweeps/tune_gains.toml\n"
         "  absynth tune sweeps/tune_gains.toml --set tune.steps=5 --out results/tune-smoke\n"
@@ -149,7 +151,8 @@ def tune(sub):
         "[tune] keys: free (controller.k, .eps, .C, .alpha_max), bounds, steps, learning_rate,\n"
         "schedule (constant, cosine, exponential), gradient (auto, forward, reverse), resample,\n"
         "loss = { hand_path [1/m^2], energy [1/J], constraint, residual_target, coordination,\n"
-        "coordination_reference }, holdout = { repetitions, seed, points }. See sweeps/README.md.",
+        "coordination_reference }, holdout = { repetitions, seed, points }, blocks (with\n"
+        "[protocol]). See sweeps/README.md.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     tn.add_argument("config", help="tuning TOML file (a sweep file with a [tune] section)")

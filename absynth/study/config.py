@@ -244,10 +244,14 @@ def resolve(raw: dict) -> SweepSpec:
                 "[traces] with [protocol]: traces are recorded for single-reach sweeps "
                 "only; drop [traces] (metrics.nc has every trial)"
             )
-        if tune is not None:
-            raise ConfigError(
-                "[protocol] with [tune]: absynth tune runs single reaches; drop one of them"
-            )
+    if tune is not None and tune["blocks"] is not None:
+        names = [b["name"] for b in protocol["blocks"]] if protocol else []
+        for name in tune["blocks"]:
+            if name not in names:
+                raise ConfigError(
+                    f"tune.blocks: {name!r} is not a block of [protocol] "
+                    f"({', '.join(repr(n) for n in names) or 'there is no [protocol]'})"
+                )
     effective = {k: v for k, v in raw.items()}
     return SweepSpec(
         effective=effective,

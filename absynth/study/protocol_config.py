@@ -22,14 +22,17 @@ trial has the point's own seed). ``metrics.nc`` gets a ``trial`` dimension
 over the recorded trials, labelled by ``block`` and ``trial_in_block``.
 """
 
+import jax
 import numpy as np
 
+from absynth.sim import learning
 from absynth.sim import protocol as protocol_lib
 from absynth.sim.rollout import FIELD_DEFAULTS
 from absynth.study.schema import SCHEMA, ConfigError, _is_int, _is_number, _unknown
 
 PROTOCOL_KEYS = ("familiarisation", "trials", "blocks")
 BLOCK_KEYS = ("name", "trials", "k", "eps", "C")
+LEARNING_KEYS = ("learnt", "felt")  # per recorded trial: what was expected, what was felt
 MAX_TRIALS = 10_000  # every trial is a step of one compiled scan: a bound on a typo
 
 
@@ -152,3 +155,39 @@ def trials(spec_protocol: dict, C_rows: int):
         np.asarray(labels),
         np.asarray(in_block),
     )
+
+
+class Schedule:
+    """A spec's ``[protocol]`` as the engine runs it: every trial's row, which are recorded."""
+
+    def __init__(self, plan, plant):
+        sc, _ = plan.scenarios(np.zeros(1, int), plant)
+        rows = np.shape(sc.field.C)[-2]
+        self.rows, self.recorded, self.block, self.in_block = trials(plan.spec.protocol, rows)
+
+    @property
+    def n(self) -> int:
+        """Recorded trials per point."""
+        return len(self.recorded)
+
+    @property
+    def n_trials(self) -> int:
+        """Trials per point, practice included."""
+        return len(self.rows.k)
+
+    def args(self, transparent):
+        """``Engine.run_trials``'s ``(rows, state, transparent)`` for naive lanes."""
+        zeros = np.zeros(len(transparent))
+        return self.rows, learning.LearnerState(zeros, zeros), np.asarray(transparent, bool)
+
+    def recorded_of(self, out):
+        """The recorded trials of a ``run_trials`` output, as one dict per lane."""
+        keep = lambda x: x[:, self.recorded]  # noqa: E731
+        return jax.tree_util.tree_map(keep, out["outcome"]) | {
+            k: keep(out[k]) for k in LEARNING_KEYS
+        }
+
+
+def schedule_of(plan, plant) -> Schedule | None:
+    """The plan's ``Schedule``, None without a ``[protocol]`` (one naive reach a point)."""
+    return Schedule(plan, plant) if plan.spec.protocol else None

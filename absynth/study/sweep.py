@@ -28,7 +28,7 @@ import jax
 import numpy as np
 from jax.experimental import multihost_utils
 
-from absynth.sim import batch, learning, metrics
+from absynth.sim import batch, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim.types import Trace
 from absynth.store import datasets, rundir, tomlfile
@@ -38,7 +38,6 @@ from absynth.study.config import sim_config
 from absynth.study.progress import Progress
 
 REF_KEYS = ("ref_hand", "ref_diverged")
-LEARNING_KEYS = ("learnt", "felt")  # per recorded trial, with a [protocol]
 TRACE_KEYS = tuple(f"trace_{f}" for f in Trace._fields) + ("trace_hand", "trace_window")
 TRACE_FLOATS = 48  # floats in one 100 Hz sample of a types.Trace
 
@@ -94,8 +93,8 @@ def describe(plan, plant, layout) -> str:
     n_trials, recorded = 1, 1
     if spec.protocol:
         p = spec.protocol
-        trials = protocol_of(plan, plant)
-        n_trials, recorded = len(trials.rows.k), trials.n
+        trials = protocol_config.schedule_of(plan, plant)
+        n_trials, recorded = trials.n_trials, trials.n
         blocks = ", ".join(
             f"{b['name']} ({b['trials']}, "
             + ("the point's own field" if b["field"] is None else f"k = {b['field']['k']:g}")
@@ -132,7 +131,7 @@ def cache_line(plan, plant, cfg, devices, layout) -> str:
     engine = batch.Engine(plant, cfg, devices, log=None)
     flat, mask, _, _ = _rows(plan, *layout["ranges"][0])
     size = layout["per_device"] * engine.n_devices
-    trials = protocol_of(plan, plant)
+    trials = protocol_config.schedule_of(plan, plant)
     found = engine.in_cache(
         program_of(plan),
         *plan.scenarios(flat, plant, mask),
@@ -363,38 +362,6 @@ def _rows(plan, start, stop):
     return flat, is_ref, refs, points
 
 
-class Trials:
-    """A sweep's ``[protocol]`` as the engine runs it (None without one)."""
-
-    def __init__(self, plan, plant):
-        sc, _ = plan.scenarios(np.zeros(1, int), plant)
-        rows = np.shape(sc.field.C)[-2]
-        self.rows, self.recorded, self.block, self.in_block = protocol_config.trials(
-            plan.spec.protocol, rows
-        )
-
-    @property
-    def n(self) -> int:
-        """Recorded trials per point."""
-        return len(self.recorded)
-
-    def args(self, mask):
-        """``run_trials``'s ``(rows, state, transparent)`` for a chunk's lanes."""
-        zeros = np.zeros(len(mask))
-        return self.rows, learning.LearnerState(zeros, zeros), mask
-
-    def recorded_of(self, out):
-        """The recorded trials of a ``run_trials`` output, as a flat dict per lane."""
-        keep = lambda x: x[:, self.recorded]  # noqa: E731
-        return jax.tree_util.tree_map(keep, out["outcome"]) | {
-            k: keep(out[k]) for k in LEARNING_KEYS
-        }
-
-
-def protocol_of(plan, plant):
-    return Trials(plan, plant) if plan.spec.protocol else None
-
-
 def _pass(engine, plan, layout, run_dir, writer, stream):
     """Run every chunk not on disk; ``(metrics per chunk, reference diverged, traces)``.
 
@@ -410,8 +377,8 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
     selected = select_trace_points(plan)
     program = program_of(plan)
     dt, cfg = engine.plant.dt, engine.cfg
-    trials = protocol_of(plan, engine.plant)
-    per_point = metrics.METRIC_NAMES + (LEARNING_KEYS if trials else ())
+    trials = protocol_config.schedule_of(plan, engine.plant)
+    per_point = metrics.METRIC_NAMES + (protocol_config.LEARNING_KEYS if trials else ())
 
     def expected(i):
         _, _, refs, points = _rows(plan, *ranges[i])
@@ -441,7 +408,7 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
     ref_diverged = np.zeros((plan.n_refs,) + per_trial, bool)
     parts, traces = {}, {}
     label = f"sweep ({plan.n_refs} references first)"
-    unit = f"protocols of {len(trials.rows.k)} trials" if trials else "rollouts"
+    unit = f"protocols of {trials.n_trials} trials" if trials else "rollouts"
     progress = Progress(plan.n_refs + plan.n_points, unit, label, stream)
     for i, (start, stop) in enumerate(ranges):
         flat, mask, refs, points = _rows(plan, start, stop)
@@ -488,7 +455,7 @@ def _score(out, mask, points, plan, selected, ref_hand, cfg, dt):
     flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[len(lead) :]), rows)
     m = batch.scored(flat, ref.reshape((-1,) + ref.shape[len(lead) :]), cfg, dt)
     part |= {k: v.reshape(lead) for k, v in m.items()}
-    part |= {k: rows[k] for k in LEARNING_KEYS if k in rows}
+    part |= {k: rows[k] for k in protocol_config.LEARNING_KEYS if k in rows}
     if len(selected):
         keep = np.isin(points, selected)
         for f in Trace._fields:
@@ -514,7 +481,7 @@ def merge(plan, parts, ref_diverged):
             "trial_in_block": ("trial", in_block),
             "trial_of_protocol": ("trial", recorded),
         }
-    names = metrics.METRIC_NAMES + (LEARNING_KEYS if protocol else ())
+    names = metrics.METRIC_NAMES + (protocol_config.LEARNING_KEYS if protocol else ())
     data = {k: np.concatenate([p[k] for p in parts]).reshape(shape) for k in names}
     # A diverged rollout (or one whose reference diverged) is data, never an average.
     ref_bad = ref_diverged[plan.ref_index(np.arange(plan.n_points))].reshape(shape)

@@ -5,7 +5,11 @@ whose ``[tune]`` section says which of them are free. The batch the loss
 averages over is the sweep's grid of subjects, plant variants, targets and
 noise seeds (fixed, or resampled each step from the run seed).
 
-The loss, per reach, averaged over the batch (diverged reaches excluded):
+The loss, per reach, averaged over the batch (diverged reaches excluded); with
+a ``[protocol]``, per recorded trial of ``tune.blocks`` (default: every
+recorded one) of each row's protocol, each against the same trial of its
+transparent protocol (so a loss on a wash-out tunes for what remains of the
+field once it is off, which flows to the gains only through what was learnt):
 
     L = w_hand   * hand_path_dev_rms^2                   [m^2]
       + w_energy * dissipated energy, -energy            [J]
@@ -43,13 +47,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from absynth.sim import batch, controller, metrics
+from absynth.sim import batch, controller, learning, metrics, protocol
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.numerics import safe_norm
 from absynth.store import rundir, tomlfile
 from absynth.study import config as config_lib
-from absynth.study import grid, optim, tune_config
+from absynth.study import grid, optim, protocol_config, tune_config
 from absynth.study.config import sim_config
 from absynth.study.progress import Progress
 
@@ -121,6 +125,17 @@ class Problem:
         )
         self.n_free = n_free
         self._fns = {}
+        # With a [protocol], each batch row is a learning subject's ordered trials and the
+        # loss averages the recorded trials of tune.blocks (default: every recorded one).
+        self.schedule = protocol_config.schedule_of(self.plan, self.plant)
+        if self.schedule is not None:
+            blocks = spec.tune["blocks"]
+            used = (
+                np.ones(self.schedule.n, bool)
+                if blocks is None
+                else np.isin(self.schedule.block, blocks)
+            )
+            self.in_loss = used
 
     # --- batches ---------------------------------------------------------
 
@@ -141,14 +156,17 @@ class Problem:
         repeated on the rows the batch varies its subject on.
         """
         ref_sc, ref_axes = batch.transparent(sc, axes)
-        own = self.engine.run("covariance", ref_sc, ref_axes)
         ref_subject = subj.PRESETS[self.weights["coordination_reference"]]()
         n = batch.batch_size(sc, axes)
-        other = self.engine.run(
-            "covariance",
-            ref_sc._replace(subject=batch.like(ref_subject, ref_axes.subject, n)),
-            ref_axes,
-        )
+        other_sc = ref_sc._replace(subject=batch.like(ref_subject, ref_axes.subject, n))
+        if self.schedule is None:
+            own = self.engine.run("covariance", ref_sc, ref_axes)
+            other = self.engine.run("covariance", other_sc, ref_axes)
+        else:  # the same protocol with the field off: (rows, trials, ...)
+            transparent = np.ones(n, bool)
+            s = self.schedule
+            run = lambda x: self.engine.run_trials("covariance", x, ref_axes, *s.args(transparent))  # noqa: E731
+            own, other = (s.recorded_of(run(x)[1]) for x in (ref_sc, other_sc))
         return {
             "hand": own["hand"],
             "cov": other["normalized_cov"],
@@ -203,12 +221,27 @@ class Problem:
             }
             return terms, m["diverged"]
 
-        f = batch.vmapped(self.plant, cfg, run_axes, one)
-        terms, diverged = f(sc, refs["hand"], refs["cov"])
-        keep = ~(diverged | refs["bad"])
+        if self.schedule is None:
+            f = batch.vmapped(self.plant, cfg, run_axes, one)
+            terms, diverged = f(sc, refs["hand"], refs["cov"])
+            keep = ~(diverged | refs["bad"])
+            bad = ~keep
+        else:
+            s = self.schedule
+            n = refs["hand"].shape[0]
+            run = protocol.trials(self.plant, cfg, run_axes)
+            _, outs = run(
+                sc, learning.naive((n,), jnp.result_type(float)), jnp.zeros(n, bool), s.rows
+            )
+            recorded = jax.tree_util.tree_map(lambda x: x[:, s.recorded], outs["outcome"])
+            terms, diverged = jax.vmap(jax.vmap(one))(recorded, refs["hand"], refs["cov"])
+            keep = ~(diverged | refs["bad"])
+            in_loss = jnp.asarray(self.in_loss)[None, :]
+            bad = ~keep & in_loss  # the trials left out of the loss are not diverged
+            keep = keep & in_loss
         count = jnp.maximum(jnp.sum(keep), 1)
         means = {k: jnp.sum(jnp.where(keep, v, 0.0)) / count for k, v in terms.items()}
-        return sum(means.values()), means | {"diverged": jnp.sum(~keep)}
+        return sum(means.values()), means | {"diverged": jnp.sum(bad)}
 
     def value_and_grad(self, theta, sc, axes, refs, weights=None):
         key = ("grad", self.mode, batch.axes_key(axes))
@@ -278,9 +311,16 @@ def run(spec, run_dir: Path, stream=None, check=None) -> Path:
     )
     rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(spec.effective))
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    s = problem.schedule
+    rows = (
+        f"{problem.plan.n_points} reaches"
+        if s is None
+        else f"{problem.plan.n_points} protocols of {s.n_trials} trials "
+        f"({int(problem.in_loss.sum())} in the loss)"
+    )
     print(
         f"tuning {', '.join(t['free'])} ({problem.n_free} scalars, {problem.mode} mode) over "
-        f"{problem.plan.n_points} reaches, {t['steps']} steps",
+        f"{rows}, {t['steps']} steps",
         file=stream,
     )
 

@@ -19,6 +19,7 @@ TUNE_KEYS = (
     "resample",
     "loss",
     "holdout",
+    "blocks",
 )
 LOSS_KEYS = {
     "hand_path": 1e4,
@@ -94,6 +95,12 @@ def parse(raw, axes):
         out[key] = value
     out["loss"] = _loss(raw.get("loss", {}), free)
     out["holdout"] = _holdout(raw.get("holdout", {}))
+    blocks = raw.get("blocks")
+    if blocks is not None and not (
+        isinstance(blocks, list) and blocks and all(isinstance(b, str) for b in blocks)
+    ):
+        raise ConfigError(f"tune.blocks = {blocks!r}: a list of [[protocol.blocks]] names")
+    out["blocks"] = blocks  # None: every recorded trial (checked against [protocol] later)
     return out
 
 
