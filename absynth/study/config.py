@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from absynth.sim import subject as subj
-from absynth.study import protocol_config, tune_config
+from absynth.study import population, protocol_config, tune_config
 from absynth.study import targets as targets_lib
 from absynth.study import values as values_lib
 from absynth.study.schema import (  # noqa: F401 - ConfigError and SCHEMA are this module's API too
@@ -200,6 +200,8 @@ def resolve(raw: dict) -> SweepSpec:
     fixed, axes = {}, []
     for section in ("controller", "subject", "plant"):
         for key, value in _table(raw, section).items():
+            if (section, key) == ("subject", "population"):
+                continue  # below, once the other subject keys are known
             full = f"{section}.{key}"
             spec = SCHEMA[section].get(key)
             if spec is None:
@@ -215,7 +217,8 @@ def resolve(raw: dict) -> SweepSpec:
                         values={full: [values_lib.check_value(full, spec, v) for v in values]},
                     )
                 )
-    _check_delays(fixed, axes, sim)
+    pop_axis = _population(_table(raw, "subject"), fixed, axes)
+    _check_delays(fixed, axes + ([pop_axis] if pop_axis else []), sim)
     C_rows = {np.shape(v)[0] for a in axes for v in a.values.get("controller.C", [])}
     if len(C_rows) > 1:
         raise ConfigError(
@@ -223,7 +226,7 @@ def resolve(raw: dict) -> SweepSpec:
         )
 
     axes = _zip(axes, raw.get("zip", []))
-    axes = _unique_dims(axes)
+    axes = _unique_dims(axes) + ([pop_axis] if pop_axis else [])
     targets_cfg = _table(raw, "targets")
     targets, check = targets_lib.parse(targets_cfg, rng_seed)
     traces = _table(raw, "traces")
@@ -265,6 +268,26 @@ def resolve(raw: dict) -> SweepSpec:
         tune=tune,
         protocol=protocol,
     )
+
+
+def _population(subject_table, fixed, axes):
+    """``subject.population`` as one zipped axis, the ``subject`` dimension (or None)."""
+    if "population" not in subject_table:
+        return None
+    pop = population.parse(subject_table["population"], subject_table)
+    varied = [k for a in axes for k in a.keys if k.startswith("subject.")]
+    if varied:
+        raise ConfigError(
+            f"{varied[0]}: an axis beside subject.population; vary it in "
+            "subject.population.vary, or fix it"
+        )
+    fixed["subject.preset"] = pop["preset"]
+    values = population.sample(pop)
+    checked = {}
+    for key, vals in values.items():
+        spec = SCHEMA["subject"][key.split(".")[1]]
+        checked[key] = [values_lib.check_value(key, spec, v) for v in vals]
+    return Axis(dim="subject", keys=tuple(checked), values=checked)
 
 
 def _check_delays(fixed, axes, sim):

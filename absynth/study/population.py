@@ -1,0 +1,145 @@
+"""A population of simulated subjects: ``[subject] population = { ... }``.
+
+    [subject]
+    population = { n = 64, seed = 1, preset = "healthy", sex = "both",
+                   vary = { synergy_stiffness = [0.8, 3.0], feedback_delay = [0.03, 0.06],
+                            learning_rate_slow = { normal = [0.02, 0.005] } } }
+
+samples ``n`` subjects reproducibly from ``seed``. Anthropometry: each subject's
+sex (``sex = "both"``: male or female with equal odds; or all ``"male"`` or all
+``"female"``), then stature and body mass from that sex's distribution, a
+bivariate normal of stature and ln(mass) with the ANSUR II statistics below.
+Behavioural parameters: every key of ``vary`` is a continuous scalar subject
+parameter drawn uniformly from ``[low, high]`` or from ``{ normal = [mean, sd] }``
+(clipped to the parameter's allowed range); ``height`` or ``mass`` in ``vary``
+replaces the anthropometric draw. Everything else is the preset's (or the
+``[subject]`` table's fixed value).
+
+The sample becomes one zipped axis, the ``subject`` dimension of ``metrics.nc``,
+whose sampled values are coordinates (``ds.where(ds.height > 1.8)``); it is
+batched into the compiled program like any other axis (no recompile per
+subject). The subjects' references are their own transparent reaches.
+"""
+
+import numpy as np
+
+from absynth.sim import subject as subj
+from absynth.study.schema import SCHEMA, ConfigError, _is_int, _is_number, _unknown
+
+POPULATION_KEYS = ("n", "seed", "preset", "sex", "vary")
+SEXES = ("both", "male", "female")
+MAX_SUBJECTS = 100_000
+
+# ANSUR II (Gordon et al. 2014, US Army Natick TR-15/007; 4082 men, 1986 women,
+# 17-58 years), as collected in shared/MOTOR.md: stature mean and SD [m], body mass
+# mean [kg], SD of ln(mass), stature-mass correlation (used for stature-ln(mass)).
+# A military sample: a civilian or patient population is heavier and wider.
+ANSUR_II = {
+    "male": {"height": (1.756, 0.069), "mass": 85.5, "ln_mass_sd": 0.16, "r": 0.47},
+    "female": {"height": (1.628, 0.064), "mass": 67.8, "ln_mass_sd": 0.16, "r": 0.53},
+}
+# Continuous scalar subject parameters a population may vary (not the 0/1 sex,
+# the vectors, or what the plan needs fixed).
+VARIABLE = tuple(
+    name for name, info in subj.SUBJECT_INFO.items() if info.shape == () and name not in ("female",)
+)
+
+
+def parse(raw, subject_table: dict) -> dict:
+    """Validate ``subject.population``; ``{"n", "seed", "preset", "sex", "vary"}``."""
+    where = "subject.population"
+    if not isinstance(raw, dict):
+        raise ConfigError(
+            f"{where} = {raw!r}: a table, e.g. {{ n = 16, seed = 1, vary = "
+            "{ synergy_stiffness = [0.8, 3.0] } }"
+        )
+    for key in raw:
+        if key not in POPULATION_KEYS:
+            raise ConfigError(_unknown(f"{where}.{key}", [f"{where}.{k}" for k in POPULATION_KEYS]))
+    n = raw.get("n")
+    if not (_is_int(n) and 1 <= n <= MAX_SUBJECTS):
+        raise ConfigError(f"{where}.n = {n!r}: the number of subjects, in [1, {MAX_SUBJECTS}]")
+    seed = raw.get("seed", 0)
+    if not (_is_int(seed) and 0 <= seed < 2**32):
+        raise ConfigError(f"{where}.seed = {seed!r}: an integer in [0, 2^32)")
+    preset = raw.get("preset", subject_table.get("preset", "healthy"))
+    if preset not in subj.PRESETS:
+        raise ConfigError(f"{where}.preset = {preset!r}: one of {', '.join(sorted(subj.PRESETS))}")
+    if "preset" in subject_table and subject_table["preset"] != preset:
+        raise ConfigError(
+            f"{where}.preset = {preset!r} and subject.preset = {subject_table['preset']!r}: "
+            "give the population's preset once"
+        )
+    sex = raw.get("sex", "both")
+    if sex not in SEXES:
+        raise ConfigError(f"{where}.sex = {sex!r}: one of {', '.join(SEXES)}")
+    vary = raw.get("vary", {})
+    if not isinstance(vary, dict):
+        raise ConfigError(f"{where}.vary = {vary!r}: a table of parameter = range")
+    ranges = {}
+    for key, value in vary.items():
+        full = f"{where}.vary.{key}"
+        if key not in VARIABLE:
+            raise ConfigError(_unknown(full, VARIABLE, "parameter a population can vary"))
+        if key in subject_table:
+            raise ConfigError(
+                f"{full}: subject.{key} is also given in [subject]; a population parameter "
+                "is fixed or varied, not both"
+            )
+        ranges[key] = _range(full, SCHEMA["subject"][key], value)
+    if "sex" in subject_table:
+        raise ConfigError(
+            f"subject.sex with {where}: the population draws sex ({where}.sex = {sex!r})"
+        )
+    return {"n": n, "seed": seed, "preset": preset, "sex": sex, "vary": ranges}
+
+
+def _range(where, spec, value):
+    """``("uniform", low, high)`` or ``("normal", mean, sd)``, inside the parameter's range."""
+    allowed = f"[low, high] or {{ normal = [mean, sd] }} within {spec.allowed()}"
+    if isinstance(value, list):
+        ok = len(value) == 2 and all(_is_number(v) for v in value) and value[0] <= value[1]
+        if not ok or value[0] < spec.low or value[1] > spec.high:
+            raise ConfigError(f"{where} = {value!r}: {allowed}")
+        return ("uniform", float(value[0]), float(value[1]))
+    if isinstance(value, dict) and set(value) == {"normal"}:
+        v = value["normal"]
+        ok = isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v) and v[1] >= 0
+        if not ok or not spec.low <= v[0] <= spec.high:
+            raise ConfigError(f"{where} = {value!r}: {allowed} (sd >= 0, the mean inside)")
+        return ("normal", float(v[0]), float(v[1]))
+    raise ConfigError(f"{where} = {value!r}: {allowed}")
+
+
+def sample(pop: dict) -> dict:
+    """``{"subject.<name>": list of n values}``: the population's subjects, reproducibly.
+
+    Subject ``i`` is drawn from its own generator, ``default_rng([seed, i])``, in a
+    fixed order (sex, anthropometry, then the varied keys sorted by name): the
+    first 8 subjects of a population of 256 are the population of 8 with the same
+    seed, and adding a key to ``vary`` changes no subject's anthropometry.
+    """
+    n, keys = pop["n"], sorted(pop["vary"])
+    draws = {k: np.empty(n) for k in ("height", "mass", *keys)}
+    female = np.zeros(n, bool)
+    for i in range(n):
+        rng = np.random.default_rng([pop["seed"], i])
+        u = rng.random()
+        female[i] = pop["sex"] == "female" or (pop["sex"] == "both" and u < 0.5)
+        t = ANSUR_II["female" if female[i] else "male"]
+        z1, z2 = rng.standard_normal(2)
+        mu_h, sd_h = t["height"]
+        s = t["ln_mass_sd"]
+        mu_m = np.log(t["mass"]) - s**2 / 2  # so that the mean mass is the table's
+        draws["height"][i] = mu_h + sd_h * z1
+        draws["mass"][i] = np.exp(mu_m + s * (t["r"] * z1 + np.sqrt(1 - t["r"] ** 2) * z2))
+        for key in keys:
+            kind, a, b = pop["vary"][key]
+            draws[key][i] = rng.uniform(a, b) if kind == "uniform" else rng.normal(a, b)
+    out = {"subject.sex": ["female" if f else "male" for f in female]}
+    return out | {f"subject.{k}": _clip(k, v).tolist() for k, v in draws.items()}
+
+
+def _clip(key, values):
+    info = subj.SUBJECT_INFO[key]
+    return np.clip(values, info.low, info.high)

@@ -1,0 +1,115 @@
+"""Populations of simulated subjects: reproducible, within range, ANSUR II-like, labelled,
+and each subject in the batch the same as that subject run alone."""
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from absynth.study import config, grid, population
+from absynth.study.config import ConfigError
+
+POP = "population = {{ n = {n}, seed = {seed}, vary = {{ feedback_delay = [0.03, 0.06] }} }}"
+
+
+def _sample(n, seed, **extra):
+    return population.sample(population.parse({"n": n, "seed": seed, **extra}, {}))
+
+
+def test_sampling_is_reproducible_and_each_subject_its_own():
+    a, b = _sample(16, 7), _sample(16, 7)
+    assert a == b
+    assert a["subject.height"] != _sample(16, 8)["subject.height"]
+    big = _sample(64, 7)
+    assert {k: v[:16] for k, v in big.items()} == a  # subject i does not depend on n
+
+
+def test_anthropometry_follows_ansur_ii_by_sex():
+    s = _sample(4000, 11)
+    sex, h, m = (np.asarray(s[k]) for k in ("subject.sex", "subject.height", "subject.mass"))
+    assert 0.45 < np.mean(sex == "female") < 0.55
+    for name, t in population.ANSUR_II.items():
+        rows = sex == name
+        assert np.mean(h[rows]) == pytest.approx(t["height"][0], abs=0.005)
+        assert np.std(h[rows]) == pytest.approx(t["height"][1], rel=0.1)
+        assert np.mean(m[rows]) == pytest.approx(t["mass"], rel=0.02)
+        assert np.corrcoef(h[rows], np.log(m[rows]))[0, 1] == pytest.approx(t["r"], abs=0.06)
+
+
+def test_varied_parameters_stay_in_their_ranges():
+    s = _sample(500, 2, vary={"feedback_delay": [0.03, 0.06], "noise_sd": {"normal": [0.1, 0.5]}})
+    delay, noise = np.asarray(s["subject.feedback_delay"]), np.asarray(s["subject.noise_sd"])
+    assert delay.min() >= 0.03 and delay.max() <= 0.06 and np.ptp(delay) > 0.025
+    assert noise.min() >= 0.0 and noise.max() <= 1.0  # clipped to the parameter's range
+
+
+def test_the_subject_dimension_carries_the_sampled_values():
+    spec = config.loads("[subject]\n" + POP.format(n=5, seed=1))
+    plan = grid.make_plan(spec)
+    assert plan.dims[0] == "subject" and plan.shape[0] == 5
+    coords = grid.coordinates(plan)
+    for name in ("sex", "height", "mass", "feedback_delay"):
+        assert coords[name][0] == ("subject",) and len(coords[name][1]) == 5
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ("population = 3", "subject.population = 3: a table"),
+        ("population = { seed = 1 }", "subject.population.n = None: the number of subjects"),
+        ("population = { n = 4, size = 2 }", "subject.population.size: unknown key"),
+        ('population = { n = 4, sex = "any" }', "subject.population.sex = 'any': one of both"),
+        (
+            "population = { n = 4, vary = { feedback_delay = [0.06, 0.03] } }",
+            "subject.population.vary.feedback_delay = [0.06, 0.03]: [low, high]",
+        ),
+        (
+            "population = { n = 4, vary = { feedback_delay = [0.0, 0.5] } }",
+            "subject.population.vary.feedback_delay = [0.0, 0.5]: [low, high] or",
+        ),
+        (
+            "population = { n = 4, vary = { synergy = [0, 1] } }",
+            "subject.population.vary.synergy: unknown parameter a population can vary",
+        ),
+        (
+            "height = 1.8\npopulation = { n = 4, vary = { height = [1.6, 1.9] } }",
+            "subject.height is also given in [subject]",
+        ),
+        ("mass = [60.0, 80.0]\npopulation = { n = 4 }", "subject.mass: an axis beside"),
+        (
+            'preset = "patient"\npopulation = { n = 4, preset = "healthy" }',
+            "give the population's preset once",
+        ),
+    ],
+)
+def test_bad_populations_are_refused_with_the_key_named(table, message):
+    with pytest.raises(ConfigError) as e:
+        config.loads(f"[subject]\n{table}\n")
+    assert message in str(e.value)
+
+
+def test_each_subject_in_the_batch_is_that_subject_run_alone(tmp_path):
+    from absynth.study import sweep
+
+    base = '[run]\nname = "p"\n[sim]\nduration = 0.3\n[controller]\nk = 1.0\n'
+    base += "C = [[0, 1, 0, 3]]\n[targets]\npoints = [[0.10, 0.30, -0.20]]\n"
+    pop_spec = config.loads(base + "[subject]\n" + POP.format(n=3, seed=5))
+    sweep.run(pop_spec, tmp_path / "pop")
+    with xr.open_dataset(tmp_path / "pop" / "metrics.nc", engine="scipy") as ds:
+        ds = ds.load()
+    assert ds.where(ds.height > 0, drop=True).sizes["subject"] == 3
+    one = {k.split(".")[1]: v[1] for k, v in pop_spec.axes[-1].values.items()}
+    alone_text = (
+        base
+        + "[subject]\n"
+        + "\n".join(
+            f"{k} = {v!r}" if isinstance(v, str) else f"{k} = {v:.17g}" for k, v in one.items()
+        ).replace("'", '"')
+    )
+    sweep.run(config.loads(alone_text), tmp_path / "alone")
+    with xr.open_dataset(tmp_path / "alone" / "metrics.nc", engine="scipy") as alone:
+        alone = alone.load()
+    for name in ("constraint_residual", "cuff_force_wrist", "mean_power", "movement_time"):
+        np.testing.assert_allclose(
+            ds[name].isel(subject=1).values, alone[name].values, rtol=1e-5, err_msg=name
+        )
+    assert float(np.ptp(ds["cuff_force_wrist"].values)) > 0  # the subjects differ
