@@ -210,19 +210,18 @@ def cmd_report(args) -> int:
 def cmd_paper(args) -> int:
     from absynth.study import config as config_lib
 
-    run_dir = _run_dir(args.out, f"paper-{args.subject}")
+    many = args.subjects is not None
+    run_dir = _run_dir(args.out, f"paper-{args.subject}" + (f"-{args.subjects}" if many else ""))
     from absynth import jaxenv
-    from absynth.study import paper
+    from absynth.study import paper, paper_population
 
     jaxenv.enable_compilation_cache(args.cache)
+    options = {"familiarisation": args.familiarisation, "washout": args.washout}
     try:
-        paper.run(
-            args.subject,
-            run_dir,
-            args.set,
-            familiarisation=args.familiarisation,
-            washout=args.washout,
-        )
+        if many:
+            paper_population.run(args.subject, args.subjects, run_dir, args.set, **options)
+        else:
+            paper.run(args.subject, run_dir, args.set, **options)
     except (config_lib.ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     if not args.no_report:

@@ -210,6 +210,7 @@ def paper(sub):
         "claim of the seed's section III-C beside the simulated numbers, a verdict computed "
         "from them, the test used) and the report with the seed's Figs. 4-10 regenerated.",
         epilog="Examples:\n  absynth paper\n  absynth paper --subject patient\n"
+        "  absynth paper --subjects 8                 # the protocol on 8 simulated people\n"
         "  absynth paper --set subject.synergy_stiffness=4 --out results/paper-stiff",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -239,6 +240,16 @@ def paper(sub):
         metavar="N",
         help="transparent trials after mode 3, whose after-effect is a prediction beyond "
         "the seed (default: a mode's block, familiarisation + pointings)",
+    )
+    pp.add_argument(
+        "--subjects",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run the protocol on N simulated subjects (a population of the --subject "
+        "preset: sex, stature and mass from ANSUR II, the reflex delay in 30-60 ms; "
+        "--set subject.population.seed=S draws another) and test every claim on subject "
+        "means, with the share of subjects for whom it holds",
     )
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
     _add_cache(pp)

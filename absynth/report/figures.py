@@ -17,7 +17,9 @@ from absynth.sim.metrics import METRICS  # noqa: E402
 
 JOINTS = ("q1 abduction", "q2 int. rotation", "q3 flexion", "q4 elbow")
 PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
-NON_GRID = ("target", "rep", "trial")  # a [protocol]'s trials have their own figure
+# Not axes of a map: targets and seeds pool; a [protocol]'s trials and a population's
+# subjects have their own figures.
+NON_GRID = ("target", "rep", "trial", "subject")
 plt.rcParams.update(
     {
         "figure.dpi": 110,
@@ -489,4 +491,55 @@ def sweep_learning(ds):
         else ""
     )
     fig.suptitle(f"the protocol's recorded trials, mean over targets and seeds{more}")
+    return fig
+
+
+SUBJECT_OUTCOMES = (
+    ("constraint_residual", "residual of its C [-]"),
+    ("cuff_force", "cuff force, upper + wrist [N]"),
+    ("abs_power", "|mean power| [W]"),
+    ("hand_path_dev_rms", "hand path dev. [mm]"),
+    ("movement_time", "movement time [s]"),
+)
+
+
+def subject_distributions(ds):
+    """Across-subject distributions of each subject's mean outcome, per mode or setting."""
+    if "subject" not in ds.dims:
+        return None
+    pooled = [d for d in ("target", "rep", "trial") if d in ds.dims]
+    means = ds.mean(pooled, skipna=True)
+    values = {
+        "constraint_residual": means["constraint_residual"],
+        "cuff_force": means["cuff_force_upper"] + means["cuff_force_wrist"],
+        "abs_power": abs(ds["mean_power"]).mean(pooled, skipna=True),
+        "hand_path_dev_rms": means["hand_path_dev_rms"] * 1e3,
+        "movement_time": means["movement_time"],
+    }
+    if "mode" in ds.dims:
+        groups = [(str(m), {"mode": i}) for i, m in enumerate(ds["mode"].values)]
+    else:
+        grid = [d for d in ds["hand_path_dev_rms"].dims if d not in NON_GRID]
+        combos = list(np.ndindex(*[ds.sizes[d] for d in grid]))[:MAX_CURVES]
+        groups = [
+            (
+                " ".join(_dim_label(ds, d, i) for d, i in zip(grid, c, strict=True)) or "all",
+                dict(zip(grid, c, strict=True)),
+            )
+            for c in combos
+        ]
+    fig, axes = plt.subplots(1, 5, figsize=(14.0, 3.4), constrained_layout=True)
+    for ax, (key, ylabel) in zip(axes, SUBJECT_OUTCOMES, strict=True):
+        data = [values[key].isel(sel).values.ravel() for _, sel in groups]
+        data = [d[np.isfinite(d)] for d in data]
+        ax.boxplot(data, showfliers=False)
+        for i, d in enumerate(data):
+            jitter = np.linspace(-0.15, 0.15, len(d)) if len(d) > 1 else np.zeros(len(d))
+            ax.plot(i + 1 + jitter, d, "o", ms=2.5, color="tab:blue", alpha=0.6)
+        ax.set_xticks(range(1, len(groups) + 1), [g for g, _ in groups], rotation=45, ha="right")
+        ax.set_ylabel(ylabel)
+    fig.suptitle(
+        f"across {ds.sizes['subject']} simulated subjects: each dot one subject's mean over "
+        f"its {', '.join(pooled)}"
+    )
     return fig

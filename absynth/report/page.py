@@ -156,6 +156,15 @@ def _sweep_figures(rep, ds):
             figures.distributions(ds, metric),
             f"Spread of {metric} over targets and noise seeds, one box per setting.",
         )
+    if "subject" in ds.dims:
+        rep.add(
+            "population",
+            "subject_distributions",
+            figures.subject_distributions(ds),
+            "Across-subject distributions of the outcomes: the residual of the C each "
+            "setting imposes, the cuff force, the field's power, the hand's deviation from "
+            "its transparent path and the movement time, one dot per simulated subject.",
+        )
     if "trial" in ds.dims:
         rep.add(
             "learning",

@@ -250,3 +250,53 @@ def test_protocol_refuses_controller_overrides_and_axes():
         paper.protocol_spec("healthy", ["controller.k=2"])
     with pytest.raises(ConfigError, match="not axes"):
         paper.protocol_spec("healthy", ["subject.height=[1.6, 1.8]"])
+
+
+@pytest.fixture(scope="module")
+def population_run(tmp_path_factory):
+    """The protocol on 3 subjects who are all the healthy preset (their noise seeds differ)."""
+    from absynth.study import paper_population
+
+    out = tmp_path_factory.mktemp("paper") / "population"
+    preset = "{ height = [1.75, 1.75], mass = [75.0, 75.0], feedback_delay = [0.05, 0.05] }"
+    paper_population.run(
+        "healthy",
+        3,
+        out,
+        [
+            f"run.repetitions={POINTINGS}",
+            "sim.duration=1.5",
+            "subject.population.sex=male",
+            f"subject.population.vary={preset}",
+        ],
+        familiarisation=PAPER_PRACTICE,
+    )
+    return out
+
+
+def test_each_subject_of_a_population_runs_the_single_subject_protocol(population_run, paper_run):
+    pop, one = _open(population_run / "metrics.nc"), _open(paper_run / "metrics.nc")
+    assert dict(pop.sizes) == {"subject": 3, "mode": 5, "rep": POINTINGS}
+    assert {"sex", "height", "mass", "feedback_delay"} <= set(pop.coords)
+    # Subject 0 has the single protocol's seeds: the same numbers, mode by mode.
+    for name in ("constraint_residual", "cuff_force_wrist", "mean_power", "movement_time"):
+        np.testing.assert_allclose(
+            pop[name].isel(subject=0).values, one[name].values, rtol=2e-4, atol=1e-6, err_msg=name
+        )
+    # The others are the same person on other noise: other numbers.
+    assert float(abs(pop["cuff_force_wrist"].isel(subject=1) - one["cuff_force_wrist"]).max()) > 0
+
+
+def test_population_claims_are_on_subject_means_with_the_share_that_holds(population_run):
+    manifest = json.loads((population_run / "manifest.json").read_text())
+    assert manifest["subjects"] == 3 and len(manifest["per_subject_verdicts"]) == 3
+    shares = manifest["share_of_subjects"]
+    assert set(shares) == set(manifest["verdicts"])
+    for claim, share in shares.items():
+        if share != "-":
+            held, of = (int(x) for x in share.split("/"))
+            assert 0 <= held <= of <= 3
+            per = [v[claim] for v in manifest["per_subject_verdicts"]]
+            assert held == sum(v in (claims.REPRODUCED, claims.HOLDS) for v in per)
+    text = (population_run / "claims.md").read_text()
+    assert "share of subjects" in text and manifest["summary"] in text

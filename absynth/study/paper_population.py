@@ -1,0 +1,356 @@
+"""The seed's protocol on a population of simulated subjects: ``absynth paper --subjects N``.
+
+Every subject runs the whole protocol of ``absynth paper`` (practice, 8 recorded
+pointings per mode, the wash-out after mode 3), learning across its trials: the
+subjects are the lanes of one compiled scan over trials, so N subjects cost one
+program, not N. Each subject's mode 1 identifies its own coupling, which its
+mode 2 (and its PCA one, mode 2b) imposes; modes 3 and 4 impose the same C on
+everyone. Each subject has its own noise seeds.
+
+The claims are then tested twice (``absynth.study.claims``, its thresholds
+unchanged):
+
+* on subject means, paired across subjects: each subject's mean over its 8
+  pointings is one observation, so the effect sizes and intervals are those of
+  the population, not of one person's pointings;
+* per subject, on its own 8 pointings, as ``absynth paper`` does: the share of
+  subjects for whom each claim holds.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from absynth.sim import batch, learning, metrics
+from absynth.sim import plant as plant_lib
+from absynth.sim import protocol as trials_lib
+from absynth.sim import subject as subj
+from absynth.store import datasets, rundir, tomlfile
+from absynth.study import claims as claims_lib
+from absynth.study import config as config_lib
+from absynth.study import grid, identify
+from absynth.study import paper as paper_lib
+from absynth.study.config import sim_config
+
+# What varies between the simulated subjects by default, besides sex, stature and
+# mass (ANSUR II, study/population.py): the reflex delay over the long-latency
+# range the subject's default sits in (30-60 ms; Pruszynski & Scott 2012).
+DEFAULT_VARY = {"feedback_delay": [0.03, 0.06]}
+POPULATION_SEED = 1
+NOISE_SEED_STRIDE = 7919  # lane i's seeds start at i * this (apart from every trial offset)
+
+
+def population_spec(subject_name, n_subjects, overrides=(), seed=POPULATION_SEED):
+    """The protocol's population as a spec: one ``subject`` axis, one target."""
+    for item in overrides:
+        if item.strip().startswith("controller."):
+            raise config_lib.ConfigError(
+                f"--set {item!r}: the protocol's modes set the controller; override "
+                "subject., plant., sim., run."
+            )
+    raw = {
+        "run": {"name": f"paper_{subject_name}_{n_subjects}", "seed": 0, "repetitions": 8},
+        "subject": {
+            "population": {
+                "n": n_subjects,
+                "seed": seed,
+                "preset": subject_name,
+                "vary": dict(DEFAULT_VARY),
+            }
+        },
+        "targets": {"points": [subj.PAPER_TARGET.tolist()]},
+    }
+    spec = config_lib.resolve(config_lib.apply_overrides(raw, overrides))
+    others = [a.dim for a in spec.axes if a.dim != "subject"]
+    if others:
+        raise config_lib.ConfigError(
+            f"{others[0]}: the protocol runs one target on the population; give fixed "
+            "values, not axes"
+        )
+    if len(spec.targets) != 1:
+        raise config_lib.ConfigError("targets: the protocol points at one target")
+    return spec
+
+
+def run(
+    subject_name,
+    n_subjects: int,
+    run_dir: Path,
+    overrides=(),
+    stream=None,
+    familiarisation: int = paper_lib.FAMILIARISATION,
+    washout: int | None = None,
+) -> Path:
+    """Run the protocol on ``n_subjects`` simulated subjects into ``run_dir``."""
+    stream = sys.stderr if stream is None else stream
+    if n_subjects < 1:
+        raise config_lib.ConfigError(f"--subjects {n_subjects}: at least 1 subject")
+    if familiarisation < 0 or (washout is not None and washout < 1):
+        raise config_lib.ConfigError(
+            f"familiarisation = {familiarisation}, washout = {washout}: familiarisation "
+            "is a whole number >= 0, washout >= 1"
+        )
+    spec = population_spec(subject_name, n_subjects, overrides)
+    rundir.prepare_run_dir(Path(run_dir), resume=False)
+    run_dir = Path(run_dir)
+    p = plant_lib.build_plant(dt=spec.sim["dt"])
+    cfg = sim_config(spec)
+    plan = grid.make_plan(spec)
+    n_pointings = spec.run["repetitions"]
+    # One lane per subject: rep 0, the target; its pointings are ordered trials.
+    lanes = np.ravel_multi_index(
+        (np.arange(n_subjects), np.zeros(n_subjects, int), np.zeros(n_subjects, int)), plan.shape
+    )
+    sc, axes = plan.scenarios(lanes, p)
+    C0 = np.broadcast_to(np.asarray(paper_lib.HEALTHY_C, float), (n_subjects, 1, 4))
+    sc = sc._replace(
+        field=batch.field(0.0, 0.0, C0),
+        seed=np.arange(n_subjects, dtype=np.uint32) * NOISE_SEED_STRIDE,
+    )
+    axes = axes._replace(field=batch.UNBATCHED_FIELD._replace(C=0), seed=0)
+    manifest = rundir.new_manifest("paper", spec)
+    manifest.update(subject=subject_name, subjects=n_subjects, pointings_per_mode=n_pointings)
+    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(spec.effective))
+    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+
+    engine = batch.Engine(p, cfg, jax.devices(), log=None)
+    washout = n_pointings + familiarisation if washout is None else washout
+    learner = learning.naive((n_subjects,), np.float32)
+    blocks = []  # (name, first recorded trial, C, outputs (subjects, T, ...))
+
+    def simulate(name, k, eps, C, trials=None):
+        """A block for every subject: ``C`` None: each subject's own (the lanes' C)."""
+        nonlocal learner
+        practice = familiarisation if trials is None else trials
+        recorded = 0 if trials is not None else n_pointings
+        offsets = np.concatenate(
+            [
+                paper_lib._PRACTICE_SEEDS * (len(blocks) + 1) + np.arange(practice),
+                plan.seeds[:recorded],
+            ]
+        )
+        rows = trials_lib.block(practice + recorded, k=k, eps=eps, C=C, seed_offsets=offsets)
+        learner, out = engine.run_trials("outcome", sc, axes, rows, learner)
+        blocks.append((name, practice if trials is None else 0, C, out))
+        return jax.tree_util.tree_map(lambda x: x[:, practice:], out["outcome"])
+
+    print(
+        f"the seed's protocol on {n_subjects} simulated {subject_name} subjects, "
+        f"{n_pointings} pointings per mode after {familiarisation} practice trials, "
+        f"{washout} wash-out trials after mode 3",
+        file=stream,
+    )
+    t_start = time.perf_counter()
+    outs = {"mode 1": simulate("mode 1", 0.0, 0.0, paper_lib.HEALTHY_C)}
+    cov1 = _subject_covs(outs["mode 1"])  # (subjects, 4, 4), each pooled over its pointings
+    own = [identify.most_linear_pair(c) for c in cov1]
+    own_C = np.array([[o["C"]] for o in own], float)
+    own_pca = np.array([identify.pca_constraint(c, rows=1)[0] for c in cov1], float)
+    pooled_best = identify.most_linear_pair(cov1.mean(0))
+    pooled_pca, pooled_unexplained = identify.pca_constraint(cov1.mean(0), rows=1)
+    protocol = paper_lib.modes([pooled_best["C"]], pooled_pca.tolist(), subject_name)
+    protocol[0] = (
+        "mode 1",
+        "transparent (residual: of each subject's identified C)",
+        0.0,
+        0.0,
+        own_C,
+    )
+    protocol[1] = ("mode 2", "each subject's identified coupling imposed", 1.0, 0.0, own_C)
+    protocol[2] = ("mode 2b", "each subject's PCA coupling imposed", 1.0, 0.0, own_pca)
+    for name, _, k, eps, C in protocol[1:]:
+        if name in ("mode 2", "mode 2b"):
+            sc = sc._replace(field=sc.field._replace(C=np.asarray(C, float)))
+            outs[name] = simulate(name, k, eps, None)
+        else:
+            outs[name] = simulate(name, k, eps, C)
+        print(f"  {name} done", file=stream)
+        if name == "mode 3":
+            simulate("wash-out", 0.0, 0.0, C, trials=washout)
+            print("  wash-out done", file=stream)
+    simulated_s = time.perf_counter() - t_start
+
+    ref = outs["mode 1"].hand  # (subjects, pointings, S, 3): each pointing's transparent twin
+    values, residual_of = {}, {}
+    imposed = protocol[3][4]
+    for name, _, _, _, C in protocol:
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), outs[name])
+        m = engine.score(flat, ref.reshape((-1,) + ref.shape[2:]))
+        m = {k: v.reshape(n_subjects, n_pointings) for k, v in m.items()}
+        m["constraint_residual"] = _residual_per_subject(C, outs[name].sums)
+        values[name] = m
+        residual_of[name] = _residual_per_subject(imposed, outs[name].sums)
+    ds = dataset(protocol, values, plan, spec)
+    rundir.atomic_write_bytes(run_dir / "metrics.nc", datasets.to_netcdf(ds))
+    covs = {m: _subject_covs(outs[m]) for m, *_ in protocol}
+    per_pointing = {m: metrics.velocity_covariance(outs[m].sums) for m, *_ in protocol}
+    built_in = np.asarray(plan.subjects()[0].synergy, float)
+
+    # On subject means, paired across subjects.
+    means = claims_lib.Protocol(
+        modes=[
+            (n, d, k, e, np.asarray(C, float).mean(0) if np.ndim(C) == 3 else C)
+            for n, d, k, e, C in protocol
+        ],
+        values={m: {k: np.nanmean(v, axis=1) for k, v in values[m].items()} for m in values},
+        covs={m: c.mean(0) for m, c in covs.items()},
+        per_pointing=covs,
+        identified=pooled_best,
+        built_in=built_in,
+        residual_of={m: np.nanmean(r, axis=1) for m, r in residual_of.items()},
+        subject=subject_name,
+    )
+    table = claims_lib.claims(means)
+    # Per subject, on its own pointings.
+    held = {c["claim"]: 0 for c in table}
+    testable = {c["claim"]: 0 for c in table}
+    per_subject = []
+    for s in range(n_subjects):
+        one = claims_lib.Protocol(
+            modes=[
+                (n, d, k, e, np.asarray(C, float)[s] if np.ndim(C) == 3 else C)
+                for n, d, k, e, C in protocol
+            ],
+            values={m: {k: v[s] for k, v in values[m].items()} for m in values},
+            covs={m: c[s] for m, c in covs.items()},
+            per_pointing={m: c[s] for m, c in per_pointing.items()},
+            identified=own[s],
+            built_in=built_in,
+            residual_of={m: r[s] for m, r in residual_of.items()},
+            subject=subject_name,
+        )
+        verdicts = {c["claim"]: c["verdict"] for c in claims_lib.claims(one)}
+        per_subject.append(verdicts)
+        for claim, v in verdicts.items():
+            if claim in held and v != claims_lib.UNTESTABLE:
+                testable[claim] += 1
+                held[claim] += v in (claims_lib.REPRODUCED, claims_lib.HOLDS)
+    for c in table:
+        n_ok, n_t = held[c["claim"]], testable[c["claim"]]
+        c["share"] = f"{n_ok}/{n_t}" if n_t else "-"
+    ident = {
+        "per_subject": [{"most_linear_pair": o, "pca_C": c.tolist()} for o, c in zip(own, own_pca)],
+        "pooled_mode_1": identify.pairwise(cov1.mean(0)),
+        "pooled_most_linear_pair": pooled_best,
+        "pooled_pca_C": pooled_pca.tolist(),
+        "pooled_pca_unexplained_share": pooled_unexplained,
+    }
+    rundir.atomic_write_json(run_dir / "identification.json", ident)
+    text = claims_markdown(table, means, ident, n_subjects, n_pointings, ds)
+    rundir.atomic_write_text(run_dir / "claims.md", text)
+    manifest.update(
+        status="complete",
+        verdicts={c["claim"]: c["verdict"] for c in table},
+        share_of_subjects={c["claim"]: c["share"] for c in table},
+        per_subject_verdicts=per_subject,
+        summary=claims_lib.summary_line(table),
+        familiarisation=familiarisation,
+        washout=washout,
+    )
+    compile_s = sum(engine.compile_s.values())
+    manifest["timings"] = {
+        "compile_s": engine.compile_s,
+        "run_s": simulated_s - compile_s,
+        "wall_s": time.perf_counter() - t_start,
+    }
+    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    print(text, file=stream)
+    return run_dir
+
+
+def _subject_covs(out):
+    """(subjects, 4, 4): each subject's joint-velocity covariance pooled over its pointings."""
+    pooled = type(out.sums)(*(np.asarray(x).sum(1) for x in out.sums))
+    return np.asarray(metrics.velocity_covariance(pooled))
+
+
+def _residual_per_subject(C, sums):
+    """(subjects, pointings) residual of ``C`` (one matrix, or one per subject)."""
+    C = np.asarray(C, float)
+    out = []
+    for s in range(np.shape(sums.steps)[0]):
+        one = type(sums)(*(np.asarray(x)[s] for x in sums))
+        out.append(metrics.constraint_residual_of(C[s] if C.ndim == 3 else C, one))
+    return np.stack(out)
+
+
+def dataset(protocol, values, plan, spec):
+    """``metrics.nc``: (subject, mode, rep), the sampled subject values as coordinates."""
+    names = [m[0] for m in protocol]
+    coords = {
+        "mode": ("mode", np.array(names)),
+        "mode_description": ("mode", np.array([m[1] for m in protocol])),
+        "k": ("mode", np.array([m[2] for m in protocol], float)),
+        "eps": ("mode", np.array([m[3] for m in protocol], float)),
+        "rep": ("rep", np.arange(plan.shape[-1])),
+        "seed": ("rep", plan.seeds.astype(np.int32)),
+    }
+    all_coords = grid.coordinates(plan)
+    for name, (dims, vals) in all_coords.items():
+        if dims == ("subject",) or name == "subject":
+            coords[name] = ("subject", np.asarray(vals))
+    data = {
+        k: np.stack([values[m][k] for m in names], axis=1) for k in metrics.METRIC_NAMES
+    }  # (subject, mode, rep)
+    attrs = {
+        "title": f"absynth paper {spec.name}",
+        "config_hash": spec.config_hash(),
+        "config": json.dumps(spec.effective, sort_keys=True),
+    }
+    excluded = data["diverged"].astype(bool)
+    return datasets.metrics_dataset(("subject", "mode", "rep"), coords, data, excluded, attrs)
+
+
+def claims_markdown(table, p, ident, n_subjects, n_pointings, ds) -> str:
+    best = ident["pooled_most_linear_pair"]
+    pairs = [tuple(s["most_linear_pair"]["pair"]) for s in ident["per_subject"]]
+    counts = {q: pairs.count(q) for q in dict.fromkeys(pairs)}
+    lines = [
+        f"# The seed's claims on {n_subjects} simulated {p.subject} subjects",
+        "",
+        f"**On subject means: {claims_lib.summary_line(table)}.**",
+        "",
+        f"Each subject ran the whole protocol ({n_pointings} pointings per mode, practice, "
+        "wash-out), learning across its trials. 'simulated' and the verdict are computed on "
+        "subject means (each subject's mean over its pointings is one observation), paired "
+        f"across the {n_subjects} subjects, with the thresholds of `absynth paper` "
+        "(absynth/study/claims.py); 'share' is the number of subjects for whom the claim "
+        "holds on their own pointings, of those for whom it is testable.",
+        "",
+        "## Identification (mode 1)",
+        "",
+        "Most linear pair per subject: "
+        + ", ".join(f"q{q[0]}-q{q[1]} {c}" for q, c in counts.items())
+        + f"; of the pooled covariance q{best['pair'][0]}-q{best['pair'][1]} "
+        f"(slope {best['slope']:.3f}, r2 {best['r2']:.3f}). Mode 2 imposes each subject's "
+        "own identified coupling, mode 2b its own PCA one.",
+        "",
+        "## Across subjects, per mode",
+        "",
+        "Mean (SD) over subjects of each subject's mean:",
+        "",
+    ] + claims_lib.per_mode_table(p)
+    lines += [
+        "",
+        "## Claims",
+        "",
+        "| claim | kind | simulated (subject means) | test | verdict | share of subjects |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for row in table:
+        cells = [row[k].replace("|", "\\|") for k in ("claim", "kind", "numbers", "test")]
+        lines.append("| " + " | ".join(cells) + f" | **{row['verdict']}** | {row['share']} |")
+    sub = ds.coords
+    lines += [
+        "",
+        f"Subjects: {int((sub['sex'].values == 'female').sum())} female, "
+        f"stature {float(sub['height'].min()):.2f}-{float(sub['height'].max()):.2f} m, "
+        f"mass {float(sub['mass'].min()):.0f}-{float(sub['mass'].max()):.0f} kg "
+        "(metrics.nc has every subject's sampled values as coordinates).",
+        "",
+    ]
+    return "\n".join(lines)
