@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     parsers.tune(sub)
     parsers.report(sub)
     parsers.paper(sub)
+    parsers.sensitivity(sub)
     parsers.bench(sub)
     return parser
 

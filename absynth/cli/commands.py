@@ -185,6 +185,36 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def cmd_sensitivity(args) -> int:
+    from absynth.study import config as config_lib
+
+    spec = _load_spec(args.config, args.set)  # a bad config stops here, before any work
+    run_dir = _run_dir(args.out, f"sensitivity-{spec.name}-{args.method}")
+    from absynth import jaxenv
+    from absynth.study import sensitivity
+
+    jaxenv.enable_compilation_cache(args.cache)
+    outputs = [o.strip() for o in args.outputs.split(",") if o.strip()]
+    patterns = [p.strip() for p in args.parameters.split(",") if p.strip()]
+    try:
+        sensitivity.run(
+            args.config,
+            run_dir,
+            args.set,
+            outputs=outputs,
+            patterns=patterns,
+            gradient=args.gradient,
+            method=args.method,
+        )
+    except (config_lib.ConfigError, FileExistsError) as e:
+        raise UsageError(str(e)) from None
+    if not args.no_report:
+        from absynth.report import page
+
+        print(f"report: {page.write(run_dir)}", file=sys.stderr)
+    return 0
+
+
 def cmd_report(args) -> int:
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():

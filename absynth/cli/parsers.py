@@ -256,6 +256,69 @@ def paper(sub):
     pp.set_defaults(run=commands.cmd_paper)
 
 
+def sensitivity(sub):
+    from absynth.study import sensitivity as sens
+
+    se = sub.add_parser(
+        "sensitivity",
+        help="what each outcome depends on: gradients at a nominal point, or Sobol/Morris",
+        description="Local (default): the derivative of each outcome (mean over the config's "
+        "targets and seeds) with respect to every continuous controller, subject and plant "
+        "parameter at the config's fixed values, through the MJX rollout (forward mode for "
+        "few parameters, reverse for many), as derivatives, elasticities d ln y / d ln p and "
+        "relative effects in DIR/sensitivity.nc (dimensions output x parameter, units on "
+        "each) and a tornado chart. --method sobol or morris samples the config's "
+        "subject.population ranges with SALib, runs the sample as an ordinary sweep "
+        "(chunked, resumable: run the same command again) and writes first-order and total "
+        "indices (Morris: mu*, sigma) with bootstrap intervals to DIR/<method>.nc.",
+        epilog="Examples:\n"
+        "  absynth sensitivity sweeps/sensitivity_mode3.toml\n"
+        "  absynth sensitivity sweeps/sensitivity_mode3.toml --parameters 'subject.*'\n"
+        "  absynth sensitivity sweeps/sensitivity_mode3.toml --method sobol "
+        "--set sensitivity.samples=8\n\n"
+        f"Outputs (default {','.join(sens.DEFAULT_OUTPUTS)}): any metric name, or cuff_force "
+        "(upper + wrist).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    se.add_argument(
+        "config",
+        help="a sweep TOML file with fixed values (and, for the global "
+        "methods, a subject.population with vary ranges)",
+    )
+    se.add_argument(
+        "--method",
+        choices=("local", "sobol", "morris"),
+        default="local",
+        help="local gradients (default) or a global method over the population's ranges",
+    )
+    se.add_argument(
+        "--outputs",
+        default=",".join(sens.DEFAULT_OUTPUTS),
+        metavar="A,B",
+        help="comma-separated outcomes",
+    )
+    se.add_argument(
+        "--parameters",
+        default="",
+        metavar="GLOBS",
+        help="local: only these parameters, comma-separated globs (default: all)",
+    )
+    se.add_argument(
+        "--gradient",
+        choices=("auto", "forward", "reverse"),
+        default="auto",
+        help="local: autodiff mode (auto: forward when parameters <= outputs)",
+    )
+    _add_out_and_set(
+        se,
+        "results/sensitivity-<name>-<timestamp>",
+        "override a config key (TOML value), e.g. --set sensitivity.samples=8",
+    )
+    se.add_argument("--no-report", action="store_true", help="skip the figures")
+    _add_cache(se)
+    se.set_defaults(run=commands.cmd_sensitivity)
+
+
 def bench(sub):
     bn = sub.add_parser(
         "bench",

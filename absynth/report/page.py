@@ -52,7 +52,7 @@ class Report:
         self.items.append((section, png, caption, svg))
 
 
-INPUTS = ("metrics.nc", "traces.nc", "tune_log.csv")
+INPUTS = ("metrics.nc", "traces.nc", "tune_log.csv", "sensitivity.nc", "sobol.nc", "morris.nc")
 
 
 def write(run_dir, render=True) -> Path:
@@ -90,6 +90,29 @@ def write(run_dir, render=True) -> Path:
             "along its redundant direction, the residual of the imposed coupling, the cuff "
             "force, its effort, its hand's deviation and its movement time, per block.",
         )
+    if (rep.run_dir / "sensitivity.nc").exists():
+        rep.add(
+            "sensitivity",
+            "tornado",
+            figures.tornado(_open(rep.run_dir / "sensitivity.nc")),
+            "Local sensitivity at the nominal point: for each outcome, the parameters with "
+            "the largest relative effect dy/dp * scale / y (the elasticity; for a parameter "
+            "that is 0 there, per one unit of it), from gradients through the rollout.",
+        )
+    for method in ("sobol", "morris"):
+        if (rep.run_dir / f"{method}.nc").exists():
+            rep.add(
+                "sensitivity",
+                f"global_{method}",
+                figures.global_indices(_open(rep.run_dir / f"{method}.nc")),
+                "Global sensitivity over the population's ranges (SALib): "
+                + (
+                    "first-order (S1) and total (ST) Sobol' indices"
+                    if method == "sobol"
+                    else "Morris' mu* (mean absolute elementary effect) and sigma"
+                )
+                + ", with 95 % bootstrap intervals.",
+            )
     extra = _read_text(rep.run_dir / "claims.md")
     index = rep.out / "index.html"
     index.write_text(_html(rep, manifest, table, extra))

@@ -243,6 +243,11 @@ def _accumulate(
     # hold are not part of the movement.
     reaching = (s.stop_time < 0) & ~s.diverged
     stops = reaching & (s.peak_speed > 2.0 * cfg.speed_threshold) & ~moving
+    # Each crossing's time, linear between this step's speed and the last one's: a
+    # movement time exact to well under a step, and differentiable in the parameters.
+    thr = cfg.speed_threshold
+    rise = jnp.clip((speed - thr) / jnp.maximum(speed - s.last_speed, 1e-9), 0.0, 1.0)
+    fall = jnp.clip((thr - speed) / jnp.maximum(s.last_speed - speed, 1e-9), 0.0, 1.0)
     return ReachSums(
         steps=s.steps + w,
         energy=s.energy + w * power * dt,
@@ -257,13 +262,14 @@ def _accumulate(
         plan_dev_sq=s.plan_dev_sq + w * jnp.sum((hand - x_plan) ** 2),
         capped_steps=s.capped_steps + w * (capped & (fp.k > 0)),
         peak_speed=jnp.where(s.diverged, s.peak_speed, jnp.maximum(s.peak_speed, speed)),
-        onset_time=jnp.where(moving & (s.onset_time < 0), t, s.onset_time),
-        stop_time=jnp.where(stops, t, s.stop_time),
+        onset_time=jnp.where(moving & (s.onset_time < 0), t - rise * dt, s.onset_time),
+        stop_time=jnp.where(stops, t - fall * dt, s.stop_time),
         end_position=jnp.where(reaching, hand, s.end_position),
         diverged=s.diverged | bad,
         diverged_step=jnp.where(bad & ~s.diverged, step, s.diverged_step),
         felt=s.felt + w * phi * felt * dt,
         felt_basis=s.felt_basis + w * phi**2 * dt,
+        last_speed=jnp.where(s.diverged, s.last_speed, speed),
     )
 
 

@@ -125,6 +125,8 @@ class ReachSums(NamedTuple):
     diverged_step: jax.Array  # first diverged control step, -1 if none
     felt: jax.Array  # sum phi u dt: u the unexpected interaction along n [N m s]
     felt_basis: jax.Array  # sum phi^2 dt, phi the normalised planned speed [s]
+    last_speed: jax.Array  # hand speed at the latest step [m/s]: the threshold crossings
+    # above are interpolated between two steps, so the times are differentiable
 
 
 class Trace(NamedTuple):

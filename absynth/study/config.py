@@ -239,6 +239,7 @@ def resolve(raw: dict) -> SweepSpec:
     if not isinstance(traces["limit"], int) or traces["limit"] < 1:
         raise ConfigError(f"traces.limit = {traces['limit']!r}: a positive integer")
     tune = tune_config.parse(raw["tune"], axes) if "tune" in raw else None
+    sensitivity_settings(raw)  # validated here, used by absynth sensitivity
     protocol = None
     if "protocol" in raw:
         protocol = protocol_config.parse(raw["protocol"], fixed, axes)
@@ -268,6 +269,26 @@ def resolve(raw: dict) -> SweepSpec:
         tune=tune,
         protocol=protocol,
     )
+
+
+SENSITIVITY_SETTINGS = {"samples": 64, "levels": 4, "seed": None}
+
+
+def sensitivity_settings(raw) -> dict:
+    """``[sensitivity]`` (``absynth sensitivity --method sobol|morris``): ``samples`` (SALib's
+    base sample size N), ``levels`` (Morris' grid levels), ``seed`` (default run.seed)."""
+    table = _table(raw, "sensitivity")
+    out = dict(SENSITIVITY_SETTINGS)
+    for key, value in table.items():
+        if key not in SENSITIVITY_SETTINGS:
+            raise ConfigError(
+                _unknown(f"sensitivity.{key}", [f"sensitivity.{k}" for k in SENSITIVITY_SETTINGS])
+            )
+        low = {"samples": 1, "levels": 2, "seed": 0}[key]
+        if not (_is_int(value) and value >= low):
+            raise ConfigError(f"sensitivity.{key} = {value!r}: an integer >= {low}")
+        out[key] = value
+    return out
 
 
 def _population(subject_table, fixed, axes):

@@ -129,6 +129,7 @@ SECTIONS = (
     "traces",
     "tune",
     "protocol",
+    "sensitivity",
 )
 TARGET_KEYS = ("points", "grid", "sample", "check_reachability")
 TRACE_KEYS = ("match", "limit")

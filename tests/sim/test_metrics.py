@@ -31,6 +31,7 @@ def _sums(qdot):
         diverged_step=np.int32(-1),
         felt=zero,
         felt_basis=zero,
+        last_speed=zero,
     )
 
 

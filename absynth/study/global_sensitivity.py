@@ -1,0 +1,217 @@
+"""Global sensitivity over a population's ranges: ``absynth sensitivity --method sobol|morris``.
+
+The factors are the config's ``subject.population``: every ``vary`` key over its
+range (uniform, or normal and clipped to the parameter's allowed range), and
+stature and body mass over the 2.5-97.5 % range of the population's ANSUR II
+distribution (uniform: SALib's factors are independent, so their correlation
+is not kept; sex is categorical and stays the preset's). SALib (Herman & Usher
+2017) draws the sample (Saltelli's scheme for Sobol' indices, Morris'
+trajectories) and computes the indices with bootstrap confidence intervals; the
+sample runs as an ordinary sweep (one zipped axis of the factors, every target
+and seed of the config), chunked and resumable in ``DIR/samples``. An outcome
+is a sample's mean over targets and seeds.
+
+``[sensitivity] samples`` is SALib's base sample size N (Sobol': N (D + 2)
+rollouts per target and seed; Morris: N trajectories, N (D + 1)); ``--set
+sensitivity.samples=8`` shrinks it for a quick look.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from absynth.sim import subject as subj
+from absynth.store import datasets, rundir, tomlfile
+from absynth.study import config as config_lib
+from absynth.study import population
+
+METHODS = ("sobol", "morris")
+RESAMPLES = 200  # bootstrap resamples of every index's interval
+CONFIDENCE = 0.95
+ANTHRO_QUANTILES = (0.025, 0.975)
+
+
+def factors(raw_population: dict, subject_table: dict) -> dict:
+    """SALib's problem from a population table: names, bounds, distributions."""
+    pop = population.parse(raw_population, subject_table)
+    big = population.sample(dict(pop, n=4000, vary={}))
+    names, bounds, dists = [], [], []
+    for key in ("height", "mass"):
+        if key in pop["vary"]:
+            continue
+        lo, hi = np.quantile(big[f"subject.{key}"], ANTHRO_QUANTILES)
+        names.append(key), bounds.append([float(lo), float(hi)]), dists.append("unif")
+    for key, (kind, a, b) in sorted(pop["vary"].items()):
+        names.append(key)
+        bounds.append([a, b] if kind == "uniform" else [a, max(b, 1e-12)])
+        dists.append("unif" if kind == "uniform" else "norm")
+    return {"num_vars": len(names), "names": names, "bounds": bounds, "dists": dists}
+
+
+def draw(problem, method, n, seed, levels=4):
+    """The SALib sample (rows: points, columns: factors), clipped to each range."""
+    from SALib.sample import morris as morris_sample
+    from SALib.sample import sobol as sobol_sample
+
+    if method == "sobol":
+        X = sobol_sample.sample(problem, n, calc_second_order=False, seed=seed)
+    else:
+        X = morris_sample.sample(problem, n, num_levels=levels, seed=seed)
+    for j, name in enumerate(problem["names"]):
+        info = subj.SUBJECT_INFO.get(name)
+        if info is not None:
+            X[:, j] = np.clip(X[:, j], info.low, info.high)
+    return X
+
+
+def indices(problem, X, Y, method, seed, levels=4) -> dict:
+    """``{index name: (n_factors,) array}`` of one outcome ``Y`` (one value per row of X)."""
+    from SALib.analyze import morris as morris_analyze
+    from SALib.analyze import sobol as sobol_analyze
+
+    if method == "sobol":
+        r = sobol_analyze.analyze(
+            problem,
+            Y,
+            calc_second_order=False,
+            num_resamples=RESAMPLES,
+            conf_level=CONFIDENCE,
+            seed=seed,
+        )
+        return {k: np.asarray(r[k], float) for k in ("S1", "S1_conf", "ST", "ST_conf")}
+    r = morris_analyze.analyze(
+        problem, X, Y, num_resamples=RESAMPLES, conf_level=CONFIDENCE, num_levels=levels, seed=seed
+    )
+    return {k: np.asarray(r[k], float) for k in ("mu", "mu_star", "mu_star_conf", "sigma")}
+
+
+def global_indices(problem, evaluate, method, n, seed, levels=4):
+    """The one path: draw, evaluate (``X -> {output: (rows,)}``), analyse each output."""
+    X = draw(problem, method, n, seed, levels)
+    Y = evaluate(X)
+    return X, Y, {o: indices(problem, X, y, method, seed, levels) for o, y in Y.items()}
+
+
+def sweep_config(raw: dict, problem, X) -> dict:
+    """The sample as a sweep: the population removed, one zipped axis of the factors."""
+    cfg = json.loads(json.dumps(raw))
+    cfg.get("subject", {}).pop("population", None)
+    cfg.pop("sensitivity", None)
+    cfg.setdefault("subject", {})
+    keys = []
+    for j, name in enumerate(problem["names"]):
+        cfg["subject"][name] = X[:, j].tolist()
+        keys.append(f"subject.{name}")
+    if len(keys) > 1:
+        cfg["zip"] = cfg.get("zip", []) + [{"keys": keys}]
+    cfg.setdefault("run", {})["name"] = cfg.get("run", {}).get("name", "sensitivity") + "_samples"
+    return cfg
+
+
+def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
+    """Sample, run the sweep, analyse; writes ``DIR/<method>.nc`` and ``DIR/samples``."""
+    from absynth.study import sweep
+
+    stream = sys.stderr if stream is None else stream
+    if method not in METHODS:
+        raise config_lib.ConfigError(f"--method {method}: one of local, {', '.join(METHODS)}")
+    subject_table = raw.get("subject", {})
+    if "population" not in subject_table:
+        raise config_lib.ConfigError(
+            f"--method {method}: the config has no subject.population; its vary ranges "
+            "(and its anthropometry) are the factors a global method samples"
+        )
+    settings = config_lib.sensitivity_settings(raw)
+    n = samples or settings["samples"]
+    seed = settings["seed"] if settings["seed"] is not None else spec.run["seed"]
+    problem = factors(subject_table["population"], subject_table)
+    run_dir = Path(run_dir)
+    resume = (run_dir / "samples" / "manifest.json").is_file()
+    if not resume:
+        rundir.prepare_run_dir(run_dir, resume=False)
+    manifest = rundir.new_manifest("sensitivity", spec)
+    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(raw))
+    t0 = time.perf_counter()
+
+    def evaluate(X):
+        cfg = sweep_config(raw, problem, X)
+        sample_spec = config_lib.resolve(cfg)
+        print(
+            f"{method}: {len(X)} samples of {problem['num_vars']} factors "
+            f"({', '.join(problem['names'])}), as a sweep in {run_dir / 'samples'}",
+            file=stream,
+        )
+        path = sweep.run(sample_spec, run_dir / "samples", resume=resume, stream=stream)
+        return outcomes(path, outputs)
+
+    X, Y, result = global_indices(problem, evaluate, method, n, seed, settings["levels"])
+    ds = dataset(result, problem, outputs, method, {"samples": len(X), "base_n": n, "seed": seed})
+    rundir.atomic_write_bytes(run_dir / f"{method}.nc", datasets.to_netcdf(ds))
+    manifest.update(
+        status="complete",
+        method=method,
+        factors=problem,
+        samples=len(X),
+        outputs=list(outputs),
+        timings={"wall_s": time.perf_counter() - t0},
+    )
+    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    print(summary(ds, method, run_dir), file=stream)
+    return run_dir
+
+
+def outcomes(metrics_path, outputs) -> dict:
+    """``{output: (samples,)}``: each sample's mean over targets and seeds."""
+    import xarray as xr
+
+    with xr.open_dataset(metrics_path, engine=datasets.NETCDF_ENGINE) as ds:
+        ds = ds.load()
+    pooled = [d for d in ("target", "rep") if d in ds.dims]
+    bad = int(ds["diverged"].values.sum())
+    if bad:
+        raise config_lib.ConfigError(
+            f"{bad} sampled rollouts diverged ({metrics_path}): the indices need every "
+            "sample; narrow the ranges"
+        )
+    out = {}
+    for o in outputs:
+        v = ds["cuff_force_upper"] + ds["cuff_force_wrist"] if o == "cuff_force" else ds[o]
+        out[o] = np.asarray(v.mean(pooled).values, float).ravel()
+    return out
+
+
+def dataset(result, problem, outputs, method, attrs):
+    import xarray as xr
+
+    names = list(result[outputs[0]])
+    data = {k: (("output", "parameter"), np.stack([result[o][k] for o in outputs])) for k in names}
+    ds = xr.Dataset(
+        data,
+        coords={
+            "output": np.array(outputs),
+            "parameter": np.array([f"subject.{n}" for n in problem["names"]]),
+            "low": ("parameter", np.array([b[0] for b in problem["bounds"]])),
+            "high": ("parameter", np.array([b[1] for b in problem["bounds"]])),
+            "distribution": ("parameter", np.array(problem["dists"])),
+        },
+        attrs={"method": method, "confidence": CONFIDENCE, "bootstrap_resamples": RESAMPLES}
+        | attrs,
+    )
+    for k in names:
+        ds[k].attrs["units"] = "-" if method == "sobol" else "output unit"
+    return ds
+
+
+def summary(ds, method, run_dir, top=5) -> str:
+    key = "ST" if method == "sobol" else "mu_star"
+    lines = [f"\n{method}: {ds.attrs['samples']} samples"]
+    for o in ds["output"].values:
+        row = ds[key].sel(output=o).values
+        order = np.argsort(-np.nan_to_num(row))[:top]
+        parts = ", ".join(f"{ds['parameter'].values[i]} {row[i]:.3g}" for i in order)
+        lines.append(f"  {o} ({key}): {parts}")
+    lines.append(f"results: {run_dir}/{method}.nc")
+    return "\n".join(lines)
