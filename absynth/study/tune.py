@@ -127,6 +127,10 @@ class Problem:
         self._fns = {}
         # With a [protocol], each batch row is a learning subject's ordered trials and the
         # loss averages the recorded trials of tune.blocks (default: every recorded one).
+        if spec.tune["risk"] == "cvar" and "subject" not in self.plan.dims:
+            raise config_lib.ConfigError(
+                "tune.risk = 'cvar': a risk over subjects needs a subject.population"
+            )
         self.schedule = protocol_config.schedule_of(self.plan, self.plant)
         if self.schedule is not None:
             blocks = spec.tune["blocks"]
@@ -149,7 +153,15 @@ class Problem:
             plan = dataclasses.replace(plan, seeds=seeds)
         return plan.scenarios(np.arange(plan.n_points), self.plant)
 
-    def references(self, sc, axes):
+    @staticmethod
+    def groups(plan) -> np.ndarray:
+        """The subject of each row of ``plan``'s batch (all 0 without a population)."""
+        if "subject" not in plan.dims:
+            return np.zeros(plan.n_points, np.int32)
+        pos = plan.dims.index("subject")
+        return np.unravel_index(np.arange(plan.n_points), plan.shape)[pos].astype(np.int32)
+
+    def references(self, sc, axes, groups=None):
         """Transparent hand paths of the batch and the reference subject's covariances.
 
         Both batches share one compiled program: the reference subject is
@@ -171,6 +183,7 @@ class Problem:
             "hand": own["hand"],
             "cov": other["normalized_cov"],
             "bad": own["diverged"] | other["diverged"],
+            "group": np.zeros(n, np.int32) if groups is None else np.asarray(groups, np.int32),
         }
 
     # --- loss ------------------------------------------------------------
@@ -241,7 +254,24 @@ class Problem:
             keep = keep & in_loss
         count = jnp.maximum(jnp.sum(keep), 1)
         means = {k: jnp.sum(jnp.where(keep, v, 0.0)) / count for k, v in terms.items()}
-        return sum(means.values()), means | {"diverged": jnp.sum(bad)}
+        total = sum(means.values())
+        per_subject = self._per_subject(sum(terms.values()), keep, refs["group"])
+        if self.spec.tune["risk"] == "cvar":
+            total = cvar(per_subject, self.spec.tune["cvar_alpha"])
+        return total, means | {"diverged": jnp.sum(bad), "per_subject": per_subject}
+
+    def _per_subject(self, loss, keep, group):
+        """Each subject's mean loss over its kept reaches (and trials)."""
+        n_groups = (
+            int(self.plan.shape[self.plan.dims.index("subject")])
+            if ("subject" in self.plan.dims)
+            else 1
+        )
+        g = jnp.broadcast_to(group.reshape((-1,) + (1,) * (loss.ndim - 1)), loss.shape).ravel()
+        kept = jnp.where(keep, loss, 0.0).ravel()
+        sums = jax.ops.segment_sum(kept, g, num_segments=n_groups)
+        counts = jax.ops.segment_sum(keep.ravel().astype(loss.dtype), g, num_segments=n_groups)
+        return sums / jnp.maximum(counts, 1.0)
 
     def value_and_grad(self, theta, sc, axes, refs, weights=None):
         key = ("grad", self.mode, batch.axes_key(axes))
@@ -275,6 +305,12 @@ class Problem:
             self._fns[key] = jax.jit(lambda t, s, r, w: self.loss(t, s, axes, r, w))
         weights = self.loss_weights() if weights is None else weights
         return self._fns[key](theta, batch.host_floats(sc), refs, weights)
+
+
+def cvar(losses, alpha):
+    """Conditional value at risk: the mean of the worst ``ceil(alpha n)`` of ``losses``."""
+    k = max(1, int(np.ceil(alpha * losses.shape[0])))
+    return jnp.mean(jax.lax.top_k(losses, k)[0])
 
 
 def project_to_bounds(theta, lower, upper):
@@ -360,13 +396,14 @@ def _optimise(problem, manifest, stream):
     state = optim.adam_init({n: jnp.asarray(v) for n, v in theta.items()})
     scale, rows = 1.0, []
     sc, axes = problem.batch()
-    refs = problem.references(sc, axes)
+    groups = problem.groups(problem.plan)
+    refs = problem.references(sc, axes, groups)
     t_compile = time.perf_counter()
     progress = None
     for step in range(t["steps"]):
         if t["resample"] and step:
             sc, axes = problem.batch(step=step)
-            refs = problem.references(sc, axes)
+            refs = problem.references(sc, axes, groups)
         t0 = time.perf_counter()
         total, terms, grad = jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
         elapsed = time.perf_counter() - t0

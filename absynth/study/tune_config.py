@@ -20,6 +20,8 @@ TUNE_KEYS = (
     "loss",
     "holdout",
     "blocks",
+    "risk",
+    "cvar_alpha",
 )
 LOSS_KEYS = {
     "hand_path": 1e4,
@@ -44,6 +46,10 @@ _TUNE_ALLOWED = {
         "auto",
     ),
     "resample": ("true or false", lambda v: isinstance(v, bool), False),
+    # Over a population's subjects: the mean of their losses, or its worst tail (the mean
+    # of the worst cvar_alpha share of subjects; Rockafellar & Uryasev 2000).
+    "risk": ("'mean' or 'cvar'", lambda v: v in ("mean", "cvar"), "mean"),
+    "cvar_alpha": ("a number in (0, 1]", lambda v: _is_number(v) and 0 < v <= 1, 0.1),
 }
 
 

@@ -29,24 +29,39 @@ def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
     effective.setdefault("run", {}).update(seed=h["seed"], repetitions=h["repetitions"])
     if h["points"] is not None:
         effective["targets"] = {"points": h["points"]}
+    population = effective.get("subject", {}).get("population")
+    if population is not None:  # held-out subjects: the same population, another seed
+        population["seed"] = h["seed"]
     held = config_lib.resolve(effective)
     plan = grid.make_plan(held, check=problem.check)
     sc, axes = plan.scenarios(np.arange(plan.n_points), problem.plant)
-    refs = problem.references(sc, axes)
+    refs = problem.references(sc, axes, problem.groups(plan))
     out = {
         "reaches": plan.n_points,
         "seed": h["seed"],
         "targets": plan.targets.tolist(),
         "dropped_targets": plan.dropped,
     }
+    if population is not None:
+        out["subjects"] = int(plan.shape[plan.dims.index("subject")])
+        out["subjects_seed"] = h["seed"]
+    alpha = spec.tune["cvar_alpha"]
     for label, theta in (("start", theta0), ("tuned", theta1)):
         theta = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}
         total, terms = problem.evaluate(theta, sc, axes, refs)
+        per = np.asarray(terms["per_subject"], float)
         out[label] = (
             {"loss": float(total)}
             | {k: float(terms[k]) for k in TERMS}
             | {"diverged": int(terms["diverged"]), "params": param_columns(theta)}
         )
+        if population is not None:
+            worst = np.sort(per)[::-1][: max(1, int(np.ceil(alpha * len(per))))]
+            out[label] |= {
+                "subject_mean_loss": float(per.mean()),
+                f"cvar_{alpha:g}": float(worst.mean()),
+                "per_subject_loss": per.tolist(),
+            }
     if problem.weights["coordination"] or "C" in theta1:
         out["coordination"] = coordination_report(problem, sc, axes, theta1)
     return out
