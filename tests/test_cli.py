@@ -72,7 +72,7 @@ def test_tune_without_a_tune_section(capsys, configs):
     assert not (tmp / "out").exists()
 
 
-@pytest.mark.parametrize("command", ["sweep", "tune", "paper"])
+@pytest.mark.parametrize("command", ["sweep", "tune", "paper", "sensitivity"])
 def test_set_of_an_unknown_key(capsys, configs, command):
     tmp, sweep = configs
     args = [command] + ([str(sweep)] if command != "paper" else [])
@@ -85,6 +85,15 @@ def test_paper_with_an_unknown_subject(capsys, tmp_path):
     line = refused(capsys, "paper", "--subject", "nobody", "--out", str(tmp_path / "out"))
     assert "invalid choice: 'nobody'" in line and "healthy" in line and "patient" in line
     assert not (tmp_path / "out").exists()
+
+
+def test_paper_on_no_subjects_and_sensitivity_of_no_outcome(capsys, configs):
+    tmp, sweep = configs
+    line = refused(capsys, "paper", "--subjects", "0", "--out", str(tmp / "out"))
+    assert "--subjects 0: at least 1 subject" in line
+    line = refused(capsys, "sensitivity", str(sweep), "--outputs", "speed", "--out", str(tmp / "o"))
+    assert "--outputs speed: not an outcome; one of" in line and "cuff_force" in line
+    assert not (tmp / "out").exists() and not (tmp / "o").exists()
 
 
 def test_sweep_coordinator_without_its_companions(capsys, configs):
@@ -109,7 +118,7 @@ def test_report_on_a_missing_or_incomplete_directory(capsys, tmp_path):
 def test_help_teaches_every_command(capsys):
     status, out, _ = run_cli(capsys, "--help")
     assert status == 0
-    for command in ("simulate", "sweep", "tune", "report", "paper", "bench"):
+    for command in ("simulate", "sweep", "tune", "report", "paper", "sensitivity", "bench"):
         assert command in out
     status, out, _ = run_cli(capsys, "bench", "--", "--help")
     assert status == 0 and "--baseline-batch" in out
