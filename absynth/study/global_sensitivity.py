@@ -44,6 +44,12 @@ def factors(raw_population: dict, subject_table: dict) -> dict:
             continue
         lo, hi = np.quantile(big[f"subject.{key}"], ANTHRO_QUANTILES)
         names.append(key), bounds.append([float(lo), float(hi)]), dists.append("unif")
+    vectors = [k for k, r in pop["vary"].items() if r[0] == "vector"]
+    if vectors:
+        raise config_lib.ConfigError(
+            f"subject.population.vary.{vectors[0]}: a vector range; the global methods take "
+            "scalar factors only (vary a scalar, or run it as a sweep axis)"
+        )
     for key, (kind, a, b) in sorted(pop["vary"].items()):
         names.append(key)
         bounds.append([a, b] if kind == "uniform" else [a, max(b, 1e-12)])

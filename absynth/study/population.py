@@ -11,7 +11,9 @@ sex (``sex = "both"``: male or female with equal odds; or all ``"male"`` or all
 bivariate normal of stature and ln(mass) with the ANSUR II statistics below.
 Behavioural parameters: every key of ``vary`` is a continuous scalar subject
 parameter drawn uniformly from ``[low, high]`` or from ``{ normal = [mean, sd] }``
-(clipped to the parameter's allowed range); ``height`` or ``mass`` in ``vary``
+(clipped to the parameter's allowed range), or a vector parameter (``synergy``,
+``start_posture``) drawn component by component between two vectors
+(``synergy = [[0, 0.6, 0, 1], [0, 0.9, 0, 1]]``); ``height`` or ``mass`` in ``vary``
 replaces the anthropometric draw. Everything else is the preset's (or the
 ``[subject]`` table's fixed value).
 
@@ -43,6 +45,9 @@ ANSUR_II = {
 VARIABLE = tuple(
     name for name, info in subj.SUBJECT_INFO.items() if info.shape == () and name not in ("female",)
 )
+# Vector parameters vary component by component between two vectors, e.g. a synergy
+# whose q2 coefficient ranges over 0.6-0.9: synergy = [[0, 0.6, 0, 1], [0, 0.9, 0, 1]].
+VECTORS = tuple(name for name, info in subj.SUBJECT_INFO.items() if info.shape != ())
 
 
 def parse(raw, subject_table: dict) -> dict:
@@ -79,14 +84,17 @@ def parse(raw, subject_table: dict) -> dict:
     ranges = {}
     for key, value in vary.items():
         full = f"{where}.vary.{key}"
-        if key not in VARIABLE:
-            raise ConfigError(_unknown(full, VARIABLE, "parameter a population can vary"))
+        if key not in VARIABLE + VECTORS:
+            raise ConfigError(_unknown(full, VARIABLE + VECTORS, "parameter a population can vary"))
         if key in subject_table:
             raise ConfigError(
                 f"{full}: subject.{key} is also given in [subject]; a population parameter "
                 "is fixed or varied, not both"
             )
-        ranges[key] = _range(full, SCHEMA["subject"][key], value)
+        if key in VECTORS:
+            ranges[key] = _vector_range(full, SCHEMA["subject"][key], value)
+        else:
+            ranges[key] = _range(full, SCHEMA["subject"][key], value)
     if "sex" in subject_table:
         raise ConfigError(
             f"subject.sex with {where}: the population draws sex ({where}.sex = {sex!r})"
@@ -111,6 +119,27 @@ def _range(where, spec, value):
     raise ConfigError(f"{where} = {value!r}: {allowed}")
 
 
+def _vector_range(where, spec, value):
+    """``("vector", low, high)``: each component uniform between two vectors."""
+    n = spec.shape[0]
+    ok = (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(
+            isinstance(v, list) and len(v) == n and all(_is_number(x) for x in v) for v in value
+        )
+    )
+    if ok:
+        lo, hi = (np.asarray(v, float) for v in value)
+        ok = bool(np.all(lo <= hi) and np.all(lo >= spec.low) and np.all(hi <= spec.high))
+    if not ok:
+        raise ConfigError(
+            f"{where} = {value!r}: [low, high], two vectors of {n} numbers, low <= high "
+            f"component by component, within [{spec.low:g}, {spec.high:g}]"
+        )
+    return ("vector", lo.tolist(), hi.tolist())
+
+
 def sample(pop: dict) -> dict:
     """``{"subject.<name>": list of n values}``: the population's subjects, reproducibly.
 
@@ -120,7 +149,8 @@ def sample(pop: dict) -> dict:
     seed, and adding a key to ``vary`` changes no subject's anthropometry.
     """
     n, keys = pop["n"], sorted(pop["vary"])
-    draws = {k: np.empty(n) for k in ("height", "mass", *keys)}
+    draws = {k: np.empty(n) for k in ("height", "mass", *keys) if k not in VECTORS}
+    draws |= {k: np.empty((n, len(pop["vary"][k][1]))) for k in keys if k in VECTORS}
     female = np.zeros(n, bool)
     for i in range(n):
         rng = np.random.default_rng([pop["seed"], i])
@@ -135,7 +165,10 @@ def sample(pop: dict) -> dict:
         draws["mass"][i] = np.exp(mu_m + s * (t["r"] * z1 + np.sqrt(1 - t["r"] ** 2) * z2))
         for key in keys:
             kind, a, b = pop["vary"][key]
-            draws[key][i] = rng.uniform(a, b) if kind == "uniform" else rng.normal(a, b)
+            if kind == "vector":
+                draws[key][i] = rng.uniform(a, b)  # a == b components stay as given
+            else:
+                draws[key][i] = rng.uniform(a, b) if kind == "uniform" else rng.normal(a, b)
     out = {"subject.sex": ["female" if f else "male" for f in female]}
     return out | {f"subject.{k}": _clip(k, v).tolist() for k, v in draws.items()}
 

@@ -42,6 +42,20 @@ def test_varied_parameters_stay_in_their_ranges():
     assert noise.min() >= 0.0 and noise.max() <= 1.0  # clipped to the parameter's range
 
 
+def test_a_vector_parameter_varies_between_two_vectors():
+    low, high = [0.0, 0.6, 0.0, 1.0], [0.0, 0.9, 0.0, 1.0]
+    s = _sample(200, 4, vary={"synergy": [low, high]})
+    syn = np.asarray(s["subject.synergy"])
+    assert syn.shape == (200, 4)
+    assert np.all(syn[:, [0, 2]] == 0.0) and np.all(syn[:, 3] == 1.0)
+    assert syn[:, 1].min() >= 0.6 and syn[:, 1].max() <= 0.9 and np.ptp(syn[:, 1]) > 0.25
+    spec = config.loads(
+        "[subject]\npopulation = { n = 3, vary = { synergy = [[0, 0.6, 0, 1], [0, 0.9, 0, 1]] } }"
+    )
+    coords = grid.coordinates(grid.make_plan(spec))
+    assert coords["synergy"][0] == ("subject", "synergy_0")
+
+
 def test_the_subject_dimension_carries_the_sampled_values():
     spec = config.loads("[subject]\n" + POP.format(n=5, seed=1))
     plan = grid.make_plan(spec)
@@ -68,7 +82,11 @@ def test_the_subject_dimension_carries_the_sampled_values():
         ),
         (
             "population = { n = 4, vary = { synergy = [0, 1] } }",
-            "subject.population.vary.synergy: unknown parameter a population can vary",
+            "subject.population.vary.synergy = [0, 1]: [low, high], two vectors of 4 numbers",
+        ),
+        (
+            "population = { n = 4, vary = { reach_speed = [0, 1] } }",
+            "subject.population.vary.reach_speed: unknown parameter a population can vary",
         ),
         (
             "height = 1.8\npopulation = { n = 4, vary = { height = [1.6, 1.9] } }",
