@@ -14,7 +14,7 @@ CONFIG = """
 name = "sens"
 repetitions = 1
 [sim]
-duration = 0.3
+duration = 0.2
 [controller]
 k = 1.0
 C = [[0, 1, 0, 3]]

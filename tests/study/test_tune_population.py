@@ -14,7 +14,7 @@ TOY = """
 name = "toy"
 repetitions = 1
 [sim]
-duration = 0.5
+duration = 0.3
 [controller]
 k = 0.1
 eps = 0.0

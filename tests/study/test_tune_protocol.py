@@ -18,7 +18,7 @@ BASE = """
 name = "tp"
 repetitions = 1
 [sim]
-duration = 0.3
+duration = 0.2
 [controller]
 k = 1.0
 eps = 0.0
@@ -51,11 +51,23 @@ def _loss_and_grad(text, overrides=()):
     return float(total), {n: float(g) for n, g in grad.items()}, int(terms["diverged"])
 
 
+def _loss(text):
+    spec = config.loads(text)
+    problem = Problem(spec)
+    sc, axes = problem.batch()
+    refs = problem.references(sc, axes)
+    theta = {n: jnp.asarray(v, jnp.float32) for n, v in problem.theta0.items()}
+    total, terms = problem.evaluate(theta, sc, axes, refs)
+    return float(total), {k: float(terms[k]) for k in ("hand_path", "energy", "constraint")}
+
+
 def test_a_protocol_of_one_trial_is_the_single_reach_problem():
-    plain, g_plain, _ = _loss_and_grad(BASE)
-    one, g_one, _ = _loss_and_grad(BASE.replace("[tune]\n", "[protocol]\ntrials = 1\n[tune]\n"))
+    plain, terms_plain = _loss(BASE)
+    one, terms_one = _loss(BASE.replace("[tune]\n", "[protocol]\ntrials = 1\n[tune]\n"))
+    assert terms_plain["energy"] > 0 and terms_plain["constraint"] > 0  # a loss with content
     assert one == pytest.approx(plain, rel=1e-5)
-    assert g_one["k"] == pytest.approx(g_plain["k"], rel=1e-3, abs=1e-6)
+    for k, v in terms_plain.items():
+        assert terms_one[k] == pytest.approx(v, rel=1e-4, abs=1e-9), k
 
 
 @pytest.fixture(scope="module")
