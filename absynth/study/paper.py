@@ -57,26 +57,55 @@ def modes(identified_C, pca_C, subject_name):
 
 def protocol_spec(subject_name, overrides=()):
     """The protocol's population as a validated sweep spec (no axes, no controller)."""
+    raw = {
+        "run": {"name": f"paper_{subject_name}", "seed": 0, "repetitions": 8},
+        "subject": {"preset": subject_name},
+        "targets": {"points": [subj.PAPER_TARGET.tolist()]},
+    }
+    return resolve_protocol(raw, overrides, "one subject and one target")
+
+
+def resolve_protocol(raw, overrides, runs_on, allowed_axes=()):
+    """A protocol's spec from its raw table and ``--set`` overrides, validated.
+
+    The modes set the controller, so no override may; no axis but ``allowed_axes``
+    (a population's ``subject``); one target. ``runs_on`` says what the protocol
+    runs on, for the message that refuses an axis.
+    """
     for item in overrides:
         if item.strip().startswith("controller."):
             raise config_lib.ConfigError(
                 f"--set {item!r}: the protocol's modes set the "
                 "controller; override subject., plant., sim., run."
             )
-    raw = {
-        "run": {"name": f"paper_{subject_name}", "seed": 0, "repetitions": 8},
-        "subject": {"preset": subject_name},
-        "targets": {"points": [subj.PAPER_TARGET.tolist()]},
-    }
     spec = config_lib.resolve(config_lib.apply_overrides(raw, overrides))
-    if spec.axes:
+    others = [a for a in spec.axes if a.dim not in allowed_axes]
+    if others:
         raise config_lib.ConfigError(
-            f"{spec.axes[0].keys[0]}: the protocol runs one subject and "
-            "one target; give fixed values, not axes"
+            f"{others[0].keys[0]}: the protocol runs {runs_on}; give fixed values, not axes"
         )
     if len(spec.targets) != 1:
         raise config_lib.ConfigError("targets: the protocol points at one target")
     return spec
+
+
+def check_trial_counts(familiarisation, washout):
+    """Refuse practice and wash-out lengths that are no protocol."""
+    if familiarisation < 0 or (washout is not None and washout < 1):
+        raise config_lib.ConfigError(
+            f"familiarisation = {familiarisation}, washout = {washout}: familiarisation "
+            "is a whole number >= 0, washout >= 1"
+        )
+
+
+def timings(engine, simulated_s, t_start) -> dict:
+    """The manifest's timings of a protocol run: compiling, simulating, end to end."""
+    compile_s = sum(engine.compile_s.values())
+    return {
+        "compile_s": engine.compile_s,
+        "run_s": simulated_s - compile_s,
+        "wall_s": time.perf_counter() - t_start,
+    }
 
 
 # Practice trials before each mode's recorded pointings. The seed does not say how
@@ -102,11 +131,7 @@ def run(
     subject learns across every trial (``absynth.sim.learning``).
     """
     stream = sys.stderr if stream is None else stream  # the one at call time
-    if familiarisation < 0 or (washout is not None and washout < 1):
-        raise config_lib.ConfigError(
-            f"familiarisation = {familiarisation}, washout = {washout}: familiarisation "
-            "is a whole number >= 0, washout >= 1"
-        )
+    check_trial_counts(familiarisation, washout)
     spec = protocol_spec(subject_name, overrides)
     rundir.prepare_run_dir(Path(run_dir), resume=False)
     run_dir = Path(run_dir)
@@ -219,12 +244,7 @@ def run(
         washout=washout,
         learning=predictions,
     )
-    compile_s = sum(engine.compile_s.values())
-    manifest["timings"] = {
-        "compile_s": engine.compile_s,
-        "run_s": simulated_s - compile_s,
-        "wall_s": time.perf_counter() - t_start,
-    }
+    manifest["timings"] = timings(engine, simulated_s, t_start)
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(text, file=stream)
     return run_dir

@@ -46,12 +46,6 @@ NOISE_SEED_STRIDE = 7919  # lane i's seeds start at i * this (apart from every t
 
 def population_spec(subject_name, n_subjects, overrides=(), seed=POPULATION_SEED):
     """The protocol's population as a spec: one ``subject`` axis, one target."""
-    for item in overrides:
-        if item.strip().startswith("controller."):
-            raise config_lib.ConfigError(
-                f"--set {item!r}: the protocol's modes set the controller; override "
-                "subject., plant., sim., run."
-            )
     raw = {
         "run": {"name": f"paper_{subject_name}_{n_subjects}", "seed": 0, "repetitions": 8},
         "subject": {
@@ -64,16 +58,9 @@ def population_spec(subject_name, n_subjects, overrides=(), seed=POPULATION_SEED
         },
         "targets": {"points": [subj.PAPER_TARGET.tolist()]},
     }
-    spec = config_lib.resolve(config_lib.apply_overrides(raw, overrides))
-    others = [a.dim for a in spec.axes if a.dim != "subject"]
-    if others:
-        raise config_lib.ConfigError(
-            f"{others[0]}: the protocol runs one target on the population; give fixed "
-            "values, not axes"
-        )
-    if len(spec.targets) != 1:
-        raise config_lib.ConfigError("targets: the protocol points at one target")
-    return spec
+    return paper_lib.resolve_protocol(
+        raw, overrides, "one target on the population", allowed_axes=("subject",)
+    )
 
 
 def run(
@@ -89,11 +76,7 @@ def run(
     stream = sys.stderr if stream is None else stream
     if n_subjects < 1:
         raise config_lib.ConfigError(f"--subjects {n_subjects}: at least 1 subject")
-    if familiarisation < 0 or (washout is not None and washout < 1):
-        raise config_lib.ConfigError(
-            f"familiarisation = {familiarisation}, washout = {washout}: familiarisation "
-            "is a whole number >= 0, washout >= 1"
-        )
+    paper_lib.check_trial_counts(familiarisation, washout)
     spec = population_spec(subject_name, n_subjects, overrides)
     rundir.prepare_run_dir(Path(run_dir), resume=False)
     run_dir = Path(run_dir)
@@ -251,12 +234,7 @@ def run(
         familiarisation=familiarisation,
         washout=washout,
     )
-    compile_s = sum(engine.compile_s.values())
-    manifest["timings"] = {
-        "compile_s": engine.compile_s,
-        "run_s": simulated_s - compile_s,
-        "wall_s": time.perf_counter() - t_start,
-    }
+    manifest["timings"] = paper_lib.timings(engine, simulated_s, t_start)
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(text, file=stream)
     return run_dir

@@ -20,6 +20,7 @@ its allowed range (stated per parameter, ``zero_scale``).
 Global (``--method sobol`` or ``morris``): ``absynth.study.global_sensitivity``.
 """
 
+import dataclasses
 import json
 import re
 import sys
@@ -191,8 +192,6 @@ def local(spec, outputs=DEFAULT_OUTPUTS, patterns=(), gradient="auto", plant=Non
     mode = gradient
     if mode == "auto":
         mode = "forward" if len(chosen) <= len(outputs) else "reverse"
-    import dataclasses
-
     cfg = dataclasses.replace(sim_config(spec), remat=mode == "reverse")
     f = outcome_function(plant, cfg, sc, axes, outputs, chosen)
     jac = jax.jacfwd if mode == "forward" else jax.jacrev
