@@ -21,8 +21,11 @@ SUBJECT = dict(
 
 @pytest.fixture(scope="module")
 def plant64():
+    # Built in float64, returned outside the context: a yield inside it would leave
+    # float64 on for every later test of the module.
     with jax.enable_x64(True):
-        yield plant_lib.build_plant()
+        plant = plant_lib.build_plant()
+    return plant
 
 
 @pytest.fixture(scope="module")

@@ -146,7 +146,10 @@ def gradient_problem():
                     problem.value_and_grad(plus, sc, axes, refs, w)[0]
                     - problem.value_and_grad(minus, sc, axes, refs, w)[0]
                 ) / (2 * FD_STEP)
-        yield problem, (theta, sc, axes, refs), weights, fd
+    # Returned outside the context: a yield inside it left float64 on for the rest of
+    # the module, so the small problem below ran in float64 (other noise draws, other
+    # losses) under xdist and in float32 alone.
+    return problem, (theta, sc, axes, refs), weights, fd
 
 
 @pytest.mark.parametrize("weighting", list(WEIGHTINGS))
