@@ -216,12 +216,21 @@ class NumpyLoop:
         tau_null = (restoring * gain)[:, None] * null
         jdot_qdot = np.einsum("nij,nj->ni", J - self.J_prev, v_a) / dt
         A = np.concatenate([J, np.broadcast_to(c, (n, 1, 4))], axis=1)
-        rhs = np.concatenate([a_plan - jdot_qdot, np.zeros((n, 1))], axis=1)
+        zero = np.zeros((n, 1))
+        rhs = np.stack(
+            [
+                np.concatenate([a_plan - jdot_qdot, zero], axis=1),
+                np.concatenate([v_plan, zero], axis=1),
+            ],
+            axis=2,
+        )
         AtA = np.einsum("nki,nkj->nij", A, A) + subj.PLAN_REGULARISATION**2 * np.eye(4)
-        qdd = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, rhs)[..., None])[..., 0]
+        planned = np.linalg.solve(AtA, np.einsum("nki,nkm->nim", A, rhs))
+        qdd, qdot_plan = planned[..., 0], planned[..., 1]
         inertia = M_arm + float(sp.exo_adaptation) * M_exo
+        # The arm's passive viscosity, compensated along the plan.
         tau_ff = (1 + float(sp.internal_model_error)) * (
-            np.einsum("nij,nj->ni", inertia, qdd) + bias
+            np.einsum("nij,nj->ni", inertia, qdd) + bias + float(sp.joint_damping) * qdot_plan
         )
         tau_ff = tau_ff + float(sp.exo_adaptation) * exo_residual
         torque = tau_ff + np.einsum("nij,ni->nj", J, f_hand) + tau_null

@@ -13,9 +13,11 @@ Execution, at the arm's joints (seed order q1..q4):
     tau_h = tau_ff + J^T F_hand + tau_null + noise
 
 * ``tau_ff``: feedforward from the subject's internal model of its own arm and
-  of the device, ``(1 + internal_model_error) ((M + a M_exo) qdd_plan + bias)
-  + a r_exo``, where ``qdd_plan`` is the joint acceleration that realises the
-  planned hand acceleration while keeping the natural synergy. ``a =
+  of the device, ``(1 + internal_model_error) ((M + a M_exo) qdd_plan + bias
+  + D qdot_plan) + a r_exo``, where ``qdd_plan`` and ``qdot_plan`` are the
+  joint acceleration and velocity that realise the planned hand acceleration
+  and velocity while keeping the natural synergy, and ``D`` is the arm's own
+  passive viscosity (``joint_damping``), compensated along the plan. ``a =
   exo_adaptation`` is how much of the exo's repeatable dynamics the subject has
   learnt to expect (joint-aligned, as felt through the cuffs): its inertia
   ``M_exo`` and ``r_exo``, what the exo's own Coriolis forces, the errors of the
@@ -378,14 +380,20 @@ def muscle_torque(
     restoring = -(subject.synergy_stiffness * seen_err + subject.synergy_damping * seen_rate)
     tau_null = restoring * gain * n
 
-    # Internal model: the joint acceleration that realises the planned hand
-    # acceleration with the synergy held (c . qdd = 0), then inverse dynamics.
+    # Internal model: the joint acceleration and velocity that realise the planned
+    # hand acceleration and velocity with the synergy held (c . qdd = 0, c . qdot = 0),
+    # then inverse dynamics, the arm's own passive viscosity included. That viscosity
+    # is compensated along the plan, not at the sensed velocity: cancelling it there,
+    # undelayed, would be positive velocity feedback (docs/subject_ablation.md).
     jdot_qdot = (J - state.jacobian_prev) @ arm.qdot / dt
     A = jnp.concatenate([J, c[None]], axis=0)
-    rhs = jnp.concatenate([a_plan - jdot_qdot, jnp.zeros(1, J.dtype)])
-    qdd_plan = spd_solve(A.T @ A + PLAN_REGULARISATION**2 * jnp.eye(4, dtype=J.dtype), A.T @ rhs)
+    zero = jnp.zeros(1, J.dtype)
+    normal = A.T @ A + PLAN_REGULARISATION**2 * jnp.eye(4, dtype=J.dtype)
+    qdd_plan = spd_solve(normal, A.T @ jnp.concatenate([a_plan - jdot_qdot, zero]))
+    qdot_plan = spd_solve(normal, A.T @ jnp.concatenate([v_plan, zero]))
     inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
-    tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias)
+    passive = subject.joint_damping * qdot_plan
+    tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias + passive)
     tau_ff = tau_ff + subject.exo_adaptation * arm.exo_residual
     # What it has learnt across trials to expect along n, it compensates.
     tau_ff = tau_ff - learnt_now * n

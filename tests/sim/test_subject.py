@@ -107,3 +107,48 @@ def test_an_arm_on_its_plan_draws_no_reflex_whatever_the_delay(plan):
     now, delayed = torques(0.0), torques(0.05)
     assert np.abs(now).max() > 0.1  # the feedforward of a real reach
     np.testing.assert_allclose(delayed, now, atol=1e-4)
+
+
+def test_the_internal_model_carries_the_arms_own_viscosity_along_the_plan(plan):
+    """A practised arm's feedforward includes its passive viscosity, along the plan.
+
+    On its plan, the torque with joint damping D exceeds the torque without it by
+    D qdot; off its plan (pushed along the redundant direction) the compensation is
+    unchanged, so the arm's viscosity still resists the deviation. Without it, the
+    viscosity's drag along every reach pushed the arm off its synergy; cancelled at
+    the sensed velocity instead, undelayed, it was a positive velocity feedback.
+    """
+    t, dt, damping = 0.3, 1e-3, 0.4
+    # A well-conditioned Jacobian (singular values 0.4 m/rad, |c . n| 0.98), so that
+    # the plan's regularised solve is exact to ~0.3 %.
+    Q, _ = np.linalg.qr(np.random.default_rng(2).normal(size=(4, 4)))
+    J = jnp.asarray(0.4 * Q[:3], jnp.float32)
+    s = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0, feedback_delay=0.0)
+    c = jnp.asarray(s.synergy / np.linalg.norm(s.synergy), jnp.float32)
+    x, v, _ = subj.min_jerk(plan, t)
+    on_plan = jnp.linalg.solve(jnp.concatenate([J, c[None]]), jnp.concatenate([v, jnp.zeros(1)]))
+
+    def torque(joint_damping, qdot):
+        sp = jax.tree_util.tree_map(jnp.asarray, s._replace(joint_damping=joint_damping))
+        arm = subj.ArmState(
+            q=sp.start_posture.astype(jnp.float32),
+            qdot=qdot,
+            hand=x,
+            jacobian=J,
+            inertia=jnp.eye(4) * 0.1,
+            exo_inertia=jnp.eye(4) * 0.05,
+            exo_residual=jnp.zeros(4),
+            bias=jnp.zeros(4),
+        )
+        state = subj.initial_state(J, 2)._replace(jacobian_prev=J)
+        key = jax.random.PRNGKey(0)
+        tau, _, _ = subj.muscle_torque(sp, plan, state, arm, t, jnp.int32(0), key, dt)
+        return np.asarray(tau)
+
+    assert np.linalg.norm(on_plan) > 0.1  # mid-reach
+    passive = torque(damping, on_plan) - torque(0.0, on_plan)
+    np.testing.assert_allclose(passive, damping * np.asarray(on_plan), rtol=0.01, atol=1e-5)
+    pushed = on_plan + 0.5 * subj.null_direction(J)
+    np.testing.assert_allclose(
+        torque(damping, pushed) - torque(0.0, pushed), passive, rtol=1e-4, atol=1e-6
+    )
