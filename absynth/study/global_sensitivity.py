@@ -176,16 +176,25 @@ def outcomes(metrics_path, outputs) -> dict:
     with xr.open_dataset(metrics_path, engine=datasets.NETCDF_ENGINE) as ds:
         ds = ds.load()
     pooled = [d for d in ("target", "rep") if d in ds.dims]
-    bad = int(ds["diverged"].values.sum())
-    if bad:
-        raise config_lib.ConfigError(
-            f"{bad} sampled rollouts diverged ({metrics_path}): the indices need every "
-            "sample; narrow the ranges"
-        )
+    # A rollout's transparent reference diverging leaves its metrics NaN as surely as
+    # the rollout itself diverging; SALib then returns indices of 0, not an error.
+    for flag, what in (("diverged", "rollouts"), ("reference_diverged", "transparent references")):
+        bad = int(ds[flag].values.sum()) if flag in ds else 0
+        if bad:
+            raise config_lib.ConfigError(
+                f"{bad} of the sampled {what} diverged ({metrics_path}): the indices need "
+                "every sample; narrow the ranges"
+            )
     out = {}
     for o in outputs:
         v = ds["cuff_force_upper"] + ds["cuff_force_wrist"] if o == "cuff_force" else ds[o]
-        out[o] = np.asarray(v.mean(pooled).values, float).ravel()
+        out[o] = np.asarray(v.mean(pooled, skipna=False).values, float).ravel()
+        missing = int(np.isnan(out[o]).sum())
+        if missing:
+            raise config_lib.ConfigError(
+                f"{o}: {missing} samples have no value ({metrics_path}); the indices need "
+                "every sample"
+            )
     return out
 
 

@@ -145,3 +145,34 @@ def test_a_population_becomes_the_global_factors():
     cfg = gs.sweep_config({"subject": {"population": raw}, "run": {"name": "s"}}, problem, X)
     assert cfg["subject"]["height"] == [1.7, 1.8] and "population" not in cfg["subject"]
     assert cfg["zip"] == [{"keys": ["subject.height", "subject.mass", "subject.feedback_delay"]}]
+
+
+def test_a_sample_without_a_value_is_refused_not_analysed(tmp_path):
+    """A diverged transparent reference leaves its sample's metrics NaN; SALib turns
+    one NaN into indices of 0 for every factor, so the outcomes refuse it instead."""
+    import xarray as xr
+
+    from absynth.store import datasets
+    from absynth.study import global_sensitivity as gs
+
+    def write(reference_diverged, value):
+        ds = xr.Dataset(
+            {
+                "constraint_residual": (("point", "rep"), np.array([[0.3, 0.3], [value, 0.2]])),
+                "diverged": (("point", "rep"), np.zeros((2, 2), bool)),
+                "reference_diverged": (
+                    ("point", "rep"),
+                    np.array([[False, False], [reference_diverged, False]]),
+                ),
+            }
+        )
+        path = tmp_path / f"m{int(reference_diverged)}{value}.nc"
+        path.write_bytes(datasets.to_netcdf(ds))
+        return path
+
+    ok = gs.outcomes(write(False, 0.25), ["constraint_residual"])["constraint_residual"]
+    np.testing.assert_allclose(ok, [0.3, 0.225])
+    with pytest.raises(ConfigError, match="1 of the sampled transparent references diverged"):
+        gs.outcomes(write(True, np.nan), ["constraint_residual"])
+    with pytest.raises(ConfigError, match="constraint_residual: 1 samples have no value"):
+        gs.outcomes(write(False, np.nan), ["constraint_residual"])
