@@ -33,10 +33,12 @@ ABLATIONS = [
     ("no compensation errors", {}, {"gravity_id_error": 0.0, "friction_id_error": 0.0}),
     ("no motor noise", {"noise_sd": 0.0, "noise_floor": 0.0}, {}),
     ("no trial-to-trial variability", {"duration_cv": 0.0, "aim_sd": 0.0}, {}),
+    ("no passive joint viscosity of the arm", {"joint_damping": 0.0}, {}),
     ("naive to the exo (exo_adaptation 0)", {"exo_adaptation": 0.0}, {}),
     ("feedback delay 50 ms", {"feedback_delay": 0.05}, {}),
     ("no exo friction, damping or errors", {}, EXO_OFF),
     ("all of the above off", QUIET, EXO_OFF),
+    ("all off, no reflex delay (all intrinsic)", QUIET | {"reflex_share": 0.0}, EXO_OFF),
     ("all off, cuffs 10x stiffer", QUIET, EXO_OFF | {"cuff_stiffness": 2e4, "cuff_damping": 60.0}),
 ]
 SYNERGIES = [
