@@ -126,8 +126,15 @@ def test_each_subject_in_the_batch_is_that_subject_run_alone(tmp_path):
     sweep.run(config.loads(alone_text), tmp_path / "alone")
     with xr.open_dataset(tmp_path / "alone" / "metrics.nc", engine="scipy") as alone:
         alone = alone.load()
+    # The batch holds the subject's parameters as a batched axis, the lone run as
+    # unbatched inputs: XLA rounds the two programs differently in float32, and 300
+    # closed-loop steps grow that to ~2e-5 (measured at 78f0b47). A subject given
+    # another's parameters would be off by the subjects' own spread, asserted below to
+    # be a hundred times the tolerance.
+    rtol = 1e-4
     for name in ("constraint_residual", "cuff_force_wrist", "mean_power", "movement_time"):
         np.testing.assert_allclose(
-            ds[name].isel(subject=1).values, alone[name].values, rtol=1e-5, err_msg=name
+            ds[name].isel(subject=1).values, alone[name].values, rtol=rtol, err_msg=name
         )
-    assert float(np.ptp(ds["cuff_force_wrist"].values)) > 0  # the subjects differ
+    force = ds["cuff_force_wrist"].values
+    assert float(np.ptp(force) / np.mean(force)) > 100 * rtol  # the subjects differ
