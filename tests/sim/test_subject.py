@@ -10,6 +10,25 @@ from absynth.sim import subject as subj
 DT = 1e-3
 
 
+def _on_synergy(J, c, v):
+    """The joint velocity that moves the hand at v with the synergy held (c . qdot = 0)."""
+    return jnp.linalg.solve(jnp.concatenate([J, c[None]]), jnp.concatenate([v, jnp.zeros(1)]))
+
+
+def _arm(sp, J, hand, qdot):
+    """The arm at the start posture with a fixed Jacobian and test inertias, no bias."""
+    return subj.ArmState(
+        q=sp.start_posture.astype(jnp.float32),
+        qdot=qdot,
+        hand=hand,
+        jacobian=J,
+        inertia=jnp.eye(4) * 0.1,
+        exo_inertia=jnp.eye(4) * 0.05,
+        exo_residual=jnp.zeros(4),
+        bias=jnp.zeros(4),
+    )
+
+
 @pytest.fixture(scope="module")
 def plan():
     return subj.ReachPlan(
@@ -77,7 +96,6 @@ def test_an_arm_on_its_plan_draws_no_reflex_whatever_the_delay(plan):
     J = jnp.asarray(np.random.default_rng(0).normal(0.0, 0.3, (3, 4)), jnp.float32)
     s = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0)
     c = jnp.asarray(s.synergy / np.linalg.norm(s.synergy), jnp.float32)
-    A = jnp.concatenate([J, c[None]])
 
     def torques(delay):
         sp = jax.tree_util.tree_map(jnp.asarray, s._replace(feedback_delay=delay))
@@ -85,17 +103,7 @@ def test_an_arm_on_its_plan_draws_no_reflex_whatever_the_delay(plan):
         def step(state, k):
             t = k * dt
             x, v, _ = subj.min_jerk(plan, t)
-            qdot = jnp.linalg.solve(A, jnp.concatenate([v, jnp.zeros(1)]))  # on the synergy
-            arm = subj.ArmState(
-                q=sp.start_posture.astype(jnp.float32),
-                qdot=qdot,
-                hand=x,
-                jacobian=J,
-                inertia=jnp.eye(4) * 0.1,
-                exo_inertia=jnp.eye(4) * 0.05,
-                exo_residual=jnp.zeros(4),
-                bias=jnp.zeros(4),
-            )
+            arm = _arm(sp, J, x, _on_synergy(J, c, v))
             tau, state, _ = subj.muscle_torque(
                 sp, plan, state, arm, t, k, jax.random.PRNGKey(0), dt
             )
@@ -126,20 +134,11 @@ def test_the_internal_model_carries_the_arms_own_viscosity_along_the_plan(plan):
     s = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0, feedback_delay=0.0)
     c = jnp.asarray(s.synergy / np.linalg.norm(s.synergy), jnp.float32)
     x, v, _ = subj.min_jerk(plan, t)
-    on_plan = jnp.linalg.solve(jnp.concatenate([J, c[None]]), jnp.concatenate([v, jnp.zeros(1)]))
+    on_plan = _on_synergy(J, c, v)
 
     def torque(joint_damping, qdot):
         sp = jax.tree_util.tree_map(jnp.asarray, s._replace(joint_damping=joint_damping))
-        arm = subj.ArmState(
-            q=sp.start_posture.astype(jnp.float32),
-            qdot=qdot,
-            hand=x,
-            jacobian=J,
-            inertia=jnp.eye(4) * 0.1,
-            exo_inertia=jnp.eye(4) * 0.05,
-            exo_residual=jnp.zeros(4),
-            bias=jnp.zeros(4),
-        )
+        arm = _arm(sp, J, x, qdot)
         state = subj.initial_state(J, 2)._replace(jacobian_prev=J)
         key = jax.random.PRNGKey(0)
         tau, _, _ = subj.muscle_torque(sp, plan, state, arm, t, jnp.int32(0), key, dt)
