@@ -455,10 +455,17 @@ def learning_curves(ds):
     fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.2), sharex=True, constrained_layout=True)
     trial = ds["trial"].values
     recorded = ds["recorded"].values.astype(bool)
+    population = "subject" in ds.dims
     for ax, (key, ylabel) in zip(axes.flat, panels, strict=True):
-        y = ds[key].values
+        y = ds[key]
+        if population:  # the median subject, with the middle half of the subjects shaded
+            lo, y, hi = y.quantile([0.25, 0.5, 0.75], dim="subject").transpose("quantile", ...)
+            lo, hi = lo.values, hi.values
+        y = y.values
         for b in blocks:
             inb = ds["block"].values == b
+            if population:
+                ax.fill_between(trial[inb], lo[inb], hi[inb], color=colours[b], alpha=0.25, lw=0)
             ax.plot(trial[inb], y[inb], "-", color=colours[b], lw=1.0)
             ax.plot(trial[inb & recorded], y[inb & recorded], "o", ms=3, color=colours[b], label=b)
             ax.plot(
@@ -471,6 +478,11 @@ def learning_curves(ds):
     fig.suptitle(
         "learning across the protocol's trials (open: practice, filled: recorded pointings "
         "and wash-out)"
+        + (
+            f"\nthe median of {ds.sizes['subject']} subjects; shaded: their middle half"
+            if population
+            else ""
+        )
     )
     return fig
 

@@ -343,3 +343,14 @@ def test_population_claims_are_on_subject_means_with_the_share_that_holds(popula
             assert held == sum(v in (claims.REPRODUCED, claims.HOLDS) for v in per)
     text = (population_run / "claims.md").read_text()
     assert "share of subjects" in text and manifest["summary"] in text
+
+
+def test_population_report_draws_the_median_subject(population_run):
+    """`absynth paper --subjects N`'s report (its learning curves once indexed a subject x
+    trial array with a mask over trials, and the command failed after its run)."""
+    from absynth.report import page
+
+    index = page.write(population_run, render=False)
+    pngs = {p.name for p in index.parent.glob("*.png")}
+    assert {"learning_curves.png", "subject_distributions.png"} <= pngs, pngs
+    assert "learning_curves.png" in index.read_text()
