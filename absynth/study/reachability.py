@@ -4,7 +4,8 @@ A target is reachable when the subject's natural strategy gets the pointer there
 the synergy-resolved kinematic plan (the minimum-jerk hand path, with the joint
 velocity that keeps the synergy ``c . qdot = 0``) is integrated from the start
 posture, and must end within ``TOLERANCE`` of the target, stay inside the arm's
-anatomical ranges, and keep the synergy well posed (``|c . n| >=
+anatomical ranges and ABLE's mechanical ones (the person wears it: its soft stops
+push the arm back through the cuffs), and keep the synergy well posed (``|c . n| >=
 SYNERGY_MARGIN`` for the unit null direction ``n``: below it no null-space motion
 can hold the synergy, and the subject's strategy breaks down).
 """
@@ -14,7 +15,7 @@ import numpy as np
 
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
-from absynth.sim.plant import ARM_PREFIX, PAPER_JOINTS
+from absynth.sim.plant import ARM_PREFIX, EXO_PREFIX, PAPER_JOINTS
 from absynth.study import identify
 
 TOLERANCE = 0.01  # m
@@ -24,7 +25,7 @@ SYNERGY_MARGIN = 0.05
 # its restoring gain ~1/(c . n) has lost most of its strength (q1-q2, |c . n| = 0.06,
 # diverged in every reach: docs/subject_ablation.md).
 START_POSTURE_MARGIN = 2 * subj.SYNERGY_REGULARISATION
-RANGE_MARGIN = 0.02  # rad inside the anatomical range
+RANGE_MARGIN = 0.02  # rad inside the anatomical and ABLE's ranges
 _STEPS = 200
 
 
@@ -36,14 +37,26 @@ class ArmKinematics:
             subject.height, subject.mass, subject.female, pointer_length=subject.pointer_length
         )
         self.model, self.data = m, mujoco.MjData(m)
-        jnt = [
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ARM_PREFIX + j) for j in PAPER_JOINTS
-        ]
+
+        def joints(prefix):
+            return [
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, prefix + j) for j in PAPER_JOINTS
+            ]
+
+        jnt, exo = joints(ARM_PREFIX), joints(EXO_PREFIX)
         self.qadr, self.dadr = m.jnt_qposadr[jnt], m.jnt_dofadr[jnt]
-        self.lo = m.jnt_range[jnt, 0] + RANGE_MARGIN
-        self.hi = m.jnt_range[jnt, 1] - RANGE_MARGIN
+        # (2, 4): the anatomical ranges' and ABLE's bounds; a reach must stay inside both.
+        self.bounds_lo = np.stack([m.jnt_range[jnt, 0], m.jnt_range[exo, 0]]) + RANGE_MARGIN
+        self.bounds_hi = np.stack([m.jnt_range[jnt, 1], m.jnt_range[exo, 1]]) - RANGE_MARGIN
+        self.lo, self.hi = self.bounds_lo.max(0), self.bounds_hi.min(0)
         self.site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "arm_pointer")
         self._jac = np.zeros((3, m.nv))
+
+    def range_left(self, q, joint):
+        """Which range ``q[joint]`` left: ``'q2 leaves ABLE's range'``, say."""
+        left = (q[joint] < self.bounds_lo[:, joint]) | (q[joint] > self.bounds_hi[:, joint])
+        whose = "its anatomical range" if left[0] else "ABLE's range"
+        return f"q{joint + 1} leaves {whose}"
 
     def kinematics(self, q):
         m, d = self.model, self.data
@@ -87,7 +100,7 @@ def _held_reach(arm, c, q0, offset):
         q = q + dt * qdot
         out = np.flatnonzero((q < arm.lo) | (q > arm.hi))
         if out.size:
-            return np.array(qdots), np.array(nulls), f"q{out[0] + 1} leaves its anatomical range"
+            return np.array(qdots), np.array(nulls), arm.range_left(q, out[0])
     x, _ = arm.kinematics(q)
     if np.linalg.norm(x - target) > TOLERANCE:
         miss = f"beyond reach (misses by {np.linalg.norm(x - target):.3f} m)"

@@ -109,6 +109,22 @@ def test_a_reach_that_cannot_hold_its_synergy_says_why():
     assert "cannot be held" in reachability.identifiability(s, subject.PAPER_TARGET)["reason"]
 
 
+def test_a_reach_must_stay_inside_ables_ranges_not_only_the_arms():
+    """q3 = -3 q2 from the start posture takes q1 0.06 rad past ABLE's abduction stop
+    (-0.40 rad) but not past the arm's (-0.50): infeasible for a person wearing ABLE,
+    whose soft stops push the arm back through the cuffs."""
+    from absynth.sim import subject
+    from absynth.study import reachability
+
+    s = subject.healthy()._replace(synergy=np.array([0.0, 3.0, 1.0, 0.0]))
+    qdot, _, reason = reachability.held_reach(s, subject.PAPER_TARGET)
+    assert reason == "q1 leaves ABLE's range"
+    arm = reachability.ArmKinematics(s)
+    q = np.asarray(s.start_posture, float) + np.cumsum(qdot, 0) / reachability._STEPS
+    assert q[:, 0].min() > arm.bounds_lo[0, 0]  # still inside the arm's own range
+    assert arm.lo[0] == arm.bounds_lo[1, 0] > arm.bounds_lo[0, 0]  # ABLE's is the tighter
+
+
 def test_the_held_reach_holds_its_synergy_and_moves_its_null_direction_nowhere_else():
     """``reachability.held_reach``: c . qdot = 0 at every step, and the returned null
     directions are unit and orthogonal to what the hand sees (the synergy map's model
