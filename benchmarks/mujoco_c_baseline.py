@@ -215,17 +215,13 @@ class NumpyLoop:
         restoring = -(float(sp.synergy_stiffness) * err + float(sp.synergy_damping) * err_rate)
         tau_null = (restoring * gain)[:, None] * null
         jdot_qdot = np.einsum("nij,nj->ni", J - self.J_prev, v_a) / dt
-        A = np.concatenate([J, np.broadcast_to(c, (n, 1, 4))], axis=1)
-        zero = np.zeros((n, 1))
-        rhs = np.stack(
-            [
-                np.concatenate([a_plan - jdot_qdot, zero], axis=1),
-                np.concatenate([v_plan, zero], axis=1),
-            ],
-            axis=2,
+        # The hand's plan through J's pseudo-inverse, then the synergy held along n.
+        jjt = np.einsum("nik,njk->nij", J, J) + subj.JACOBIAN_REGULARISATION**2 * np.eye(3)
+        rhs = np.stack([a_plan - jdot_qdot, v_plan], axis=2)  # (n, 3, 2)
+        task = np.einsum("nki,nkm->nim", J, np.linalg.solve(jjt, rhs))  # (n, 4, 2)
+        planned = (
+            task - null[:, :, None] * (gain[:, None] * np.einsum("i,nim->nm", c, task))[:, None, :]
         )
-        AtA = np.einsum("nki,nkj->nij", A, A) + subj.PLAN_REGULARISATION**2 * np.eye(4)
-        planned = np.linalg.solve(AtA, np.einsum("nki,nkm->nim", A, rhs))
         qdd, qdot_plan = planned[..., 0], planned[..., 1]
         inertia = M_arm + float(sp.exo_adaptation) * M_exo
         # The arm's passive viscosity, compensated along the plan.

@@ -63,10 +63,15 @@ from absynth.sim.numerics import det3, safe_norm, spd_solve
 from absynth.sim.params import Info, check_table
 
 # Below this |c . n| (unit synergy row against the unit null direction) the synergy
-# can no longer be held by null-space motion; the correction fades out smoothly.
+# can no longer be held by null-space motion: the subject gives it up smoothly, in its
+# plan and its reflexes alike (the gain cn / (cn^2 + this^2) ~ 1 / (c . n)). A plan
+# that held it to a tenth of this let noisy reaches that end near ABLE's stops run
+# away along n (docs/synergy_map.md).
 SYNERGY_REGULARISATION = 0.05
-# Damping of the synergy-consistent acceleration solve [-].
-PLAN_REGULARISATION = 0.02
+# Damping of the plan's pseudo-inverse of J (the arm's own singularities): the value
+# that damped the former least-squares solve of [J; c], now on J alone, a bias of
+# (0.02 / sigma_min(J))^2, 1.1 % at the start posture (sigma_min 0.19 m) [m].
+JACOBIAN_REGULARISATION = 0.02
 
 
 class SubjectParams(NamedTuple):
@@ -305,6 +310,30 @@ def null_direction(J):
     return n / jnp.maximum(safe_norm(n), 1e-12)
 
 
+def synergy_resolved(J, c, n, task):
+    """Joint motions that realise hand motions and keep the synergy ``c . x = 0``.
+
+    The hand's part through J's pseudo-inverse (damped by
+    ``JACOBIAN_REGULARISATION``), then the motion along the unit null direction
+    ``n`` that cancels its synergy component, with the subject's bounded gain
+    ``cn / (cn^2 + SYNERGY_REGULARISATION^2)``: exact in ``J x`` up to the
+    damping, and in ``c . x`` up to the share ``rho^2 / (cn^2 + rho^2)`` left
+    where the synergy is ill posed.
+
+    Args:
+      J: (3, 4) pointer Jacobian [m/rad]; c: (4,) unit synergy row; n: (4,) unit
+        null direction of J; task: (k, 3) hand motions (accelerations, velocities).
+
+    Returns:
+      (k, 4) joint motions.
+    """
+    jjt = J @ J.T + JACOBIAN_REGULARISATION**2 * jnp.eye(3, dtype=J.dtype)
+    x = (J.T @ spd_solve(jjt, task.T)).T  # (k, 4)
+    cn = jnp.dot(c, n)
+    gain = cn / (cn**2 + SYNERGY_REGULARISATION**2)
+    return x - (gain * (x @ c))[:, None] * n[None, :]
+
+
 def synergy_error(subject: SubjectParams, q, qdot):
     """Violation of the natural synergy: ``c.(q - q0)`` [rad] and ``c.qdot`` [rad/s]."""
     c = subject.synergy / safe_norm(subject.synergy)
@@ -387,12 +416,12 @@ def muscle_torque(
     # then inverse dynamics, the arm's own passive viscosity included. That viscosity
     # is compensated along the plan, not at the sensed velocity: cancelling it there,
     # undelayed, would be positive velocity feedback (docs/subject_ablation.md).
+    # The hand's plan first, then the motion along n that holds the synergy. A damped
+    # least-squares solve of [J; c] instead fell short of the planned hand motion by
+    # up to 4 % at the start posture, an error that the hand impedance then corrected
+    # through J^T F, off the synergy (docs/synergy_map.md).
     jdot_qdot = (J - state.jacobian_prev) @ arm.qdot / dt
-    A = jnp.concatenate([J, c[None]], axis=0)
-    zero = jnp.zeros(1, J.dtype)
-    normal = A.T @ A + PLAN_REGULARISATION**2 * jnp.eye(4, dtype=J.dtype)
-    qdd_plan = spd_solve(normal, A.T @ jnp.concatenate([a_plan - jdot_qdot, zero]))
-    qdot_plan = spd_solve(normal, A.T @ jnp.concatenate([v_plan, zero]))
+    qdd_plan, qdot_plan = synergy_resolved(J, c, n, jnp.stack([a_plan - jdot_qdot, v_plan]))
     inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
     passive = subject.joint_damping * qdot_plan
     tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias + passive)

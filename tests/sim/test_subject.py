@@ -75,6 +75,32 @@ def test_the_null_direction_spans_the_jacobians_null_space():
     np.testing.assert_allclose(np.linalg.norm(n), 1.0, rtol=1e-6)
 
 
+def test_the_plan_realises_the_hand_motion_and_holds_the_synergy_up_to_its_regularisers():
+    """``synergy_resolved`` at the seed's start posture and synergy: the hand error is
+    J's damping, lambda^2 / (sigma^2 + lambda^2) of the hand motion at most, and what is
+    left of the synergy the share rho^2 / (cn^2 + rho^2) of the pseudo-inverse's part.
+    The damped least-squares solve of [J; c] it replaced fell short of the hand motion
+    by up to 4 % here (lambda 0.02 against sigma_min([J; c]) 0.095)."""
+    from absynth.study import reachability
+
+    sp = subj.healthy()
+    _, J = reachability.ArmKinematics(sp).kinematics(np.asarray(sp.start_posture, float))
+    J = jnp.asarray(J, jnp.float32)
+    c = jnp.asarray(sp.synergy / np.linalg.norm(sp.synergy), jnp.float32)
+    n = subj.null_direction(J)
+    task = jax.random.normal(jax.random.PRNGKey(1), (5, 3))
+    x = np.asarray(subj.synergy_resolved(J, c, n, task), float)
+    Jn, cn, task = np.asarray(J, float), float(c @ n), np.asarray(task, float)
+    lam, rho = subj.JACOBIAN_REGULARISATION, subj.SYNERGY_REGULARISATION
+    sigma = np.linalg.svd(Jn, compute_uv=False)[-1]
+    hand_err = np.linalg.norm(x @ Jn.T - task, axis=1) / np.linalg.norm(task, axis=1)
+    assert np.all(hand_err <= lam**2 / (sigma**2 + lam**2) + 1e-5)
+    pinv = task @ np.linalg.solve(Jn @ Jn.T + lam**2 * np.eye(3), Jn)
+    left = np.abs(x @ np.asarray(c)) / np.abs(pinv @ np.asarray(c))
+    np.testing.assert_allclose(left, rho**2 / (cn**2 + rho**2), rtol=1e-3, atol=1e-5)
+    assert np.all(left < 0.02) and np.all(hand_err < 0.012)
+
+
 def test_the_synergy_error_is_the_violation_of_the_coupling():
     s = subj.healthy()
     c = np.asarray(s.synergy) / np.linalg.norm(s.synergy)
