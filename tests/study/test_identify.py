@@ -6,11 +6,12 @@ Seven built-in synergies through four joint pairs, 8 pointings each, run as
 1.5 s reaches). They are among the feasible synergies of ``docs/synergy_map.md`` that
 the model recovers. The steepest q2-q4 one was a strict xfail until the reflexes
 compared the delayed state with the plan of the same moment (q3-q4 had edged it out,
-0.900 against 0.897). The last two (q1-q4 at +0.75, q2-q3 at +1.25) fail with the motor
-noise at its old, assumed size (a torque CV of 5 %) and pass at the literature's 2 %
-(subject.py; measured with the 3 kN/m cuffs). The
-synergies the family still misses (docs/synergy_map.md says which, and why) are not
-claimed here.
+0.900 against 0.897). q2-q3 at +1.25 failed with the motor noise at its old, assumed
+size (a torque CV of 5 %) and passes at the literature's 2 % (subject.py; measured
+with the 3 kN/m cuffs). q1-q4 at +1 replaced q1-q4 at +0.75 once feasibility took in
+ABLE's ranges: that one's exact reach ends on ABLE's abduction stop. The synergies
+the family still misses (docs/synergy_map.md says which, and why) are not claimed
+here.
 """
 
 import jax
@@ -29,7 +30,7 @@ SYNERGIES = (
     [0.0, 0.0, 1.5, 1.0],  # q3-q4, slope -1.5
     [0.0, -0.5, 1.0, 0.0],  # q2-q3, slope +0.5: recovered by 0.009 of r2 (docs/synergy_map.md)
     [0.0, 1.2, 0.0, 1.0],
-    [-0.75, 0.0, 0.0, 1.0],  # q1-q4, slope +0.75: through q1
+    [-1.0, 0.0, 0.0, 1.0],  # q1-q4, slope +1: through q1
     [0.0, -1.25, 1.0, 0.0],  # q2-q3, slope +1.25
 )
 POINTINGS = PAPER_POINTINGS
@@ -50,6 +51,17 @@ def transparent_reaches(plant):
         one = sc._replace(subject=sc.subject._replace(synergy=np.asarray(c)))
         outs.append(engine.run("outcome", *batch.with_field(one, axes, off)))
     return outs
+
+
+def test_every_tested_synergy_is_feasible_at_the_seeds_target():
+    """The claim is for feasible synergies only (reachability: inside the arm's and
+    ABLE's ranges, the synergy well posed along the exactly held reach)."""
+    from absynth.sim import subject
+    from absynth.study import reachability
+
+    for c in SYNERGIES:
+        s = subject.healthy()._replace(synergy=np.asarray(c))
+        assert reachability.identifiability(s, subject.PAPER_TARGET)["reason"] == "", c
 
 
 def _pair_and_slope(c):
