@@ -19,6 +19,7 @@ from absynth.sim import plant as plant_lib
 from absynth.study import identify, reachability
 
 POINTINGS = 8
+SLOPE_TOLERANCE = 0.10  # the subject issue's bar: the slope within 10 % of the built-in ratio
 ZERO4 = np.zeros(4)
 QUIET = {"noise_sd": 0.0, "noise_floor": 0.0, "duration_cv": 0.0, "aim_sd": 0.0}
 EXO_OFF = {
@@ -86,6 +87,25 @@ def identify_row(out, c):
     }
 
 
+def arm_identification(out, i, j, s, sample_dt):
+    """The seed's identification on the arm's own joint velocities, which no encoder
+    sees: the 100 Hz traces inside each pointing's reaching phase, pooled (as
+    ``metrics.pooled`` pools the exo's 1 kHz sums); pair (i, j) 0-based, slope s."""
+    t = np.arange(out.trace.arm_qdot.shape[1]) * sample_dt
+    inside = t[None, :] < np.asarray(out.reach_window)[:, None]
+    qdot = np.asarray(out.trace.arm_qdot)[inside & ~np.asarray(out.sums.diverged)[:, None]]
+    pairs = identify.pairwise(np.cov(qdot.T, bias=True))
+    best = max(pairs, key=lambda p: p["r2"])
+    built = next(p for p in pairs if tuple(p["pair"]) == (i + 1, j + 1))
+    err = abs(built["slope"] - s) / abs(s)
+    return {
+        "arm_best": "q{}-q{}".format(*best["pair"]),
+        "arm_slope": built["slope"],
+        "arm_slope_err": err,
+        "arm_recovered": best is built and err <= SLOPE_TOLERANCE,
+    }
+
+
 def main():
     jaxenv.enable_compilation_cache()
     plant = plant_lib.build_plant()
@@ -127,8 +147,9 @@ def main():
 
 
 # The synergies the pair ranking misses, with one source of dispersion off at a time.
-# The last four: the family's synergies that a noise-free subject still bends
-# (docs/synergy_map.md): q1-q2 -0.25, q1-q4 -1.5, q2-q3 -3 and +3.
+# The last four: the family's identifiable synergies that it misses
+# (docs/synergy_map.md): q1-q2 -0.25, q1-q4 -1.5 (one pointing diverges), q2-q3 +2
+# and +3.
 MISSED = [
     [0, 1.2, 0, 1],
     [1, 0, 0, 0.5],
@@ -136,7 +157,7 @@ MISSED = [
     [1, 0, 0, -0.8],
     [0.25, 1, 0, 0],
     [1.5, 0, 0, 1],
-    [0, 3, 1, 0],
+    [0, -2, 1, 0],
     [0, -3, 1, 0],
 ]
 MISSED_ABLATIONS = [
@@ -152,9 +173,9 @@ MISSED_ABLATIONS = [
 def missed_table(engine, plant, w):
     w(
         "\n| built-in synergy c | ablation | built pair r2 | slope (built) | "
-        "most linear pairs (r2) |\n"
+        "most linear pairs (r2) | the arm's own slope, most linear pair |\n"
     )
-    w("| --- | --- | ---: | ---: | --- |\n")
+    w("| --- | --- | ---: | ---: | --- | --- |\n")
     for c in MISSED:
         c = np.asarray(c, float)
         for label, s_over, p_over in MISSED_ABLATIONS:
@@ -164,9 +185,11 @@ def missed_table(engine, plant, w):
             cov = metrics.velocity_covariance(metrics.pooled(out.sums))
             top = sorted(identify.pairwise(cov), key=lambda p: -p["r2"])[:2]
             tops = ", ".join("q{}-q{} ({:.3f})".format(*p["pair"], p["r2"]) for p in top)
+            i, j = (int(k) for k in np.flatnonzero(c))
+            arm = arm_identification(out, i, j, r["built_slope"], engine.cfg.decimation * plant.dt)
             w(
                 f"| {c.tolist()} | {label} | {r['r2']:.3f} | {r['slope']:.3f} "
-                f"({r['built_slope']:.3f}) | {tops} |\n"
+                f"({r['built_slope']:.3f}) | {tops} | {arm['arm_slope']:.3f}, {arm['arm_best']} |\n"
             )
 
 

@@ -11,7 +11,12 @@ mode 1 (k = 0, 8 pointings, 2 s, the seed's target, the default exo), as
   ideal reach, the most r2 the built-in pair may lose and still be ranked first;
 * the simulated identification: the most linear pair, the built-in pair's r2
   and slope; recovered when the built-in pair is the most linear and its slope
-  is within 10 % (the subject issue's bar, ``SLOPE_TOLERANCE``).
+  is within 10 % (the subject issue's bar, ``SLOPE_TOLERANCE``). It reads the
+  exo's joint velocities, as the seed's encoders did;
+* the same identification on the person's own joint velocities (the arm's, at
+  100 Hz over the same reaching phase), which no encoder sees: where the two
+  differ, the exo follows the arm through its compliant cuffs, not the subject
+  its synergy.
 
 Writes the tables as Markdown to stdout (``docs/synergy_map.md`` holds them
 under its discussion) and the figure to the path given:
@@ -30,7 +35,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from subject_ablation import POINTINGS, QUIET, identify_row, mode_1  # noqa: E402
+from subject_ablation import (  # noqa: E402
+    POINTINGS,
+    QUIET,
+    SLOPE_TOLERANCE,
+    arm_identification,
+    identify_row,
+    mode_1,
+)
 
 from absynth import jaxenv  # noqa: E402
 from absynth.sim import batch, metrics, rollout, subject  # noqa: E402
@@ -38,7 +50,6 @@ from absynth.sim import plant as plant_lib  # noqa: E402
 from absynth.study import identify, reachability  # noqa: E402
 
 SLOPES = (-3, -2, -1.5, -1.25, -1, -0.75, -0.5, -0.25, 0.25, 0.5, 0.75, 1, 1.25, 1.5, 2, 3)
-SLOPE_TOLERANCE = 0.10  # the subject issue's bar: the slope within 10 % of the built-in ratio
 MARGIN_BINS = (0.0, 0.05, 0.10, 0.15, 0.20, 1.0)
 
 
@@ -68,17 +79,22 @@ def evaluate(engine, plant, i, j, s, overrides):
     ]
     lead = r["r2"] - max(others)
     recovered = r["best"] == row["pair"] and r["slope_err"] <= SLOPE_TOLERANCE
-    return row | {
-        "feasible": True,
-        "best": r["best"],
-        "best_r2": r["best_r2"],
-        "r2": r["r2"],
-        "slope": r["slope"],
-        "slope_err": r["slope_err"],
-        "lead": lead,
-        "diverged": r["diverged"],
-        "recovered": bool(recovered) and r["diverged"] == 0,
-    }
+    arm = arm_identification(out, i, j, s, engine.cfg.decimation * plant.dt)
+    return (
+        row
+        | arm
+        | {
+            "feasible": True,
+            "best": r["best"],
+            "best_r2": r["best_r2"],
+            "r2": r["r2"],
+            "slope": r["slope"],
+            "slope_err": r["slope_err"],
+            "lead": lead,
+            "diverged": r["diverged"],
+            "recovered": bool(recovered) and r["diverged"] == 0,
+        }
+    )
 
 
 def null_dispersed(subj, variance):
@@ -137,17 +153,18 @@ def report(rows, w):
     recovered = [r for r in feasible if r["recovered"]]
     w("| pair | slope s | c . n at the start | held exactly: margin | most linear pair (r2) | ")
     w("predicted most linear | built pair r2 | lead over the next pair | slope (error) | ")
-    w("recovered |\n")
-    w("| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | --- |\n")
+    w("recovered | the arm's own: most linear pair, slope (error) |\n")
+    w("| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | --- | --- |\n")
     for r in rows:
         head = f"| {r['pair']} | {r['s']:+g} | {r['exposure']:.2f} |"
         if not r["feasible"]:
-            w(f"{head} - | {r['reason']} | | | | | - |\n")
+            w(f"{head} - | {r['reason']} | | | | | - | |\n")
             continue
         w(
             f"{head} {r['margin']:.3f} | {r['best']} ({r['best_r2']:.3f}) | {r['predicted']} | "
             f"{r['r2']:.3f} | {r['lead']:+.3f} | {r['slope']:+.3f} ({r['slope_err']:.1%}) | "
-            f"{'yes' if r['recovered'] else 'no'}{diverged(r)} |\n"
+            f"{'yes' if r['recovered'] else 'no'}{diverged(r)} | {r['arm_best']}, "
+            f"{r['arm_slope']:+.3f} ({r['arm_slope_err']:.1%}) |\n"
         )
     ranked_first = [r for r in feasible if r["best"] == r["pair"]]
     slope_ok = [r for r in feasible if r["slope_err"] <= SLOPE_TOLERANCE]
@@ -155,6 +172,14 @@ def report(rows, w):
     w(f"target. Of these, {len(ranked_first)} have the built-in pair ranked most linear, ")
     w(f"{len(slope_ok)} the built-in pair's slope within 10 %, and {len(recovered)} both ")
     w("(recovered, no pointing diverged).\n\n")
+    arm = [r for r in feasible if r["arm_recovered"]]
+    w(f"On the arm's own joint velocities, {len(arm)} of {len(feasible)} are recovered ")
+    w(f"({sum(r['arm_best'] == r['pair'] for r in feasible)} pair first, ")
+    w(f"{sum(r['arm_slope_err'] <= SLOPE_TOLERANCE for r in feasible)} slope within 10 %); ")
+    only_arm = [r for r in arm if not r["recovered"]]
+    w("recovered there and not through the exo: ")
+    w(", ".join(f"{r['pair']} {r['s']:+g}" for r in only_arm) or "none")
+    w(".\n\n")
     agree = sum(r["predicted"] == r["best"] for r in feasible)
     held = sum(r["best"] == r["pair"] for r in feasible)
     always = sum(r["best"] == "q3-q4" for r in feasible)
