@@ -310,8 +310,8 @@ def null_direction(J):
     return n / jnp.maximum(safe_norm(n), 1e-12)
 
 
-def synergy_resolved(J, c, n, task):
-    """Joint motions that realise hand motions and keep the synergy ``c . x = 0``.
+def synergy_resolved(J, c, n, hand):
+    """The joint motion that realises a hand motion and keeps the synergy ``c . x = 0``.
 
     The hand's part through J's pseudo-inverse (damped by
     ``JACOBIAN_REGULARISATION``), then the motion along the unit null direction
@@ -322,16 +322,17 @@ def synergy_resolved(J, c, n, task):
 
     Args:
       J: (3, 4) pointer Jacobian [m/rad]; c: (4,) unit synergy row; n: (4,) unit
-        null direction of J; task: (k, 3) hand motions (accelerations, velocities).
+        null direction of J; hand: (3,) hand motion (an acceleration or a velocity).
 
     Returns:
-      (k, 4) joint motions.
+      (4,) joint motion. Matrix-vector products only: a sweep's numbers are then
+      the same bits whatever its batch's split over devices (tests/study/test_sweep.py).
     """
     jjt = J @ J.T + JACOBIAN_REGULARISATION**2 * jnp.eye(3, dtype=J.dtype)
-    x = (J.T @ spd_solve(jjt, task.T)).T  # (k, 4)
+    x = J.T @ spd_solve(jjt, hand)
     cn = jnp.dot(c, n)
     gain = cn / (cn**2 + SYNERGY_REGULARISATION**2)
-    return x - (gain * (x @ c))[:, None] * n[None, :]
+    return x - gain * jnp.dot(c, x) * n
 
 
 def synergy_error(subject: SubjectParams, q, qdot):
@@ -421,7 +422,8 @@ def muscle_torque(
     # up to 4 % at the start posture, an error that the hand impedance then corrected
     # through J^T F, off the synergy (docs/synergy_map.md).
     jdot_qdot = (J - state.jacobian_prev) @ arm.qdot / dt
-    qdd_plan, qdot_plan = synergy_resolved(J, c, n, jnp.stack([a_plan - jdot_qdot, v_plan]))
+    qdd_plan = synergy_resolved(J, c, n, a_plan - jdot_qdot)
+    qdot_plan = synergy_resolved(J, c, n, v_plan)
     inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
     passive = subject.joint_damping * qdot_plan
     tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias + passive)

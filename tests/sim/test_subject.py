@@ -89,7 +89,7 @@ def test_the_plan_realises_the_hand_motion_and_holds_the_synergy_up_to_its_regul
     c = jnp.asarray(sp.synergy / np.linalg.norm(sp.synergy), jnp.float32)
     n = subj.null_direction(J)
     task = jax.random.normal(jax.random.PRNGKey(1), (5, 3))
-    x = np.asarray(subj.synergy_resolved(J, c, n, task), float)
+    x = np.asarray(jax.vmap(lambda h: subj.synergy_resolved(J, c, n, h))(task), float)
     Jn, cn, task = np.asarray(J, float), float(c @ n), np.asarray(task, float)
     lam, rho = subj.JACOBIAN_REGULARISATION, subj.SYNERGY_REGULARISATION
     sigma = np.linalg.svd(Jn, compute_uv=False)[-1]
