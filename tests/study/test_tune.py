@@ -34,7 +34,7 @@ points = [[0.06, 0.15, -0.10]]
 [tune]
 free = ["controller.k", "controller.eps"]
 bounds = { "controller.k" = [0.0, 1.5] }
-steps = 30
+steps = 60   # at k's bound the loss falls by 0.2 % from eps 0 to 1: Adam climbs it from step ~20
 learning_rate = 0.2
 schedule = "constant"
 
@@ -216,7 +216,7 @@ def test_tuning_from_a_poor_start_beats_the_best_grid_point(tuned_twice):
 def test_bounds_hold_and_the_same_config_gives_the_same_trajectory(tuned_twice):
     spec, (a, b) = tuned_twice
     log_a, log_b = _log(a / "tune_log.csv"), _log(b / "tune_log.csv")
-    assert len(log_a) == 30
+    assert len(log_a) == spec.tune["steps"]
     expected = {
         "step",
         "loss",
