@@ -206,13 +206,21 @@ PATIENT_ABLATIONS = [
 
 
 def patient_table(engine, plant, w):
-    w("\n| patient, mode 1 | most linear pair (r2) | q1-q4 r2 | slope (built 1.25) |\n")
-    w("| --- | --- | ---: | ---: |\n")
+    w(
+        "\n| patient, mode 1 | most linear pair (r2) | q1-q4 r2 | slope (built 1.25) | "
+        "the arm's own slope, most linear pair |\n"
+    )
+    w("| --- | --- | ---: | ---: | --- |\n")
     healthy, c = subject.healthy(), np.asarray(subject.patient().synergy, float)
     for label, keys in PATIENT_ABLATIONS:
         subj = subject.patient()._replace(**{k: getattr(healthy, k) for k in keys})
-        r = identify_row(mode_1(engine, plant, subj, plant.defaults), c)
-        w(f"| {label} | {r['best']} ({r['best_r2']:.3f}) | {r['r2']:.3f} | {r['slope']:.3f} |\n")
+        out = mode_1(engine, plant, subj, plant.defaults)
+        r = identify_row(out, c)
+        arm = arm_identification(out, 0, 3, r["built_slope"], engine.cfg.decimation * plant.dt)
+        w(
+            f"| {label} | {r['best']} ({r['best_r2']:.3f}) | {r['r2']:.3f} | {r['slope']:.3f} | "
+            f"{arm['arm_slope']:.3f}, {arm['arm_best']} |\n"
+        )
 
 
 def held_exactly(subj):
