@@ -35,6 +35,9 @@ plt.rcParams.update(
 )
 
 
+# --- sweep maps and distributions ---------------------------------------------
+
+
 def label(metric: str) -> str:
     return f"{metric} [{METRICS[metric].unit}]" if metric in METRICS else metric
 
