@@ -310,15 +310,23 @@ def null_direction(J):
     return n / jnp.maximum(safe_norm(n), 1e-12)
 
 
+def synergy_gain(c, n):
+    """``cn / (cn^2 + SYNERGY_REGULARISATION^2)``, ``cn = c . n``: ~1 / (c . n) where the
+    arm's redundant direction moves the synergy, fading where it barely does. The one
+    gain by which the subject holds its synergy, in its plan and its reflexes."""
+    cn = jnp.dot(c, n)
+    return cn / (cn**2 + SYNERGY_REGULARISATION**2)
+
+
 def synergy_resolved(J, c, n, hand):
     """The joint motion that realises a hand motion and keeps the synergy ``c . x = 0``.
 
     The hand's part through J's pseudo-inverse (damped by
     ``JACOBIAN_REGULARISATION``), then the motion along the unit null direction
     ``n`` that cancels its synergy component, with the subject's bounded gain
-    ``cn / (cn^2 + SYNERGY_REGULARISATION^2)``: exact in ``J x`` up to the
-    damping, and in ``c . x`` up to the share ``rho^2 / (cn^2 + rho^2)`` left
-    where the synergy is ill posed.
+    (``synergy_gain``): exact in ``J x`` up to the damping, and in ``c . x`` up to
+    the share ``rho^2 / (cn^2 + rho^2)`` (rho ``SYNERGY_REGULARISATION``) left where
+    the synergy is ill posed.
 
     Args:
       J: (3, 4) pointer Jacobian [m/rad]; c: (4,) unit synergy row; n: (4,) unit
@@ -330,9 +338,7 @@ def synergy_resolved(J, c, n, hand):
     """
     jjt = J @ J.T + JACOBIAN_REGULARISATION**2 * jnp.eye(3, dtype=J.dtype)
     x = J.T @ spd_solve(jjt, hand)
-    cn = jnp.dot(c, n)
-    gain = cn / (cn**2 + SYNERGY_REGULARISATION**2)
-    return x - gain * jnp.dot(c, x) * n
+    return x - synergy_gain(c, n) * jnp.dot(c, x) * n
 
 
 def synergy_error(subject: SubjectParams, q, qdot):
@@ -407,10 +413,8 @@ def muscle_torque(
     )
     n = null_direction(J)
     c = subject.synergy / safe_norm(subject.synergy)
-    cn = jnp.dot(c, n)
-    gain = cn / (cn**2 + SYNERGY_REGULARISATION**2)  # ~1 / (c . n), bounded
     restoring = -(subject.synergy_stiffness * seen_err + subject.synergy_damping * seen_rate)
-    tau_null = restoring * gain * n
+    tau_null = restoring * synergy_gain(c, n) * n
 
     # Internal model: the joint acceleration and velocity that realise the planned
     # hand acceleration and velocity with the synergy held (c . qdd = 0, c . qdot = 0),
