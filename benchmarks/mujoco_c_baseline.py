@@ -212,18 +212,22 @@ class NumpyLoop:
         null = null / np.maximum(np.linalg.norm(null, axis=1, keepdims=True), 1e-12)
         cn = null @ c
         gain = cn / (cn**2 + subj.SYNERGY_REGULARISATION**2)
+        inertia = M_arm + float(sp.exo_adaptation) * M_exo
         restoring = -(float(sp.synergy_stiffness) * err + float(sp.synergy_damping) * err_rate)
-        tau_null = (restoring * gain)[:, None] * null
-        jdot_qdot = np.einsum("nij,nj->ni", J - self.J_prev, v_a) / dt
+        # Along M n / (n . M n): the torque moves the modelled arm along n only.
+        m_null = np.einsum("nij,nj->ni", inertia, null)
+        tau_null = (restoring * gain / np.einsum("ni,ni->n", null, m_null))[:, None] * m_null
         # The hand's plan through J's pseudo-inverse, then the synergy held along n.
         jjt = np.einsum("nik,njk->nij", J, J) + subj.JACOBIAN_REGULARISATION**2 * np.eye(3)
-        rhs = np.stack([a_plan - jdot_qdot, v_plan], axis=2)  # (n, 3, 2)
-        task = np.einsum("nki,nkm->nim", J, np.linalg.solve(jjt, rhs))  # (n, 4, 2)
-        planned = (
-            task - null[:, :, None] * (gain[:, None] * np.einsum("i,nim->nm", c, task))[:, None, :]
-        )
-        qdd, qdot_plan = planned[..., 0], planned[..., 1]
-        inertia = M_arm + float(sp.exo_adaptation) * M_exo
+
+        def resolved(hand):
+            task = np.einsum("nki,nk->ni", J, np.linalg.solve(jjt, hand[..., None])[..., 0])
+            return task - null * (gain * (task @ c))[:, None]
+
+        qdot_plan = resolved(v_plan)
+        # J-dot along the sensed motion, applied to the planned velocity.
+        jdot_qdot = np.einsum("nij,nj->ni", J - self.J_prev, qdot_plan) / dt
+        qdd = resolved(a_plan - jdot_qdot)
         # The arm's passive viscosity, compensated along the plan.
         tau_ff = (1 + float(sp.internal_model_error)) * (
             np.einsum("nij,nj->ni", inertia, qdd) + bias + float(sp.joint_damping) * qdot_plan

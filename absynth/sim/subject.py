@@ -36,7 +36,8 @@ Execution, at the arm's joints (seed order q1..q4):
   joint-velocity coupling ``c . qdot = 0`` (unit row ``c``), integrated from
   the start posture as ``c . (q - q0) = 0``. The displacement along ``n`` that
   would restore it is ``beta = -c.(q - q0) / (c . n)``, and the subject pulls
-  toward it with ``K_n beta + D_n dbeta/dt`` along ``n``. People hold such
+  toward it with ``K_n beta + D_n dbeta/dt`` along ``n``, a torque that moves the
+  arm along ``n`` and nothing else (``null_torque``). People hold such
   task-irrelevant directions loosely (uncontrolled manifold; Scholz & Schoener
   1999), so ``K_n, D_n`` are small next to the hand impedance: this is what lets
   a viscous field of k ~ 1 N m s/rad reshape the coordination.
@@ -341,6 +342,25 @@ def synergy_resolved(J, c, n, hand):
     return x - synergy_gain(c, n) * jnp.dot(c, x) * n
 
 
+def null_torque(inertia, n, magnitude):
+    """A torque of ``magnitude`` along the arm's redundant direction that moves nothing else.
+
+    ``magnitude (M n) / (n . M n)``, with ``M`` the inertia the subject's model holds:
+    its work along ``n`` is ``magnitude`` per radian, as a torque along ``n`` does, and
+    the acceleration it gives that model, ``magnitude n / (n . M n)``, moves no hand (J n
+    = 0): Khatib's (1987) dynamically consistent null space. A torque along ``n`` itself
+    accelerates the hand too (J M^-1 n != 0), which the hand impedance then fights; near
+    ABLE's stops that fight pumped the null direction up in the hold until a reach ran
+    away (docs/synergy_map.md).
+
+    Args:
+      inertia: (4, 4) joint-space inertia [kg m^2]; n: (4,) unit null direction of J;
+        magnitude: the torque's component along n [N m].
+    """
+    mn = inertia @ n
+    return magnitude * mn / jnp.dot(n, mn)
+
+
 def synergy_error(subject: SubjectParams, q, qdot):
     """Violation of the natural synergy: ``c.(q - q0)`` [rad] and ``c.qdot`` [rad/s]."""
     c = subject.synergy / safe_norm(subject.synergy)
@@ -413,8 +433,9 @@ def muscle_torque(
     )
     n = null_direction(J)
     c = subject.synergy / safe_norm(subject.synergy)
+    inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
     restoring = -(subject.synergy_stiffness * seen_err + subject.synergy_damping * seen_rate)
-    tau_null = restoring * synergy_gain(c, n) * n
+    tau_null = null_torque(inertia, n, restoring * synergy_gain(c, n))
 
     # Internal model: the joint acceleration and velocity that realise the planned
     # hand acceleration and velocity with the synergy held (c . qdd = 0, c . qdot = 0),
@@ -425,10 +446,14 @@ def muscle_torque(
     # least-squares solve of [J; c] instead fell short of the planned hand motion by
     # up to 4 % at the start posture, an error that the hand impedance then corrected
     # through J^T F, off the synergy (docs/synergy_map.md).
-    jdot_qdot = (J - state.jacobian_prev) @ arm.qdot / dt
-    qdd_plan = synergy_resolved(J, c, n, a_plan - jdot_qdot)
+    # The J-dot qdot it corrects for is the plan's: J-dot along the sensed motion applied
+    # to the planned velocity, the plan's own term on the plan and nothing in the hold.
+    # Applied to the sensed velocity it was a velocity-squared acceleration command
+    # along n, with gain ~1 / (c . n): in the hold, where the plan asks nothing, a drift
+    # along n fed itself until the reach ran away (docs/synergy_map.md).
     qdot_plan = synergy_resolved(J, c, n, v_plan)
-    inertia = arm.inertia + subject.exo_adaptation * arm.exo_inertia
+    jdot_qdot = (J - state.jacobian_prev) @ qdot_plan / dt
+    qdd_plan = synergy_resolved(J, c, n, a_plan - jdot_qdot)
     passive = subject.joint_damping * qdot_plan
     tau_ff = (1.0 + subject.internal_model_error) * (inertia @ qdd_plan + arm.bias + passive)
     tau_ff = tau_ff + subject.exo_adaptation * arm.exo_residual

@@ -177,3 +177,70 @@ def test_the_internal_model_carries_the_arms_own_viscosity_along_the_plan(plan):
     np.testing.assert_allclose(
         torque(damping, pushed) - torque(0.0, pushed), passive, rtol=1e-4, atol=1e-6
     )
+
+
+def test_the_null_impedance_moves_the_arm_along_its_redundant_direction_only(plan):
+    """A synergy error draws a torque that accelerates the subject's model of its arm
+    along n alone (J M^-1 tau = 0), with the same work along n as a torque along n.
+
+    Pushed along n off its synergy, the arm's torque changes by the null impedance's
+    alone (the hand is where the plan is, the Jacobian fixed). With the inertia of a
+    real arm (not diagonal), a torque along n itself would accelerate the hand too.
+    """
+    t, dt = 0.3, 1e-3
+    rng = np.random.default_rng(5)
+    J = jnp.asarray(0.4 * np.linalg.qr(rng.normal(size=(4, 4)))[0][:3], jnp.float32)
+    A = rng.normal(size=(4, 4))
+    inertia = jnp.asarray(0.05 * (A @ A.T) + 0.02 * np.eye(4), jnp.float32)
+    s = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0, feedback_delay=0.0)
+    sp = jax.tree_util.tree_map(jnp.asarray, s)
+    c = jnp.asarray(s.synergy / np.linalg.norm(s.synergy), jnp.float32)
+    x, v, _ = subj.min_jerk(plan, t)
+    n = subj.null_direction(J)
+
+    def torque(q):
+        arm = _arm(sp, J, x, _on_synergy(J, c, v))._replace(
+            q=q, inertia=inertia, exo_inertia=jnp.zeros((4, 4))
+        )
+        state = subj.initial_state(J, 2)._replace(jacobian_prev=J)
+        key = jax.random.PRNGKey(0)
+        return subj.muscle_torque(sp, plan, state, arm, t, jnp.int32(0), key, dt)[0]
+
+    q0 = sp.start_posture.astype(jnp.float32)
+    extra = np.asarray(torque(q0 + 0.2 * n) - torque(q0), float)
+    accel = np.linalg.solve(np.asarray(inertia, float), extra)
+    cn = float(c @ n)
+    along = -float(s.synergy_stiffness) * cn * 0.2 * float(subj.synergy_gain(c, n))
+    np.testing.assert_allclose(extra @ np.asarray(n), along, rtol=2e-3)
+    assert abs(along) > 0.1  # a real restoring torque
+
+    def hand_share(a):  # the hand's acceleration against the most J could give it [-]
+        return np.linalg.norm(np.asarray(J) @ a) / (0.4 * np.linalg.norm(a))
+
+    assert hand_share(accel) < 1e-3
+    # A torque along n would move the hand by a good part of its acceleration here.
+    assert hand_share(np.linalg.solve(np.asarray(inertia, float), along * np.asarray(n))) > 0.1
+
+
+def test_in_the_hold_the_feedforward_does_not_feed_the_arms_own_motion_back(plan):
+    """After the reach the plan asks for no motion, so the internal model's torque does
+    not depend on how the arm moved over the last step: the J-dot qdot it corrects for
+    is the plan's. With the sensed velocity there, a drift along n fed itself through
+    an acceleration command ~ |qdot|^2 / (c . n) until a reach ran away."""
+    t, dt = 1.2, 1e-3  # the plan's 0.8 s reach is over
+    J = jnp.asarray(np.random.default_rng(0).normal(0.0, 0.3, (3, 4)), jnp.float32)
+    s = subj.healthy()._replace(
+        noise_sd=0.0, noise_floor=0.0, synergy_stiffness=0.0, synergy_damping=0.0
+    )
+    sp = jax.tree_util.tree_map(jnp.asarray, s)
+    drift = 2.0 * subj.null_direction(J)  # moving along n: the hand stays put
+    x, _, _ = subj.min_jerk(plan, t)
+    arm = _arm(sp, J, x, drift)
+
+    def torque(jacobian_prev):
+        state = subj.initial_state(J, 2)._replace(jacobian_prev=jacobian_prev)
+        key = jax.random.PRNGKey(0)
+        return np.asarray(subj.muscle_torque(sp, plan, state, arm, t, jnp.int32(0), key, dt)[0])
+
+    bent = J + dt * jnp.asarray(np.random.default_rng(1).normal(0.0, 1.0, (3, 4)), jnp.float32)
+    np.testing.assert_allclose(torque(bent), torque(J), atol=1e-5)
