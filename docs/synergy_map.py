@@ -16,7 +16,9 @@ mode 1 (k = 0, 8 pointings, 2 s, the seed's target, the default exo), as
 * the same identification on the person's own joint velocities (the arm's, at
   100 Hz over the same reaching phase), which no encoder sees: where the two
   differ, the exo follows the arm through its compliant cuffs, not the subject
-  its synergy.
+  its synergy;
+* the hold sway: the largest, over the pointings, RMS joint speed of the arm
+  in the hold after the reach.
 
 Writes the tables as Markdown to stdout (``docs/synergy_map.md`` holds them
 under its discussion) and the figure to the path given:
@@ -49,6 +51,7 @@ from absynth.sim import batch, metrics, rollout, subject  # noqa: E402
 from absynth.sim import plant as plant_lib  # noqa: E402
 from absynth.study import identify, reachability  # noqa: E402
 
+HOLD_AFTER = 0.2  # the hold starts this long after the reaching phase ends [s]
 SLOPES = (-3, -2, -1.5, -1.25, -1, -0.75, -0.5, -0.25, 0.25, 0.5, 0.75, 1, 1.25, 1.5, 2, 3)
 MARGIN_BINS = (0.0, 0.05, 0.10, 0.15, 0.20, 1.0)
 
@@ -84,6 +87,7 @@ def evaluate(engine, plant, i, j, s, overrides):
         row
         | arm
         | {
+            "hold_sway": hold_sway(out, engine.cfg.decimation * plant.dt),
             "feasible": True,
             "best": r["best"],
             "best_r2": r["best_r2"],
@@ -95,6 +99,17 @@ def evaluate(engine, plant, i, j, s, overrides):
             "recovered": bool(recovered) and r["diverged"] == 0,
         }
     )
+
+
+def hold_sway(out, sample_dt):
+    """The largest, over the pointings, RMS joint speed of the arm in the hold: from
+    ``HOLD_AFTER`` past the reaching phase to the trial's end [rad/s]. A person on
+    the target sways, but does not swing about its redundant direction."""
+    qdot = np.asarray(out.trace.arm_qdot)
+    t = np.arange(qdot.shape[1]) * sample_dt
+    hold = t[None, :] > np.asarray(out.reach_window)[:, None] + HOLD_AFTER
+    speed2 = np.sum(qdot**2, axis=2)
+    return float(np.sqrt(np.max(np.sum(speed2 * hold, 1) / np.maximum(np.sum(hold, 1), 1))))
 
 
 def null_dispersed(subj, variance):
@@ -153,18 +168,18 @@ def report(rows, w):
     recovered = [r for r in feasible if r["recovered"]]
     w("| pair | slope s | c . n at the start | held exactly: margin | most linear pair (r2) | ")
     w("predicted most linear | built pair r2 | lead over the next pair | slope (error) | ")
-    w("recovered | the arm's own: most linear pair, slope (error) |\n")
-    w("| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | --- | --- |\n")
+    w("recovered | the arm's own: most linear pair, slope (error) | hold sway [rad/s] |\n")
+    w("| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | --- | --- | ---: |\n")
     for r in rows:
         head = f"| {r['pair']} | {r['s']:+g} | {r['exposure']:.2f} |"
         if not r["feasible"]:
-            w(f"{head} - | {r['reason']} | | | | | - | |\n")
+            w(f"{head} - | {r['reason']} | | | | | - | | |\n")
             continue
         w(
             f"{head} {r['margin']:.3f} | {r['best']} ({r['best_r2']:.3f}) | {r['predicted']} | "
             f"{r['r2']:.3f} | {r['lead']:+.3f} | {r['slope']:+.3f} ({r['slope_err']:.1%}) | "
             f"{'yes' if r['recovered'] else 'no'}{diverged(r)} | {r['arm_best']}, "
-            f"{r['arm_slope']:+.3f} ({r['arm_slope_err']:.1%}) |\n"
+            f"{r['arm_slope']:+.3f} ({r['arm_slope_err']:.1%}) | {r['hold_sway']:.2f} |\n"
         )
     ranked_first = [r for r in feasible if r["best"] == r["pair"]]
     slope_ok = [r for r in feasible if r["slope_err"] <= SLOPE_TOLERANCE]
@@ -172,6 +187,11 @@ def report(rows, w):
     w(f"target. Of these, {len(ranked_first)} have the built-in pair ranked most linear, ")
     w(f"{len(slope_ok)} the built-in pair's slope within 10 %, and {len(recovered)} both ")
     w("(recovered, no pointing diverged).\n\n")
+    sway = sorted(feasible, key=lambda r: -r["hold_sway"])
+    w(f"Hold sway (the largest RMS joint speed of a pointing's hold, from {HOLD_AFTER:g} s ")
+    w(f"after its reach): median {np.median([r['hold_sway'] for r in feasible]):.2f} rad/s; ")
+    w("largest " + ", ".join(f"{r['pair']} {r['s']:+g} {r['hold_sway']:.2f}" for r in sway[:3]))
+    w(".\n\n")
     arm = [r for r in feasible if r["arm_recovered"]]
     w(f"On the arm's own joint velocities, {len(arm)} of {len(feasible)} are recovered ")
     w(f"({sum(r['arm_best'] == r['pair'] for r in feasible)} pair first, ")
