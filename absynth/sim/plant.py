@@ -275,22 +275,27 @@ def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
         mujoco.mjtJacobian.mjJAC_SPARSE if sparse_inertia else mujoco.mjtJacobian.mjJAC_DENSE
     )
     layout = Layout.of(mj_model)
+    # One line of provenance per value, as for the subject: ABLE's physical numbers are
+    # not published in a form at hand (models/able.xml marks each of its own ASSUMED).
     defaults = PlantParams(
+        # assumed: the seed compensates gravity from an identified model, "only partial"
         gravity_id_error=0.05,
+        # assumed: the identified viscous friction 20 % low, so some drag is left
         friction_id_error=-0.2,
-        exo_damping=mj_model.dof_damping[layout.exo_dof].copy(),
-        dry_friction=np.array(mj_model.numeric("dry_friction").data),
-        dry_friction_speed=0.02,
-        torque_limit=np.array(mj_model.numeric("torque_limit").data),
+        exo_damping=mj_model.dof_damping[layout.exo_dof].copy(),  # assumed (able.xml)
+        dry_friction=np.array(mj_model.numeric("dry_friction").data),  # assumed (able.xml)
+        dry_friction_speed=0.02,  # assumed: the tanh smoothing of Coulomb friction [rad/s]
+        torque_limit=np.array(mj_model.numeric("torque_limit").data),  # assumed (able.xml)
         # literature: the upper-arm interface's median translational stiffnesses, 2.1-4.5
         # N/mm by direction, mean 3.0 (Schiebl et al. 2025, Sensors 25:4605); wrist: assumed
         cuff_stiffness=3000.0,
         cuff_damping=20.0,  # assumed
-        misalignment=np.zeros(3),
-        encoder_resolution=1e-5,
-        velocity_filter_hz=50.0,
+        misalignment=np.zeros(3),  # assumed: shoulder centres aligned
+        encoder_resolution=1e-5,  # assumed: a high-resolution joint encoder [rad]
+        velocity_filter_hz=50.0,  # assumed: the differentiated velocity's low-pass
+        # assumed: soft stops (smooth penalties, no constraint rows; ABLE's are not described)
         limit_stiffness=20.0,
-        limit_width=0.05,
+        limit_width=0.05,  # assumed
     )
     # This process's own device: under jax.distributed, jax.devices()[0] may be another host's.
     device = jax.local_devices()[0]
