@@ -64,14 +64,23 @@ def mode_1(engine, plant, subj, plant_params):
     return engine.run("outcome", sc, batch.unbatched(sc)._replace(seed=0))
 
 
+def judge(cov, c):
+    """The seed's identification from one joint-velocity covariance, against a built-in
+    two-joint synergy row c: ``(best, built, (i, j), slope, slope_err)``, the most
+    linear pair's regression, the built-in pair's, that pair (0-based), its built-in
+    slope and the regression's relative slope error."""
+    i, j = (int(k) for k in np.flatnonzero(c))
+    built = next(p for p in identify.pairwise(cov) if tuple(p["pair"]) == (i + 1, j + 1))
+    slope = -c[i] / c[j]
+    err = abs(built["slope"] - slope) / abs(slope)
+    return identify.most_linear_pair(cov), built, (i, j), slope, err
+
+
 def identify_row(out, c):
     """The identification of mode 1 against a built-in two-joint synergy row c."""
-    cov = metrics.velocity_covariance(metrics.pooled(out.sums))
-    pairs = {tuple(p["pair"]): p for p in identify.pairwise(cov)}
-    best = identify.most_linear_pair(cov)
-    i, j = (int(k) for k in np.flatnonzero(c))
-    built = pairs[(i + 1, j + 1)]
-    slope = -c[i] / c[j]
+    best, built, (i, j), slope, err = judge(
+        metrics.velocity_covariance(metrics.pooled(out.sums)), c
+    )
     per = metrics.velocity_covariance(out.sums)
     return {
         "built": f"q{i + 1}-q{j + 1}",
@@ -81,28 +90,25 @@ def identify_row(out, c):
         "r2": built["r2"],
         "r2_per": float(np.mean(per[:, i, j] ** 2 / (per[:, i, i] * per[:, j, j]))),
         "slope": built["slope"],
-        "slope_err": abs(built["slope"] - slope) / abs(slope),
+        "slope_err": err,
         "residual": float(np.mean(metrics.constraint_residual_of(np.asarray(c)[None], out.sums))),
         "diverged": int(np.sum(out.sums.diverged)),
     }
 
 
-def arm_identification(out, i, j, s, sample_dt):
-    """The seed's identification on the arm's own joint velocities, which no encoder
-    sees: the 100 Hz traces inside each pointing's reaching phase, pooled (as
-    ``metrics.pooled`` pools the exo's 1 kHz sums); pair (i, j) 0-based, slope s."""
+def arm_identification(out, c, sample_dt):
+    """The seed's identification (``judge``) on the arm's own joint velocities, which no
+    encoder sees: the 100 Hz traces inside each pointing's reaching phase, pooled (as
+    ``metrics.pooled`` pools the exo's 1 kHz sums), against the synergy row c."""
     t = np.arange(out.trace.arm_qdot.shape[1]) * sample_dt
     inside = t[None, :] < np.asarray(out.reach_window)[:, None]
     qdot = np.asarray(out.trace.arm_qdot)[inside & ~np.asarray(out.sums.diverged)[:, None]]
-    pairs = identify.pairwise(np.cov(qdot.T, bias=True))
-    best = max(pairs, key=lambda p: p["r2"])
-    built = next(p for p in pairs if tuple(p["pair"]) == (i + 1, j + 1))
-    err = abs(built["slope"] - s) / abs(s)
+    best, built, _, _, err = judge(np.cov(qdot.T, bias=True), c)
     return {
         "arm_best": "q{}-q{}".format(*best["pair"]),
         "arm_slope": built["slope"],
         "arm_slope_err": err,
-        "arm_recovered": best is built and err <= SLOPE_TOLERANCE,
+        "arm_recovered": best["pair"] == built["pair"] and err <= SLOPE_TOLERANCE,
     }
 
 
@@ -185,8 +191,7 @@ def missed_table(engine, plant, w):
             cov = metrics.velocity_covariance(metrics.pooled(out.sums))
             top = sorted(identify.pairwise(cov), key=lambda p: -p["r2"])[:2]
             tops = ", ".join("q{}-q{} ({:.3f})".format(*p["pair"], p["r2"]) for p in top)
-            i, j = (int(k) for k in np.flatnonzero(c))
-            arm = arm_identification(out, i, j, r["built_slope"], engine.cfg.decimation * plant.dt)
+            arm = arm_identification(out, c, engine.cfg.decimation * plant.dt)
             w(
                 f"| {c.tolist()} | {label} | {r['r2']:.3f} | {r['slope']:.3f} "
                 f"({r['built_slope']:.3f}) | {tops} | {arm['arm_slope']:.3f}, {arm['arm_best']} |\n"
@@ -216,7 +221,7 @@ def patient_table(engine, plant, w):
         subj = subject.patient()._replace(**{k: getattr(healthy, k) for k in keys})
         out = mode_1(engine, plant, subj, plant.defaults)
         r = identify_row(out, c)
-        arm = arm_identification(out, 0, 3, r["built_slope"], engine.cfg.decimation * plant.dt)
+        arm = arm_identification(out, c, engine.cfg.decimation * plant.dt)
         w(
             f"| {label} | {r['best']} ({r['best_r2']:.3f}) | {r['r2']:.3f} | {r['slope']:.3f} | "
             f"{arm['arm_slope']:.3f}, {arm['arm_best']} |\n"

@@ -82,7 +82,7 @@ def evaluate(engine, plant, i, j, s, overrides):
     ]
     lead = r["r2"] - max(others)
     recovered = r["best"] == row["pair"] and r["slope_err"] <= SLOPE_TOLERANCE
-    arm = arm_identification(out, i, j, s, engine.cfg.decimation * plant.dt)
+    arm = arm_identification(out, subj.synergy, engine.cfg.decimation * plant.dt)
     return (
         row
         | arm
