@@ -75,6 +75,9 @@ SYNERGY_REGULARISATION = 0.05
 JACOBIAN_REGULARISATION = 0.02
 
 
+# --- parameters, their table and the presets ------------------------------------------
+
+
 class SubjectParams(NamedTuple):
     """One simulated subject (every leaf may carry a batch axis).
 
@@ -237,6 +240,9 @@ def patient() -> SubjectParams:
 PRESETS = {"healthy": healthy, "patient": patient}
 
 
+# --- one trial's plan -----------------------------------------------------------------
+
+
 class ReachPlan(NamedTuple):
     """One trial's plan: min-jerk from ``start`` to ``aim`` in ``duration``."""
 
@@ -269,6 +275,9 @@ def min_jerk(plan: ReachPlan, t):
     )
 
 
+# --- what the subject senses and carries from step to step ----------------------------
+
+
 class ArmState(NamedTuple):
     """What the subject's body knows of its arm at one step (seed order)."""
 
@@ -298,6 +307,9 @@ def initial_state(jacobian, delay_buffer: int) -> SubjectState:
         qdot_prev=jnp.zeros(4, jacobian.dtype),
         feedback=jnp.zeros((delay_buffer, 8), jacobian.dtype),
     )
+
+
+# --- the arm's redundancy and the synergy ---------------------------------------------
 
 
 def null_direction(J):
@@ -365,6 +377,9 @@ def synergy_error(subject: SubjectParams, q, qdot):
     """Violation of the natural synergy: ``c.(q - q0)`` [rad] and ``c.qdot`` [rad/s]."""
     c = subject.synergy / safe_norm(subject.synergy)
     return jnp.dot(c, q - subject.start_posture), jnp.dot(c, qdot)
+
+
+# --- one control step's muscle torque -------------------------------------------------
 
 
 def muscle_torque(
