@@ -222,18 +222,25 @@ def patient() -> SubjectParams:
 
     Shoulder abduction is coupled to elbow flexion (qdot1 = 0.8 qdot4), the
     synergy is held four times as stiffly, the hand impedance is lower, the reach
-    slower and noisier.
+    slower and noisier. One line of provenance per value it changes, as in
+    ``healthy``; the values not named are the healthy subject's.
     """
     return healthy()._replace(
+        # literature for the pair: shoulder abduction coupled to elbow flexion, the
+        # flexion synergy (Dewald et al. 1995, Brain 118:495); the ratio 0.8 assumed
         synergy=np.array([1.0, 0.0, 0.0, -0.8]),
-        synergy_stiffness=6.0,
-        synergy_damping=1.2,
-        hand_stiffness=200.0,
-        hand_damping=15.0,
+        synergy_stiffness=6.0,  # assumed: the coupling is obligatory, 4x the healthy spring
+        synergy_damping=1.2,  # assumed: the healthy ratio to the stiffness (0.2 s)
+        hand_stiffness=200.0,  # assumed: weaker, within 10^2-10^3 N/m (Mussa-Ivaldi 1985)
+        hand_damping=15.0,  # assumed: damping ratio ~0.5 with the healthy hand mass
+        # assumed: slower than the healthy 1.0 s, as paretic reaches are (McCrea & Eng 2005)
         movement_time=1.4,
+        # assumed: paretic reaches vary more in their timing (Freitas, Gera & Scholz 2011)
         duration_cv=0.10,
-        aim_sd=0.01,
-        noise_sd=0.04,  # assumed: twice the healthy torque CV
+        aim_sd=0.01,  # assumed: twice the healthy scatter of the aim
+        # assumed: twice the healthy torque CV; stroke raises neuromotor noise
+        # (McCrea & Eng 2005, Exp Brain Res 162:70)
+        noise_sd=0.04,
     )
 
 
