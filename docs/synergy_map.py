@@ -86,7 +86,9 @@ def evaluate(engine, plant, i, j, s, overrides):
     return (
         row
         | arm
+        | tightest_joint(reachability.aim_spread(subj, subject.PAPER_TARGET))
         | {
+            "in_stop": in_ables_stop(out, plant),
             "hold_sway": hold_sway(out, engine.cfg.decimation * plant.dt),
             "feasible": True,
             "best": r["best"],
@@ -110,6 +112,21 @@ def hold_sway(out, sample_dt):
     hold = t[None, :] > np.asarray(out.reach_window)[:, None] + HOLD_AFTER
     speed2 = np.sum(qdot**2, axis=2)
     return float(np.sqrt(np.max(np.sum(speed2 * hold, 1) / np.maximum(np.sum(hold, 1), 1))))
+
+
+def tightest_joint(spread):
+    """The joint whose end posture the subject's aim scatter brings nearest a stop, in
+    units of that scatter: ``room / sd`` at the end of the exactly held reach."""
+    z = spread["room"] / np.maximum(spread["sd"], 1e-12)
+    k = int(np.argmin(z))
+    return {"tight": f"q{k + 1}", "room": spread["room"][k], "aim_sd": spread["sd"][k], "z": z[k]}
+
+
+def in_ables_stop(out, plant):
+    """How many pointings take an exo joint past one of ABLE's stops (100 Hz traces)."""
+    q = np.asarray(out.trace.q)
+    past = (q < plant.exo_range[:, 0]) | (q > plant.exo_range[:, 1])
+    return int(np.sum(np.any(past, axis=(1, 2))))
 
 
 def null_dispersed(subj, variance):
@@ -168,18 +185,21 @@ def report(rows, w):
     recovered = [r for r in feasible if r["recovered"]]
     w("| pair | slope s | c . n at the start | held exactly: margin | most linear pair (r2) | ")
     w("predicted most linear | built pair r2 | lead over the next pair | slope (error) | ")
-    w("recovered | the arm's own: most linear pair, slope (error) | hold sway [rad/s] |\n")
-    w("| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | --- | --- | ---: |\n")
+    w("recovered | the arm's own: most linear pair, slope (error) | hold sway [rad/s] | ")
+    w("aim scatter at the end: tightest joint, room / SD [rad] | pointings in ABLE's stops |\n")
+    w("| --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | --- | --- | ---: | --- ")
+    w("| ---: |\n")
     for r in rows:
         head = f"| {r['pair']} | {r['s']:+g} | {r['exposure']:.2f} |"
         if not r["feasible"]:
-            w(f"{head} - | {r['reason']} | | | | | - | | |\n")
+            w(f"{head} - | {r['reason']} | | | | | - | | | | |\n")
             continue
         w(
             f"{head} {r['margin']:.3f} | {r['best']} ({r['best_r2']:.3f}) | {r['predicted']} | "
             f"{r['r2']:.3f} | {r['lead']:+.3f} | {r['slope']:+.3f} ({r['slope_err']:.1%}) | "
             f"{'yes' if r['recovered'] else 'no'}{diverged(r)} | {r['arm_best']}, "
-            f"{r['arm_slope']:+.3f} ({r['arm_slope_err']:.1%}) | {r['hold_sway']:.2f} |\n"
+            f"{r['arm_slope']:+.3f} ({r['arm_slope_err']:.1%}) | {r['hold_sway']:.2f} | "
+            f"{r['tight']}, {r['room']:.3f} / {r['aim_sd']:.3f} | {r['in_stop']} |\n"
         )
     ranked_first = [r for r in feasible if r["best"] == r["pair"]]
     slope_ok = [r for r in feasible if r["slope_err"] <= SLOPE_TOLERANCE]
@@ -191,6 +211,21 @@ def report(rows, w):
     w(f"Hold sway (the largest RMS joint speed of a pointing's hold, from {HOLD_AFTER:g} s ")
     w(f"after its reach): median {np.median([r['hold_sway'] for r in feasible]):.2f} rad/s; ")
     w("largest " + ", ".join(f"{r['pair']} {r['s']:+g} {r['hold_sway']:.2f}" for r in sway[:3]))
+    w(".\n\n")
+    stopped = [r for r in feasible if r["in_stop"]]
+    w(f"{len(stopped)} synerg{'y has' if len(stopped) == 1 else 'ies have'} a pointing ")
+    w("in one of ABLE's stops")
+    w(
+        "".join(
+            f"; {r['pair']} {r['s']:+g} {r['in_stop']}/{POINTINGS}, {r['tight']} room "
+            + f"{r['room']:.3f} rad against an aim-scatter SD of {r['aim_sd']:.3f}"
+            for r in stopped
+        )
+    )
+    tight = [r for r in feasible if r["z"] < 2]
+    w(f". {len(tight)} end{'s' if len(tight) == 1 else ''} within 2 SD of the aim ")
+    w("scatter from a stop: ")
+    w(", ".join(f"{r['pair']} {r['s']:+g} ({r['z']:.2f} SD)" for r in tight) or "none")
     w(".\n\n")
     arm = [r for r in feasible if r["arm_recovered"]]
     w(f"On the arm's own joint velocities, {len(arm)} of {len(feasible)} are recovered ")

@@ -186,3 +186,38 @@ def synergy_posedness(subject) -> float:
     _, J = arm.kinematics(np.asarray(subject.start_posture, float))
     n = null_direction(J)
     return float(abs(_unit_synergy(subject) @ n))
+
+
+def aim_spread(subject, offset) -> dict:
+    """How far the subject's own aim scatter spreads its end posture, against the stops.
+
+    A reach that holds ``c . qdot = 0`` conserves ``c . q``, so it ends where the
+    pointer is on the aim and ``c . q`` is the start's: moving the aim by ``da``
+    moves that posture by ``dq = [J; c]^-1 [da; 0]`` (the implicit-function theorem
+    at the end posture). Where ``|c . n|`` is small the map is large: a few
+    millimetres of aim move the arm far along its redundant direction. With the
+    aim scattered by ``subject.aim_sd`` per axis, independently, the end posture's
+    SD per joint is ``aim_sd`` times the norm of that joint's row.
+
+    Returns:
+      ``{"q_end": (4,) [rad], "sensitivity": (4, 3) dq/da [rad/m], "sd": (4,) [rad],
+      "room": (4,) distance from the end posture to the nearer bound of the arm's
+      and ABLE's ranges (negative outside) [rad], "reason": as ``check_targets``}``;
+      ``None`` for all but ``reason`` where the reach fails.
+    """
+    arm = ArmKinematics(subject)
+    c, q0 = _unit_synergy(subject), np.asarray(subject.start_posture, float)
+    qdot, _, reason = _held_reach(arm, c, q0, offset)
+    if reason:
+        return {"q_end": None, "sensitivity": None, "sd": None, "room": None, "reason": reason}
+    q_end = q0 + qdot.sum(0) / _STEPS
+    _, J = arm.kinematics(q_end)
+    sensitivity = np.linalg.inv(np.vstack([J, c]))[:, :3]
+    lo, hi = arm.lo - RANGE_MARGIN, arm.hi + RANGE_MARGIN
+    return {
+        "q_end": q_end,
+        "sensitivity": sensitivity,
+        "sd": float(subject.aim_sd) * np.linalg.norm(sensitivity, axis=1),
+        "room": np.minimum(q_end - lo, hi - q_end),
+        "reason": "",
+    }

@@ -153,3 +153,37 @@ def test_the_held_reach_holds_its_synergy_and_moves_its_null_direction_nowhere_e
     arm = reachability.ArmKinematics(s)
     _, J = arm.kinematics(np.asarray(s.start_posture, float))
     assert np.max(np.abs(J @ null[0])) < 1e-9
+
+
+def test_the_aim_spread_is_the_held_reachs_own_sensitivity_to_the_aim():
+    """``reachability.aim_spread``'s dq/da (the implicit-function theorem at the end
+    posture) against central differences of the held reach itself, to two aims 1 mm
+    either side on each axis; and it keeps the synergy (c . dq = 0) and moves the
+    pointer with the aim (J dq = da). For q1-q4 at -1.5, whose end posture lies 0.058
+    rad inside ABLE's q2 stop, the aim scatter spreads q2 by more than that room."""
+    from absynth.sim import subject
+    from absynth.study import reachability
+
+    s = subject.healthy()._replace(synergy=np.array([1.5, 0.0, 0.0, 1.0]))
+    spread = reachability.aim_spread(s, subject.PAPER_TARGET)
+    S = spread["sensitivity"]
+
+    def end(offset):
+        qdot, _, reason = reachability.held_reach(s, offset)
+        assert reason == ""
+        return np.asarray(s.start_posture, float) + qdot.sum(0) / reachability._STEPS
+
+    fd = np.stack(
+        [
+            (end(subject.PAPER_TARGET + d) - end(subject.PAPER_TARGET - d)) / 2e-3
+            for d in 1e-3 * np.eye(3)
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(S, fd, atol=0.01 * np.abs(S).max())
+    c = np.asarray(s.synergy) / np.linalg.norm(s.synergy)
+    _, J = reachability.ArmKinematics(s).kinematics(spread["q_end"])
+    np.testing.assert_allclose(c @ S, 0.0, atol=1e-9)
+    np.testing.assert_allclose(J @ S, np.eye(3), atol=1e-9)
+    assert 0 < spread["room"][1] < spread["sd"][1]
+    assert spread["sd"][1] == pytest.approx(s.aim_sd * np.linalg.norm(S[1]))
