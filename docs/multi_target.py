@@ -1,0 +1,127 @@
+"""Would more targets let the seed's pair ranking recover every synergy?
+
+At the seed's one target, 11 of the 38 feasible two-joint synergies and the
+patient preset cannot be told from q3-q4 by the pair ranking
+(``docs/synergy_map.md``): a straight reach moves every joint with nearly the same
+profile. This runs the same identification on 8 pointings spread over 8 targets,
+one pointing each (pointing p to ``TARGETS[p]``), the corners of a cube of
++-``HALF_SIDE`` around the seed's target (Proietti et al. 2017 pointed to 8
+targets with a 4-DOF exoskeleton). A
+synergy counts when a reach that holds it exactly is feasible at all 8
+(``reachability.check_targets``). Everything else is ``docs/synergy_map.py``'s:
+mode 1 (k = 0), the default exo, noise and variability on, the same 8 noise
+seeds; recovered when the built-in pair is the most linear of the pooled
+covariance and its slope is within 10 %.
+
+    python docs/multi_target.py > /tmp/multi_target.md
+    python docs/multi_target.py --half-side 0.03 > /tmp/multi_target_3cm.md
+"""
+
+import argparse
+import itertools
+import sys
+import time
+
+import numpy as np
+from subject_ablation import POINTINGS, identify_row
+from synergy_map import SLOPES, in_ables_stop, synergy, tightest_joint
+
+from absynth import jaxenv
+from absynth.sim import batch, rollout, subject
+from absynth.sim import plant as plant_lib
+from absynth.study import identify, reachability
+
+HALF_SIDE = 0.05  # m: fixed before the first run (docs/multi_target.md)
+CORNERS = np.array(list(itertools.product((-1, 1), repeat=3)))
+TARGETS = subject.PAPER_TARGET + HALF_SIDE * CORNERS
+
+
+def pooled_margin(subj, targets):
+    """``1 - r2`` of the runner-up pair of the exactly held reaches to ``targets``, pooled
+    (each reach's joint velocities per unit duration, as ``identifiability`` has them)."""
+    qdot = np.concatenate([reachability.held_reach(subj, t)[0] for t in targets])
+    ranked = sorted(identify.pairwise(np.cov(qdot.T, bias=True)), key=lambda p: -p["r2"])
+    return 1.0 - ranked[1]["r2"]
+
+
+def mode_1(engine, plant, subj, targets):
+    """Mode 1 with pointing p aimed at ``targets[p]``, the family's noise seeds."""
+    sc = rollout.make_scenario(plant, subject=subj)
+    sc = sc._replace(
+        seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1,
+        target=np.asarray(targets, sc.target.dtype),
+    )
+    return engine.run("outcome", sc, batch.unbatched(sc)._replace(seed=0, target=0))
+
+
+def evaluate(engine, plant, name, subj, targets):
+    c = np.asarray(subj.synergy, float)
+    row = {"name": name}
+    reasons = [r for r in reachability.check_targets(subj, targets) if r]
+    if reasons:
+        return row | {"counts": False, "reason": reasons[0]}
+    one = reachability.identifiability(subj, subject.PAPER_TARGET)
+    out = mode_1(engine, plant, subj, targets)
+    r = identify_row(out, c)
+    tight = [tightest_joint(reachability.aim_spread(subj, t)) for t in targets]
+    worst = int(np.argmin([t["z"] for t in tight]))
+    recovered = r["best"] == r["built"] and r["slope_err"] <= 0.10 and r["diverged"] == 0
+    return row | {
+        "counts": True,
+        "margin_one": one["margin"],
+        "margin": pooled_margin(subj, targets),
+        "best": f"{r['best']} ({r['best_r2']:.3f})",
+        "r2": r["r2"],
+        "slope": f"{r['slope']:+.3f} ({r['slope_err']:.1%})",
+        "diverged": r["diverged"],
+        "diverged_at": np.flatnonzero(np.asarray(out.sums.diverged)).tolist(),
+        "tight": f"{tight[worst]['tight']} at target {worst}, {tight[worst]['z']:.1f} SD",
+        "in_stop": in_ables_stop(out, plant),
+        "recovered": recovered,
+    }
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--half-side", type=float, default=HALF_SIDE, help="cube half-side [m]")
+    targets = subject.PAPER_TARGET + parser.parse_args().half_side * CORNERS
+    jaxenv.enable_compilation_cache()
+    plant = plant_lib.build_plant()
+    engine = batch.Engine(plant, rollout.SimConfig(duration=2.0), log=None)
+    t0, rows = time.perf_counter(), []
+    cases = [("patient", subject.patient())] + [
+        (f"q{i + 1}-q{j + 1} {s:+g}", subject.healthy()._replace(synergy=synergy(i, j, s)))
+        for i, j in identify.PAIRS
+        for s in SLOPES
+    ]
+    for name, subj in cases:
+        if name != "patient":  # the family's own feasibility at the seed's target first
+            if reachability.identifiability(subj, subject.PAPER_TARGET)["reason"]:
+                continue
+        rows.append(evaluate(engine, plant, name, subj, targets))
+        print(f"{name} done", file=sys.stderr, flush=True)
+    w = sys.stdout.write
+    w("| synergy | held exactly: margin, seed's target | pooled over the 8 | ")
+    w("most linear pair (r2) | built pair r2 | slope (error) | recovered | ")
+    w("aim scatter: tightest joint, room in SD | pointings in ABLE's stops |\n")
+    w("| --- | ---: | ---: | --- | ---: | ---: | --- | --- | ---: |\n")
+    for r in rows:
+        if not r["counts"]:
+            w(f"| {r['name']} | | | {r['reason']} at one of the 8 | | | - | | |\n")
+            continue
+        bad = f" (target {r['diverged_at']} diverged)" if r["diverged"] else ""
+        w(
+            f"| {r['name']} | {r['margin_one']:.3f} | {r['margin']:.3f} | {r['best']} | "
+            f"{r['r2']:.3f} | {r['slope']} | {'yes' if r['recovered'] else 'no'}{bad} | "
+            f"{r['tight']} | {r['in_stop']} |\n"
+        )
+    family = [r for r in rows if r["name"] != "patient"]
+    counted = [r for r in family if r["counts"]]
+    w(f"\n{len(family)} synergies feasible at the seed's target; {len(counted)} at all 8 ")
+    w(f"targets, of which {sum(r['recovered'] for r in counted)} recovered. ")
+    w(f"Diverged pointings: {sum(r.get('diverged', 0) for r in rows)}.\n")
+    w(f"\n({time.perf_counter() - t0:.0f} s on this machine)\n")
+
+
+if __name__ == "__main__":
+    main()
