@@ -365,10 +365,11 @@ def summary_line(table) -> str:
     pred = [c for c in table if c["kind"] != "seed"]
     count = {v: sum(c["verdict"] == v for c in seed) for v in (REPRODUCED, DIFFERS, UNTESTABLE)}
     holds = sum(c["verdict"] == HOLDS for c in pred)
+    differ = "differs" if count[DIFFERS] == 1 else "differ"
     return (
-        f"{count[REPRODUCED]} reproduced, {count[DIFFERS]} differ from the seed, "
+        f"{count[REPRODUCED]} reproduced, {count[DIFFERS]} {differ} from the seed, "
         f"{count[UNTESTABLE]} not testable (of {len(seed)} claims of the seed); "
-        f"{holds} of {len(pred)} predictions hold"
+        f"{holds} of {len(pred)} model checks and predictions hold"
     )
 
 
