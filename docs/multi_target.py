@@ -8,7 +8,7 @@ one pointing each (pointing p to ``TARGETS[p]``), the corners of a cube of
 +-``HALF_SIDE`` around the seed's target (Proietti et al. 2017 pointed to 8
 targets with a 4-DOF exoskeleton). A
 synergy counts when a reach that holds it exactly is feasible at all 8
-(``reachability.check_targets``). Everything else is ``docs/synergy_map.py``'s:
+(``reachability.identifiability`` over the 8). Everything else is ``docs/synergy_map.py``'s:
 mode 1 (k = 0), the default exo, noise and variability on, the same 8 noise
 seeds; recovered when the built-in pair is the most linear of the pooled
 covariance and its slope is within 10 %.
@@ -23,7 +23,7 @@ import sys
 import time
 
 import numpy as np
-from subject_ablation import POINTINGS, identify_row
+from subject_ablation import identify_row, mode_1
 from synergy_map import SLOPES, in_ables_stop, synergy, tightest_joint
 
 from absynth import jaxenv
@@ -36,40 +36,20 @@ CORNERS = np.array(list(itertools.product((-1, 1), repeat=3)))
 TARGETS = subject.PAPER_TARGET + HALF_SIDE * CORNERS
 
 
-def pooled_margin(subj, targets):
-    """``1 - r2`` of the runner-up pair of the exactly held reaches to ``targets``, pooled
-    (each reach's joint velocities per unit duration, as ``identifiability`` has them)."""
-    qdot = np.concatenate([reachability.held_reach(subj, t)[0] for t in targets])
-    ranked = sorted(identify.pairwise(np.cov(qdot.T, bias=True)), key=lambda p: -p["r2"])
-    return 1.0 - ranked[1]["r2"]
-
-
-def mode_1(engine, plant, subj, targets):
-    """Mode 1 with pointing p aimed at ``targets[p]``, the family's noise seeds."""
-    sc = rollout.make_scenario(plant, subject=subj)
-    sc = sc._replace(
-        seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1,
-        target=np.asarray(targets, sc.target.dtype),
-    )
-    return engine.run("outcome", sc, batch.unbatched(sc)._replace(seed=0, target=0))
-
-
-def evaluate(engine, plant, name, subj, targets):
-    c = np.asarray(subj.synergy, float)
+def evaluate(engine, plant, name, subj, one, targets):
+    """One synergy over ``targets``; ``one`` its ``identifiability`` at the seed's target."""
     row = {"name": name}
-    reasons = [r for r in reachability.check_targets(subj, targets) if r]
-    if reasons:
-        return row | {"counts": False, "reason": reasons[0]}
-    one = reachability.identifiability(subj, subject.PAPER_TARGET)
-    out = mode_1(engine, plant, subj, targets)
-    r = identify_row(out, c)
+    pooled = reachability.identifiability(subj, targets)
+    if pooled["reason"]:
+        return row | {"counts": False, "reason": pooled["reason"]}
+    out = mode_1(engine, plant, subj, plant.defaults, targets)
+    r = identify_row(out, np.asarray(subj.synergy, float))
     tight = [tightest_joint(reachability.aim_spread(subj, t)) for t in targets]
     worst = int(np.argmin([t["z"] for t in tight]))
-    recovered = r["best"] == r["built"] and r["slope_err"] <= 0.10 and r["diverged"] == 0
     return row | {
         "counts": True,
         "margin_one": one["margin"],
-        "margin": pooled_margin(subj, targets),
+        "margin": pooled["margin"],
         "best": f"{r['best']} ({r['best_r2']:.3f})",
         "r2": r["r2"],
         "slope": f"{r['slope']:+.3f} ({r['slope_err']:.1%})",
@@ -77,7 +57,7 @@ def evaluate(engine, plant, name, subj, targets):
         "diverged_at": np.flatnonzero(np.asarray(out.sums.diverged)).tolist(),
         "tight": f"{tight[worst]['tight']} at target {worst}, {tight[worst]['z']:.1f} SD",
         "in_stop": in_ables_stop(out, plant),
-        "recovered": recovered,
+        "recovered": r["recovered"],
     }
 
 
@@ -95,10 +75,10 @@ def main():
         for s in SLOPES
     ]
     for name, subj in cases:
-        if name != "patient":  # the family's own feasibility at the seed's target first
-            if reachability.identifiability(subj, subject.PAPER_TARGET)["reason"]:
-                continue
-        rows.append(evaluate(engine, plant, name, subj, targets))
+        one = reachability.identifiability(subj, subject.PAPER_TARGET)
+        if one["reason"] and name != "patient":  # the family's feasible synergies only
+            continue
+        rows.append(evaluate(engine, plant, name, subj, one, targets))
         print(f"{name} done", file=sys.stderr, flush=True)
     w = sys.stdout.write
     w("| synergy | held exactly: margin, seed's target | pooled over the 8 | ")

@@ -57,11 +57,15 @@ SYNERGIES = [
 ]
 
 
-def mode_1(engine, plant, subj, plant_params):
-    """Pooled and per-pointing covariances, residual and divergence of mode 1."""
+def mode_1(engine, plant, subj, plant_params, targets=None):
+    """Pooled and per-pointing covariances, residual and divergence of mode 1: the
+    docs' 8 noise seeds, all to the seed's target, or pointing p to ``targets[p]``."""
     sc = rollout.make_scenario(plant, subject=subj, plant_params=plant_params)
     sc = sc._replace(seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1)
-    return engine.run("outcome", sc, batch.unbatched(sc)._replace(seed=0))
+    axes = batch.unbatched(sc)._replace(seed=0)
+    if targets is not None:
+        sc, axes = sc._replace(target=np.asarray(targets, sc.target.dtype)), axes._replace(target=0)
+    return engine.run("outcome", sc, axes)
 
 
 def judge(cov, c):
@@ -93,6 +97,10 @@ def identify_row(out, c):
         "slope_err": err,
         "residual": float(np.mean(metrics.constraint_residual_of(np.asarray(c)[None], out.sums))),
         "diverged": int(np.sum(out.sums.diverged)),
+        # the subject issue's bar, no pointing diverged
+        "recovered": best["pair"] == built["pair"]
+        and err <= SLOPE_TOLERANCE
+        and not np.any(out.sums.diverged),
     }
 
 

@@ -81,7 +81,6 @@ def evaluate(engine, plant, i, j, s, overrides):
         p["r2"] for p in identify.pairwise(metrics_cov(out)) if tuple(p["pair"]) != (i + 1, j + 1)
     ]
     lead = r["r2"] - max(others)
-    recovered = r["best"] == row["pair"] and r["slope_err"] <= SLOPE_TOLERANCE
     arm = arm_identification(out, subj.synergy, engine.cfg.decimation * plant.dt)
     return (
         row
@@ -98,7 +97,7 @@ def evaluate(engine, plant, i, j, s, overrides):
             "slope_err": r["slope_err"],
             "lead": lead,
             "diverged": r["diverged"],
-            "recovered": bool(recovered) and r["diverged"] == 0,
+            "recovered": r["recovered"],
         }
     )
 

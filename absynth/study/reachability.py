@@ -129,7 +129,7 @@ def check_targets(subject, offsets):
 
 
 def identifiability(subject, offset) -> dict:
-    """How well the seed's pair ranking can tell the subject's synergy at one target.
+    """How well the seed's pair ranking can tell the subject's synergy at a target.
 
     The seed identifies a coupling as the most linear of the six pairwise
     regressions of the joint velocities (``identify.most_linear_pair``). A reach
@@ -139,13 +139,21 @@ def identifiability(subject, offset) -> dict:
     r2 on that ideal reach is the most the pair can lose to dispersion (motor
     noise, the device) and still be the one identified: ``margin = 1 - r2``.
 
+    ``offset`` is one target (3,) or several (T, 3); for several, the held reaches'
+    joint velocities are pooled, as the identification pools its pointings.
+
     Returns:
       ``{"best": a 1-based pair, "runner_up": the pairs next in r2, "runner_up_r2",
       "margin", "reason"}``
-      from the exactly held reach (``reason`` as ``check_targets`` gives it; the
-      pairs are of the part of the reach before it failed).
+      from the exactly held reach (``reason`` as ``check_targets`` gives it, the
+      first target's that fails; the pairs are of the part of a reach before it
+      failed).
     """
-    qdot, _, reason = held_reach(subject, offset)
+    arm = ArmKinematics(subject)
+    c, q0 = _unit_synergy(subject), np.asarray(subject.start_posture, float)
+    reaches = [_held_reach(arm, c, q0, o) for o in np.atleast_2d(np.asarray(offset, float))]
+    qdot = np.concatenate([r[0].reshape(-1, 4) for r in reaches])
+    reason = next((r[2] for r in reaches if r[2]), "")
     if len(qdot) < 2:
         return {
             "best": None,

@@ -187,3 +187,24 @@ def test_the_aim_spread_is_the_held_reachs_own_sensitivity_to_the_aim():
     np.testing.assert_allclose(J @ S, np.eye(3), atol=1e-9)
     assert 0 < spread["room"][1] < spread["sd"][1]
     assert spread["sd"][1] == pytest.approx(s.aim_sd * np.linalg.norm(S[1]))
+
+
+def test_identifiability_pools_its_targets_and_names_the_first_that_fails():
+    """Over several targets the held reaches are pooled: the same target twice is the
+    target once, two different ones move the margin, and one target the synergy cannot
+    reach makes the whole set say why."""
+    from absynth.sim import subject
+    from absynth.study import reachability
+
+    s, t = subject.patient(), subject.PAPER_TARGET
+    one = reachability.identifiability(s, t)
+    twice = reachability.identifiability(s, np.stack([t, t]))
+    assert twice["margin"] == pytest.approx(one["margin"], rel=1e-12)
+    apart = reachability.identifiability(s, np.stack([t, t + [0.03, -0.03, 0.03]]))
+    assert apart["reason"] == "" and apart["margin"] > one["margin"] + 0.005
+    far = t + [0.05, 0.05, -0.05]  # a +-5 cm corner: q1 leaves ABLE's range
+    assert (
+        reachability.identifiability(s, np.stack([t, far]))["reason"]
+        == (reachability.check_targets(s, [far])[0])
+        != ""
+    )
