@@ -59,6 +59,9 @@ def model_path(name: str):
         return Path(__file__).resolve().parents[2] / "models" / name
 
 
+# --- parameters and the model's index layout --------------------------------
+
+
 class PlantParams(NamedTuple):
     """Exoskeleton, low-level loop and coupling parameters of one rollout.
 
@@ -169,6 +172,9 @@ class Layout:
             exo_gravity_mask=gravity_mask,
             nv=m.nv,
         )
+
+
+# --- composing the model, per subject ---------------------------------------
 
 
 def compose(
