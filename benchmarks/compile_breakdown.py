@@ -87,14 +87,14 @@ def main(argv=None):
 
     from absynth.sim import batch
     from absynth.sim import plant as plant_lib
-    from absynth.study import config, grid
+    from absynth.study.config import grid, sweep_file
 
-    spec = config.loads(
+    spec = sweep_file.loads(
         (ROOT / "sweeps" / "quickstart.toml").read_text(), [f"sim.duration={args.duration}"]
     )
     plant = plant_lib.build_plant()
     plan = grid.make_plan(spec, check=lambda subject, offsets: [""] * len(offsets))
-    engine = batch.Engine(plant, config.sim_config(spec), log=None)
+    engine = batch.Engine(plant, sweep_file.sim_config(spec), log=None)
     flat = np.arange(args.batch) % plan.n_points
     sc, axes = plan.scenarios(flat, plant, np.zeros(len(flat), bool))
     fargs, _ = engine._args(sc, axes, (), args.batch)

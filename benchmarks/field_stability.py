@@ -19,7 +19,7 @@ import numpy as np
 from absynth.sim import metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
-from absynth.study import reachability
+from absynth.study.analysis import reachability
 
 C = [[0.0, 1.0, 0.0, 3.0]]
 GAINS = [1.0, 100.0, 300.0, 1000.0]

@@ -107,12 +107,12 @@ class SweepChunk(NamedTuple):
 def sweep_chunk(plant, n, duration, unroll=1) -> SweepChunk:
     """The sweep's compiled program (the batch engine's "sweep") for a chunk of ``n`` points."""
     from absynth.sim import batch
-    from absynth.study import config, grid
+    from absynth.study.config import grid, sweep_file
 
     n_k = min(n, 4)
-    spec = config.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
+    spec = sweep_file.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
     plan = grid.make_plan(spec, check=no_check)
-    cfg = replace(config.sim_config(spec), unroll=unroll)
+    cfg = replace(sweep_file.sim_config(spec), unroll=unroll)
     engine = batch.Engine(plant, cfg, log=None)
     flat = np.arange(plan.n_points)
     sc, axes = plan.scenarios(flat, plant, np.zeros(len(flat), bool))  # as a chunk of points
@@ -199,7 +199,8 @@ GRAD_SETS = {
 def time_grads(n, duration, repeats, sets=("2", "6")):
     """Tuning loss vs its gradients (2 and 6 free scalars, forward and reverse)."""
     from absynth.sim import batch
-    from absynth.study import config, tune
+    from absynth.study.commands import tune
+    from absynth.study.config import sweep_file
 
     out = {}
     for label in sets:
@@ -214,7 +215,7 @@ def time_grads(n, duration, repeats, sets=("2", "6")):
                 constraint=constraint,
                 coordination=coordination,
             )
-            problem = tune.Problem(config.loads(text), check=no_check)
+            problem = tune.Problem(sweep_file.loads(text), check=no_check)
             sc, axes = problem.batch()
             refs = problem.references(sc, axes)
             theta = {k: np.asarray(v, np.float32) for k, v in problem.theta0.items()}

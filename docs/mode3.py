@@ -26,7 +26,7 @@ import xarray as xr
 
 from absynth.cli import main as absynth
 from absynth.sim import subject
-from absynth.study import reachability
+from absynth.study.analysis import reachability
 
 GAINS = [0.5, 1.0, 2.0, 4.0, 8.0]
 COUPLINGS = {

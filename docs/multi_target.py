@@ -29,7 +29,7 @@ from synergy_map import SLOPES, in_ables_stop, synergy, tightest_joint
 from absynth import jaxenv
 from absynth.sim import batch, rollout, subject
 from absynth.sim import plant as plant_lib
-from absynth.study import identify, reachability
+from absynth.study.analysis import identify, reachability
 
 HALF_SIDE = 0.05  # m: fixed before the first run (docs/multi_target.md)
 CORNERS = np.array(list(itertools.product((-1, 1), repeat=3)))

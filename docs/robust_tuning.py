@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from absynth import jaxenv
-from absynth.study import config, tune
+from absynth.study.commands import tune
+from absynth.study.config import sweep_file
 
 CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "tune_population.toml"
 
@@ -29,20 +30,20 @@ def main():
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
     jaxenv.enable_compilation_cache()
-    raw = config.apply_overrides(config.read_with_includes(CONFIG), args.set)
-    population = config.resolve(raw)
+    raw = sweep_file.apply_overrides(sweep_file.read_with_includes(CONFIG), args.set)
+    population = sweep_file.resolve(raw)
     nominal_raw = json.loads(json.dumps(raw))
     pop = nominal_raw["subject"].pop("population")
     nominal_raw["subject"]["preset"] = pop.get("preset", "healthy")
     nominal_raw["tune"]["risk"] = "mean"
-    nominal = config.resolve(nominal_raw)
+    nominal = sweep_file.resolve(nominal_raw)
 
     out = Path(args.out)
     thetas = {}
     for label, spec in (("nominal", nominal), ("population", population)):
         t0 = time.perf_counter()
         run_dir = tune.run(spec, out / label)
-        tuned = config.read_with_includes(run_dir / "tuned.toml")["controller"]
+        tuned = sweep_file.read_with_includes(run_dir / "tuned.toml")["controller"]
         names = [k.split(".")[1] for k in spec.tune["free"]]
         thetas[label] = {n: np.asarray(tuned[n], float) for n in names}
         print(f"tuned for the {label}: {thetas[label]} ({time.perf_counter() - t0:.0f} s)")
@@ -50,7 +51,7 @@ def main():
     # Held-out patients: the population drawn with the holdout seed.
     held_raw = json.loads(json.dumps(raw))
     held_raw["subject"]["population"]["seed"] = raw["tune"]["holdout"]["seed"]
-    held = config.resolve(held_raw)
+    held = sweep_file.resolve(held_raw)
     problem = tune.Problem(held)
     sc, axes = problem.batch()
     refs = problem.references(sc, axes, problem.groups(problem.plan))

@@ -19,7 +19,7 @@ import numpy as np
 from absynth import jaxenv
 from absynth.sim import batch, metrics, rollout, subject
 from absynth.sim import plant as plant_lib
-from absynth.study import identify, reachability
+from absynth.study.analysis import identify, reachability
 
 POINTINGS = 8
 SLOPE_TOLERANCE = 0.10  # the subject issue's bar: the slope within 10 % of the built-in ratio

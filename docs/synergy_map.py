@@ -52,7 +52,10 @@ from subject_ablation import (  # noqa: E402
 from absynth import jaxenv  # noqa: E402
 from absynth.sim import batch, metrics, rollout, subject  # noqa: E402
 from absynth.sim import plant as plant_lib  # noqa: E402
-from absynth.study import identify, reachability  # noqa: E402
+from absynth.study.analysis import (
+    identify,  # noqa: E402
+    reachability,
+)
 
 HOLD_AFTER = 0.2  # the hold starts this long after the reaching phase ends [s]
 SLOPES = (-3, -2, -1.5, -1.25, -1, -0.75, -0.5, -0.25, 0.25, 0.5, 0.75, 1, 1.25, 1.5, 2, 3)

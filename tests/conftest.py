@@ -75,10 +75,11 @@ def tiny_file(tmp_path_factory):
 @pytest.fixture(scope="session")
 def reference_run(tmp_path_factory):
     """A small uninterrupted sweep, in this process (shared by the sweep and report tests)."""
-    from absynth.study import config, sweep
+    from absynth.study.commands import sweep
+    from absynth.study.config import sweep_file
 
     out = tmp_path_factory.mktemp("runs") / "ref"
-    sweep.run(config.loads(TINY_SWEEP), out)
+    sweep.run(sweep_file.loads(TINY_SWEEP), out)
     return out
 
 
@@ -91,10 +92,10 @@ PAPER_PRACTICE = 2  # practice trials per mode (the wash-out: a mode's block, 10
 def paper_run(tmp_path_factory):
     """The seed's protocol, 1.5 s reaches, 2 practice trials a mode (shared by the paper
     and report tests)."""
-    from absynth.study import paper
+    from absynth.study.commands import experiment
 
     out = tmp_path_factory.mktemp("paper") / "run"
-    paper.run(
+    experiment.run(
         "healthy",
         out,
         [f"run.repetitions={PAPER_POINTINGS}", "sim.duration=1.5"],

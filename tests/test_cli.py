@@ -75,9 +75,9 @@ def test_tune_without_a_tune_section(capsys, configs):
 @pytest.mark.parametrize("command", ["sweep", "tune", "paper", "experiment", "sensitivity"])
 def test_set_of_an_unknown_key(capsys, configs, command):
     tmp, sweep = configs
-    from absynth.study import experiment
+    from absynth.study.config import experiment_file
 
-    given = {"paper": [], "experiment": [str(experiment.seed("healthy"))]}
+    given = {"paper": [], "experiment": [str(experiment_file.seed("healthy"))]}
     args = [command] + given.get(command, [str(sweep)])
     line = refused(capsys, *args, "--out", str(tmp / "out"), "--set", "subject.heigth=1.8")
     assert "subject.heigth: unknown key (did you mean subject.height?)" in line
@@ -150,11 +150,11 @@ def fixed(tmp_path):
 
 @pytest.mark.parametrize("command", ["sweep", "tune", "sensitivity", "paper", "experiment"])
 def test_an_out_below_a_file_is_one_line(capsys, fixed, command):
-    from absynth.study import experiment
+    from absynth.study.config import experiment_file
 
     tmp, sweep = fixed
     (tmp / "afile").write_text("x")
-    given = {"paper": [], "experiment": [str(experiment.seed("healthy"))]}
+    given = {"paper": [], "experiment": [str(experiment_file.seed("healthy"))]}
     args = [command] + given.get(command, [str(sweep)])
     if command == "tune":  # a config with something free, so the run dir is reached
         sweep.write_text(sweep.read_text() + '\n[tune]\nfree = ["controller.k"]\nsteps = 1\n')
@@ -192,7 +192,7 @@ def test_permission_and_disk_full_are_one_line(capsys, fixed, monkeypatch):
 
 
 def test_ctrl_c_is_one_line_naming_resume(capsys, configs, monkeypatch):
-    from absynth.study import sweep as sweep_lib
+    from absynth.study.commands import sweep as sweep_lib
 
     tmp, sweep = configs
 

@@ -1,6 +1,7 @@
 """The package's folders are its layers: every module imports, and no layer imports one
 above it (sim knows nothing of configs, files or the command line; store nothing of
-studies or reports)."""
+studies or reports). Inside study, config and analysis import no command, and analysis
+no run directory."""
 
 import ast
 import importlib
@@ -18,7 +19,27 @@ MODULES = sorted(
 FORBIDDEN = {
     "sim": {"store", "study", "report", "cli"},
     "store": {"study", "report", "cli"},
+    "study": {"cli"},
+    "report": {"study", "cli"},
+    "study.config": {"study.commands", "store", "report", "cli"},
+    "study.analysis": {"study.commands", "store", "report", "cli"},
 }
+
+
+def _room(path):
+    """``sim``, ``study.config``, ...: the layer of a module, with study's rooms."""
+    parts = path.relative_to(PACKAGE).parts
+    if parts[0] == "study" and len(parts) > 2:
+        return f"study.{parts[1]}"
+    return parts[0].removesuffix(".py")
+
+
+def _forbidden(room, name):
+    """Whether module ``name`` (absynth.X.Y...) is in a room that ``room`` may not import."""
+    target = name.split(".")[1:]
+    return any(
+        target[: len(bad.split("."))] == bad.split(".") for bad in FORBIDDEN.get(room, ())
+    )
 
 
 def _absynth_imports(path):
@@ -38,8 +59,8 @@ def test_every_module_imports(module):
 def test_no_layer_imports_one_above_it():
     wrong = []
     for path in PACKAGE.rglob("*.py"):
-        layer = path.relative_to(PACKAGE).parts[0]
+        room = _room(path)
         for name in _absynth_imports(path):
-            if name.split(".")[1] in FORBIDDEN.get(layer, ()):
+            if _forbidden(room, name):
                 wrong.append(f"{path.relative_to(PACKAGE.parent)} imports {name}")
     assert not wrong, wrong

@@ -50,7 +50,7 @@ def parse_vector(text: str, flag: str, n: int = 3) -> np.ndarray:
 
 def _check_param(value, flag, param):
     """A flag's number against the schema's range for that parameter (config's own check)."""
-    from absynth.study import values
+    from absynth.study.config import values
 
     try:
         values.check_value(flag, param, value)
@@ -97,7 +97,7 @@ def interrupted_line() -> str:
 
 
 def cmd_simulate(args) -> int:
-    from absynth.study.schema import SCHEMA
+    from absynth.study.config.schema import SCHEMA, ConfigError
 
     C = parse_matrix(args.C)
     target = parse_vector(args.target, "--target")
@@ -116,7 +116,7 @@ def cmd_simulate(args) -> int:
     from absynth.sim import metrics
     from absynth.sim.plant import DEFAULT_DT
     from absynth.sim.rollout import SimConfig
-    from absynth.study import single
+    from absynth.study.commands import simulate
 
     try:
         SimConfig(duration=args.duration).steps(DEFAULT_DT)
@@ -125,21 +125,20 @@ def cmd_simulate(args) -> int:
     jaxenv.enable_compilation_cache(args.cache)
     from absynth.sim import plant as plant_lib
     from absynth.sim import subject as subj
-    from absynth.study import config as config_lib
-    from absynth.study import grid
+    from absynth.study.config import grid
 
     try:  # a gain the explicit field cannot take at this dt is refused, not run
         grid.check_gains(
             [subj.PRESETS[args.subject]()], [args.k], [C.tolist()], plant_lib.DEFAULT_DT, "--k"
         )
-    except config_lib.ConfigError as e:
+    except ConfigError as e:
         raise UsageError(str(e)) from None
     print(
         f"compiling and running the reach on {jaxenv.device_summary()} "
         "(compilation is cached for later runs)...",
         file=sys.stderr,
     )
-    ref_metrics, out_metrics, seconds = single.simulate(
+    ref_metrics, out_metrics, seconds = simulate.simulate(
         args.subject,
         k=args.k,
         eps=args.eps,
@@ -163,7 +162,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from absynth.study import config as config_lib
+    from absynth.study.config.schema import ConfigError
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -191,7 +190,7 @@ def cmd_sweep(args) -> int:
 
     from absynth import jaxenv
     from absynth.store import rundir
-    from absynth.study import sweep
+    from absynth.study.commands import sweep
 
     if args.coordinator:
         if args.num_processes is None or args.process_id is None:
@@ -203,16 +202,14 @@ def cmd_sweep(args) -> int:
         jaxenv.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     jaxenv.enable_compilation_cache(args.cache)
     try:
-        sweep.run(
-            spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run, force=args.force
-        )
-    except (config_lib.ConfigError, FileExistsError, FileNotFoundError, rundir.RunLocked) as e:
+        sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run, force=args.force)
+    except (ConfigError, FileExistsError, FileNotFoundError, rundir.RunLocked) as e:
         raise UsageError(str(e)) from None
     return 0
 
 
 def cmd_tune(args) -> int:
-    from absynth.study import config as config_lib
+    from absynth.study.config.schema import ConfigError
 
     spec = _load_spec(args.config, args.set)
     if spec.tune is None:
@@ -222,23 +219,23 @@ def cmd_tune(args) -> int:
         )
     run_dir = _run_dir(args.out, spec.name)
     from absynth import jaxenv
-    from absynth.study import tune
+    from absynth.study.commands import tune
 
     jaxenv.enable_compilation_cache(args.cache)
     try:
         tune.run(spec, run_dir)
-    except (config_lib.ConfigError, FileExistsError) as e:
+    except (ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     return 0
 
 
 def cmd_sensitivity(args) -> int:
-    from absynth.study import config as config_lib
+    from absynth.study.config.schema import ConfigError
 
     spec = _load_spec(args.config, args.set)  # a bad config stops here, before any work
     run_dir = _run_dir(args.out, f"sensitivity-{spec.name}-{args.method}")
     from absynth import jaxenv
-    from absynth.study import sensitivity
+    from absynth.study.commands import sensitivity
 
     jaxenv.enable_compilation_cache(args.cache)
     outputs = [o.strip() for o in args.outputs.split(",") if o.strip()]
@@ -253,7 +250,7 @@ def cmd_sensitivity(args) -> int:
             gradient=args.gradient,
             method=args.method,
         )
-    except (config_lib.ConfigError, FileExistsError) as e:
+    except (ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     if not args.no_report:
         from absynth.report import page
@@ -263,6 +260,8 @@ def cmd_sensitivity(args) -> int:
 
 
 def cmd_report(args) -> int:
+    from absynth.study.config.schema import ConfigError
+
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         raise UsageError(f"{run_dir}: no such run directory")
@@ -270,12 +269,11 @@ def cmd_report(args) -> int:
 
     try:
         if args.landscape:
-            from absynth.study import config as config_lib
-            from absynth.study import tune_eval
+            from absynth.study.commands import tune_eval
 
             try:
                 tune_eval.write_landscape(run_dir, Path(args.landscape))
-            except config_lib.ConfigError as e:
+            except ConfigError as e:
                 raise UsageError(str(e)) from None
         index = page.write(run_dir, render=not args.no_render)
     except FileNotFoundError as e:
@@ -285,21 +283,21 @@ def cmd_report(args) -> int:
 
 
 def cmd_paper(args) -> int:
-    from absynth.study import config as config_lib
+    from absynth.study.config.schema import ConfigError
 
     many = args.subjects is not None
     run_dir = _run_dir(args.out, f"paper-{args.subject}" + (f"-{args.subjects}" if many else ""))
     from absynth import jaxenv
-    from absynth.study import paper, paper_population
+    from absynth.study.commands import experiment, experiment_population
 
     jaxenv.enable_compilation_cache(args.cache)
     options = {"familiarisation": args.familiarisation, "washout": args.washout}
     try:
         if many:
-            paper_population.run(args.subject, args.subjects, run_dir, args.set, **options)
+            experiment_population.run(args.subject, args.subjects, run_dir, args.set, **options)
         else:
-            paper.run(args.subject, run_dir, args.set, **options)
-    except (config_lib.ConfigError, FileExistsError) as e:
+            experiment.run(args.subject, run_dir, args.set, **options)
+    except (ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     if not args.no_report:
         from absynth.report import page
@@ -309,25 +307,25 @@ def cmd_paper(args) -> int:
 
 
 def cmd_experiment(args) -> int:
-    from absynth.study import config as config_lib
-    from absynth.study import experiment as experiment_lib
+    from absynth.study.config import experiment_file
+    from absynth.study.config.schema import ConfigError
 
     try:
-        exp = experiment_lib.load(args.file, args.set)
-    except config_lib.ConfigError as e:
+        exp = experiment_file.load(args.file, args.set)
+    except ConfigError as e:
         raise UsageError(str(e)) from None
     many = args.subjects is not None
     run_dir = _run_dir(args.out, exp.name + (f"-{args.subjects}" if many else ""))
     from absynth import jaxenv
-    from absynth.study import paper, paper_population
+    from absynth.study.commands import experiment, experiment_population
 
     jaxenv.enable_compilation_cache(args.cache)
     try:
         if many:
-            paper_population.run_experiment(exp, args.subjects, run_dir)
+            experiment_population.run_experiment(exp, args.subjects, run_dir)
         else:
-            paper.run_experiment(exp, run_dir)
-    except (config_lib.ConfigError, FileExistsError) as e:
+            experiment.run_experiment(exp, run_dir)
+    except (ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     if not args.no_report:
         from absynth.report import page
@@ -351,11 +349,12 @@ def cmd_bench(args) -> int:
 
 
 def _load_spec(path, overrides):
-    from absynth.study import config as config_lib
+    from absynth.study.config import sweep_file
+    from absynth.study.config.schema import ConfigError
 
     try:
-        return config_lib.load(path, overrides)
-    except config_lib.ConfigError as e:
+        return sweep_file.load(path, overrides)
+    except ConfigError as e:
         raise UsageError(str(e)) from None
 
 

@@ -15,7 +15,7 @@ CONSTRAINT_HELP = (
 def simulate(sub):
     from absynth.sim import subject as subj
     from absynth.sim.rollout import FIELD_DEFAULTS, SimConfig
-    from absynth.study.schema import SCHEMA
+    from absynth.study.config.schema import SCHEMA
 
     sim = sub.add_parser(
         "simulate",
@@ -213,7 +213,8 @@ def experiment(sub):
         "velocity), each with bootstrap limits and a verdict 'not identifiable from this "
         "protocol' where the margin is within the noise. Writes metrics.nc (the paired "
         "blocks), learning.nc (every trial), traces.nc, identification.json, claims.md "
-        "and the report. The file's format: absynth/study/experiment.py and experiments/.",
+        "and the report. The file's format: absynth/study/config/experiment_file.py and "
+        "experiments/.",
         epilog="Examples:\n  absynth experiment experiments/crocher_seed.toml   # = absynth paper\n"
         "  absynth experiment experiments/diedrichsen_release.toml --subjects 8\n"
         "  absynth experiment experiments/proietti_interjoint.toml --set blocks.exposure.k=2\n"
@@ -301,7 +302,7 @@ def paper(sub):
         help="run the protocol on N simulated subjects (a population of the --subject "
         "preset: sex, stature and mass from ANSUR II, the reflex delay in 30-60 ms, and "
         "their synergy, stiffnesses, pace and learning rates from stated ranges "
-        "(absynth/study/population.py); --set subject.population.behaviour=false varies "
+        "(absynth/study/config/population.py); --set subject.population.behaviour=false varies "
         "anthropometry alone, --set subject.population.seed=S draws another) and test "
         "every claim on subject means, with the share of subjects for whom it holds",
     )
@@ -311,7 +312,7 @@ def paper(sub):
 
 
 def sensitivity(sub):
-    from absynth.study import sensitivity as sens
+    from absynth.study.commands import sensitivity as sens
 
     se = sub.add_parser(
         "sensitivity",

@@ -59,7 +59,7 @@ def test_the_paper_report_renders_its_claims_and_fits_the_page(paper_run):
     assert check["scroll_width"] <= check["inner_width"], check  # nothing runs off the right
     assert check["overflowing"] == [], check
     assert check["tables"] >= 4  # identification, modes, per mode, claims: HTML tables
-    from absynth.study import experiment
+    from absynth.study.config import experiment_file
 
-    claims = experiment.load(experiment.seed("healthy")).claims  # the paper's, every kind
+    claims = experiment_file.load(experiment_file.seed("healthy")).claims  # the paper's, every kind
     assert len(check["verdicts"]) == len(claims) and "verdict-ok" in check["verdicts"]

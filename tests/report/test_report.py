@@ -10,7 +10,7 @@ import xarray as xr
 
 from absynth.report import figures, filmstrip, page
 from absynth.sim.metrics import METRIC_NAMES, METRICS
-from absynth.study import tune_eval
+from absynth.study.commands import tune_eval
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

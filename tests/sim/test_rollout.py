@@ -199,7 +199,7 @@ def test_a_field_against_the_reach_itself_lengthens_it(plant, cfg, run_one):
     direction in joint space (C = v^T J at the start posture) resists the hand's
     motion, the reference's phase waits for a hand that lags (motor.phase_rate), and
     the reach takes longer; a reference indexed by time alone barely would."""
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     sp = subj.healthy()
     _, J = reachability.ArmKinematics(sp).kinematics(np.asarray(sp.start_posture, float))

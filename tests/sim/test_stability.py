@@ -9,7 +9,7 @@ import pytest
 from absynth.sim import metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
-from absynth.study import reachability
+from absynth.study.analysis import reachability
 
 C = [[0.0, 1.0, 0.0, 3.0]]
 DT = plant_lib.DEFAULT_DT

@@ -54,7 +54,7 @@ def test_the_plan_realises_the_hand_motion_and_holds_the_synergy_up_to_its_regul
     left of the synergy the share rho^2 / (cn^2 + rho^2) of the pseudo-inverse's part.
     The damped least-squares solve of [J; c] it replaced fell short of the hand motion
     by up to 4 % here (lambda 0.02 against sigma_min([J; c]) 0.095)."""
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     sp = subj.healthy()
     _, J = reachability.ArmKinematics(sp).kinematics(np.asarray(sp.start_posture, float))

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from absynth.store import tomlfile
-from absynth.study import config, grid
-from absynth.study.config import ConfigError
+from absynth.study.config import grid, sweep_file
+from absynth.study.config.schema import ConfigError
 
 
 def no_check(subject, offsets):
@@ -13,7 +13,7 @@ def no_check(subject, offsets):
 
 
 def make(text, overrides=()):
-    return grid.make_plan(config.loads(text, overrides), check=no_check)
+    return grid.make_plan(sweep_file.loads(text, overrides), check=no_check)
 
 
 BASE = """
@@ -118,12 +118,12 @@ def test_a_zip_group_may_name_its_dimension_and_its_settings():
 
 
 def test_familiarisation_of_a_single_reach_is_a_run_setting_a_protocol_has_its_own():
-    assert config.loads("").run["familiarisation"] == 10
-    assert config.loads("[run]\nfamiliarisation = 0\n").run["familiarisation"] == 0
+    assert sweep_file.loads("").run["familiarisation"] == 10
+    assert sweep_file.loads("[run]\nfamiliarisation = 0\n").run["familiarisation"] == 0
     with pytest.raises(ConfigError, match="protocol.familiarisation"):
-        config.loads("[run]\nfamiliarisation = 3\n[protocol]\ntrials = 2\n")
+        sweep_file.loads("[run]\nfamiliarisation = 3\n[protocol]\ntrials = 2\n")
     with pytest.raises(ConfigError, match="run.familiarisation"):
-        config.loads("[run]\nfamiliarisation = -1\n")
+        sweep_file.loads("[run]\nfamiliarisation = -1\n")
 
 
 def test_preset_axis_varies_only_the_fields_that_differ():
@@ -144,7 +144,7 @@ def test_targets_grid_sample_and_default():
 
 
 def test_unreachable_targets_are_dropped_and_reported():
-    spec = config.loads("[targets]\npoints = [[0.1, 0.3, -0.2], [0.6, 0.6, 0.6]]\n")
+    spec = sweep_file.loads("[targets]\npoints = [[0.1, 0.3, -0.2], [0.6, 0.6, 0.6]]\n")
     p = grid.make_plan(spec)  # the real check (MuJoCo C kinematics)
     assert p.targets.shape == (1, 3)
     assert len(p.dropped) == 1 and p.dropped[0][0] == [0.6, 0.6, 0.6]
@@ -159,11 +159,11 @@ def test_set_overrides_parse_as_toml():
 
 
 def test_effective_config_round_trips_through_toml():
-    spec = config.loads(BASE, ["controller.alpha_max=5.0"])
-    again = config.loads(tomlfile.dumps(spec.effective))
+    spec = sweep_file.loads(BASE, ["controller.alpha_max=5.0"])
+    again = sweep_file.loads(tomlfile.dumps(spec.effective))
     assert again.effective == spec.effective
     assert again.config_hash() == spec.config_hash()
-    assert config.loads(BASE).config_hash() != spec.config_hash()
+    assert sweep_file.loads(BASE).config_hash() != spec.config_hash()
 
 
 def test_chunking_pads_nothing_more_than_the_devices_need():
@@ -251,7 +251,7 @@ def test_small_passes_share_a_few_compiled_shapes():
 )
 def test_bad_input_names_the_key_the_value_and_what_is_allowed(text, message):
     with pytest.raises(ConfigError) as e:
-        config.loads(text)
+        sweep_file.loads(text)
     assert message in str(e.value)
 
 
@@ -265,7 +265,7 @@ def test_bad_input_names_the_key_the_value_and_what_is_allowed(text, message):
 )
 def test_bad_overrides_are_refused(override, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
-        config.loads("", [override])
+        sweep_file.loads("", [override])
 
 
 class _FakePlant:
@@ -279,10 +279,10 @@ class _FakePlant:
 
 def test_a_synergy_infeasible_from_the_start_posture_is_refused():
     # q1-q2: the arm's redundant direction at the start barely moves it (|c . n| = 0.06).
-    spec = config.loads("[subject]\nsynergy = [1, -1, 0, 0]\n")
+    spec = sweep_file.loads("[subject]\nsynergy = [1, -1, 0, 0]\n")
     with pytest.raises(ConfigError, match=r"subject.synergy = \[1.0, -1.0, 0.0, 0.0\]: infeasible"):
         grid.make_plan(spec)
-    assert grid.make_plan(config.loads("[subject]\nsynergy = [0, 0.5, 0, 1]\n")).n_points == 1
+    assert grid.make_plan(sweep_file.loads("[subject]\nsynergy = [0, 0.5, 0, 1]\n")).n_points == 1
 
 
 def test_every_shipped_sweep_file_is_valid():
@@ -291,7 +291,7 @@ def test_every_shipped_sweep_file_is_valid():
     files = sorted((Path(__file__).parents[2] / "sweeps").glob("*.toml"))
     assert len(files) >= 5
     for path in files:
-        config.load(path)  # raises ConfigError naming the key
+        sweep_file.load(path)  # raises ConfigError naming the key
 
 
 @pytest.mark.parametrize("zipped", [False, True], ids=["alone", "zipped"])

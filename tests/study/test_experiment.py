@@ -10,10 +10,11 @@ import pytest
 import xarray as xr
 from conftest import PAPER_POINTINGS, PAPER_PRACTICE, run_cli  # noqa: E402
 
-from absynth.study import claims, experiment, identify
-from absynth.study.config import ConfigError
+from absynth.study.analysis import claims, identify
+from absynth.study.config import experiment_file
+from absynth.study.config.schema import ConfigError
 
-SEED = experiment.seed("healthy")
+SEED = experiment_file.seed("healthy")
 
 
 def _raw():
@@ -22,11 +23,11 @@ def _raw():
 
 
 def test_the_shipped_experiments_load():
-    for path in sorted(experiment.EXPERIMENTS.glob("*.toml")):
-        exp = experiment.load(path)
+    for path in sorted(experiment_file.EXPERIMENTS.glob("*.toml")):
+        exp = experiment_file.load(path)
         assert exp.blocks[0].identify and exp.claims, path.name
         kinds = {c["kind"] for c in exp.claims}
-        assert kinds <= set(experiment.KINDS), path.name
+        assert kinds <= set(experiment_file.KINDS), path.name
 
 
 def _set(path, value):
@@ -50,7 +51,7 @@ def _set(path, value):
         (_set(["blocks", 3, "C"], [[0, 1, 0]]), "blocks[3].C"),
         (_set(["blocks", 4, "trials"], 0), "blocks[4].trials"),
         (_set(["blocks", 0, "identify"], False), "blocks"),
-        (_set(["experiment", "imposed"], "mode 9"), "experiment.imposed"),
+        (_set(["experiment", "imposed"], "mode 9"), "experiment_file.imposed"),
         (_set(["claims", 3, "check"], "improves"), "claims[3].check"),
         (_set(["claims", 3, "block"], "mode 9"), "claims[3].block"),
         (_set(["claims", 4, "margin"], "a quarter"), "claims[4].margin"),
@@ -68,19 +69,19 @@ def test_a_malformed_experiment_is_refused_naming_the_key(mutate, names):
         for k in [k for k, v in c.items() if v is None]:
             del c[k]
     with pytest.raises(ConfigError) as e:
-        experiment.parse(raw)
+        experiment_file.parse(raw)
     assert names in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
 def test_overrides_reach_blocks_and_refuse_the_controller():
-    exp = experiment.load(SEED, ["blocks.mode 3.k=2", "experiment.familiarisation=3"])
+    exp = experiment_file.load(SEED, ["blocks.mode 3.k=2", "experiment_file.familiarisation=3"])
     assert exp.block("mode 3").k == 2.0 and exp.block("mode 2").familiarisation == 3
     with pytest.raises(ConfigError, match="blocks set the controller"):
-        experiment.load(SEED, ["controller.k=2"])
+        experiment_file.load(SEED, ["controller.k=2"])
     with pytest.raises(ConfigError, match="not axes"):
-        experiment.load(SEED, ["subject.height=[1.6, 1.8]"])
+        experiment_file.load(SEED, ["subject.height=[1.6, 1.8]"])
     with pytest.raises(ConfigError, match="blocks.NAME.KEY"):
-        experiment.load(SEED, ["blocks.mode 9.k=2"])
+        experiment_file.load(SEED, ["blocks.mode 9.k=2"])
 
 
 def test_a_bad_file_on_the_command_line_is_one_line_and_exit_2(capsys, tmp_path):
@@ -118,11 +119,11 @@ def test_only_tests_are_counted_and_the_rest_is_listed_apart():
     assert len(counted) == 5 and len(apart) == 3
     assert not any("calibration" in r or "by construction" in r for r in counted)
     # The seed's file: the healthy synergy is a calibration to mode 1, and says so.
-    exp = experiment.load(SEED)
+    exp = experiment_file.load(SEED)
     cal = [c for c in exp.claims if c["kind"] == "calibration"]
     assert [c["claim"] for c in cal] == ["mode 1 identifies the seed's q2-q4, slope -0.75"]
     assert "subject.synergy" in cal[0]["calibrates"]
-    patient = experiment.load(experiment.seed("patient"))
+    patient = experiment_file.load(experiment_file.seed("patient"))
     assert not [c for c in patient.claims if c["kind"] == "calibration"]
 
 
@@ -153,7 +154,7 @@ def test_pca_and_the_regression_recover_a_four_joint_synergy_from_noiseless_reac
     """The minimum-jerk reach that holds c . qdot = 0 exactly (reachability's), at the
     seed's target: both methods recover c, which joins all four joints."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s = subject.healthy()
     arm = reachability.ArmKinematics(s)
@@ -207,7 +208,7 @@ def _resisting_C():
     """C = v^T J(q0): the hand's speed along the reach direction, so the field resists
     the reach itself (the field known to change what the "unchanged" claims say)."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s = subject.healthy()
     _, J = reachability.ArmKinematics(s).kinematics(np.asarray(s.start_posture, float))
@@ -229,7 +230,7 @@ UNCHANGED = (  # every "unchanged" claim of the seed's file, with its own margin
 def control_run(tmp_path_factory):
     """The seed's protocol with mode 2 replaced by a field that resists the reach
     (k = 3), its other modes removed; the seed's "unchanged" claims against it."""
-    from absynth.study import paper
+    from absynth.study.commands import experiment
 
     raw = _raw()
     raw["blocks"] = [raw["blocks"][0], dict(raw["blocks"][1], C=_resisting_C(), k=3.0)]
@@ -238,16 +239,16 @@ def control_run(tmp_path_factory):
     raw["claims"] = [c for c in raw["claims"] if c["claim"] in UNCHANGED]
     for c in raw["claims"]:
         c.pop("blocks", None)  # every paired block: here mode 2
-    exp = experiment.parse(
+    exp = experiment_file.parse(
         raw,
         [
             f"run.repetitions={PAPER_POINTINGS}",
             "sim.duration=1.5",
-            f"experiment.familiarisation={PAPER_PRACTICE}",
+            f"experiment_file.familiarisation={PAPER_PRACTICE}",
         ],
     )
     out = tmp_path_factory.mktemp("control") / "run"
-    paper.run_experiment(exp, out)
+    experiment.run_experiment(exp, out)
     return out
 
 
@@ -262,18 +263,18 @@ def test_a_field_that_resists_the_reach_fails_every_unchanged_claim(control_run)
 def test_the_seed_command_is_the_seed_file(paper_run, tmp_path):
     """``absynth paper`` and ``absynth experiment experiments/crocher_seed.toml`` with the
     same settings give the same metrics.nc and claims.md."""
-    from absynth.study import paper
+    from absynth.study.commands import experiment
 
-    exp = experiment.load(
+    exp = experiment_file.load(
         SEED,
         [
             f"run.repetitions={PAPER_POINTINGS}",
             "sim.duration=1.5",
-            f"experiment.familiarisation={PAPER_PRACTICE}",
+            f"experiment_file.familiarisation={PAPER_PRACTICE}",
             f"blocks.wash-out.trials={PAPER_PRACTICE + PAPER_POINTINGS}",
         ],
     )
-    out = paper.run_experiment(exp, tmp_path / "run")
+    out = experiment.run_experiment(exp, tmp_path / "run")
     with xr.open_dataset(paper_run / "metrics.nc", engine="scipy") as a:
         with xr.open_dataset(out / "metrics.nc", engine="scipy") as b:
             xr.testing.assert_identical(a.load(), b.load())

@@ -19,8 +19,10 @@ import pytest
 from conftest import PAPER_POINTINGS
 
 from absynth.sim import batch, metrics
-from absynth.study import grid, identify, paper
-from absynth.study.config import sim_config
+from absynth.study.analysis import identify
+from absynth.study.commands import experiment
+from absynth.study.config import grid
+from absynth.study.config.sweep_file import sim_config
 
 # (c, built-in slope qdot_j / qdot_i of its pair i < j)
 SYNERGIES = (
@@ -39,17 +41,17 @@ SLOPE_TOLERANCE = 0.10  # the subject issue's bar: within 10 % of the built-in r
 @pytest.fixture(scope="module")
 def transparent_reaches(plant):
     """Mode 1 of the paper's protocol for each synergy, on the docs' noise seeds."""
-    from absynth.study import experiment
+    from absynth.study.config import experiment_file
 
-    exp = experiment.load(
-        experiment.seed("healthy"), [f"run.repetitions={POINTINGS}", "sim.duration=1.5"]
+    exp = experiment_file.load(
+        experiment_file.seed("healthy"), [f"run.repetitions={POINTINGS}", "sim.duration=1.5"]
     )
-    spec = paper.protocol_spec(exp)
+    spec = experiment.protocol_spec(exp)
     plan = grid.make_plan(spec)
     sc, axes = plan.scenarios(np.arange(plan.n_points), plant)
     sc = sc._replace(seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1)
     engine = batch.Engine(plant, sim_config(spec), jax.devices()[:1], log=None)
-    off = batch.field(0.0, 0.0, paper.HEALTHY_C)
+    off = batch.field(0.0, 0.0, experiment.HEALTHY_C)
     outs = []
     for c in SYNERGIES:
         one = sc._replace(subject=sc.subject._replace(synergy=np.asarray(c)))
@@ -62,7 +64,7 @@ def test_every_tested_synergy_is_feasible_at_the_seeds_target():
     """The claim is for feasible synergies only (reachability: inside the arm's and
     ABLE's ranges, the synergy well posed along the exactly held reach)."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     for c in SYNERGIES:
         s = subject.healthy()._replace(synergy=np.asarray(c))
@@ -110,7 +112,7 @@ def test_the_more_of_the_exo_its_model_holds_the_more_linear_its_own_coupling(
     uncompensated dynamics push along the arm's redundant direction and spread the
     coupling), and the naive subject's pair is not the most linear."""
     engine, (sc, axes), complete = transparent_reaches
-    one, one_axes = batch.with_field(sc, axes, batch.field(0.0, 0.0, paper.HEALTHY_C))
+    one, one_axes = batch.with_field(sc, axes, batch.field(0.0, 0.0, experiment.HEALTHY_C))
     naive = engine.run("outcome", one, one_axes)
     practised = engine.run("outcome", *engine.familiarise("outcome", one, one_axes))
 
@@ -132,7 +134,7 @@ def test_the_more_of_the_exo_its_model_holds_the_more_linear_its_own_coupling(
 def test_a_synergy_held_exactly_is_its_own_most_linear_pair(c):
     """The ideal reach of ``reachability.identifiability``: pair r2 = 1, runner-up below."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s = subject.healthy()._replace(synergy=np.asarray(c))
     ident = reachability.identifiability(s, subject.PAPER_TARGET)
@@ -148,7 +150,7 @@ def test_the_patients_pair_leaves_the_ranking_almost_no_margin_at_the_seed_targe
     exactly, its reach makes q1-q3 nearly as linear, where the healthy q2-q4 leaves a
     wide margin."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     patient = reachability.identifiability(subject.patient(), subject.PAPER_TARGET)
     healthy = reachability.identifiability(subject.healthy(), subject.PAPER_TARGET)
@@ -157,7 +159,7 @@ def test_the_patients_pair_leaves_the_ranking_almost_no_margin_at_the_seed_targe
 
 def test_a_reach_that_cannot_hold_its_synergy_says_why():
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s = subject.healthy()._replace(synergy=np.array([1.0, 0.0, -0.5, 0.0]))
     assert "cannot be held" in reachability.identifiability(s, subject.PAPER_TARGET)["reason"]
@@ -168,7 +170,7 @@ def test_a_reach_must_stay_inside_ables_ranges_not_only_the_arms():
     (-0.40 rad) but not past the arm's (-0.50): infeasible for a person wearing ABLE,
     whose soft stops push the arm back through the cuffs."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s = subject.healthy()._replace(synergy=np.array([0.0, 3.0, 1.0, 0.0]))
     qdot, _, reason = reachability.held_reach(s, subject.PAPER_TARGET)
@@ -184,7 +186,7 @@ def test_the_held_reach_holds_its_synergy_and_moves_its_null_direction_nowhere_e
     directions are unit and orthogonal to what the hand sees (the synergy map's model
     adds motion along them)."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s = subject.healthy()
     qdot, null, reason = reachability.held_reach(s, subject.PAPER_TARGET)
@@ -204,7 +206,7 @@ def test_the_aim_spread_is_the_held_reachs_own_sensitivity_to_the_aim():
     pointer with the aim (J dq = da). For q1-q4 at -1.5, whose end posture lies 0.058
     rad inside ABLE's q2 stop, the aim scatter spreads q2 by more than that room."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s = subject.healthy()._replace(synergy=np.array([1.5, 0.0, 0.0, 1.0]))
     spread = reachability.aim_spread(s, subject.PAPER_TARGET)
@@ -236,7 +238,7 @@ def test_identifiability_pools_its_targets_and_names_the_first_that_fails():
     target once, two different ones move the margin, and one target the synergy cannot
     reach makes the whole set say why."""
     from absynth.sim import subject
-    from absynth.study import reachability
+    from absynth.study.analysis import reachability
 
     s, t = subject.patient(), subject.PAPER_TARGET
     one = reachability.identifiability(s, t)

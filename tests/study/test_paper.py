@@ -8,12 +8,14 @@ import xarray as xr
 from conftest import PAPER_POINTINGS as POINTINGS  # noqa: E402
 from conftest import PAPER_PRACTICE  # noqa: E402
 
-from absynth.study import claims, experiment, paper
-from absynth.study.config import ConfigError
+from absynth.study.analysis import claims
+from absynth.study.commands import experiment
+from absynth.study.config import experiment_file
+from absynth.study.config.schema import ConfigError
 
 BUILT_IN_CHECK = "mode 1 identifies the subject's built-in coupling"
 UCM_CHECK = "mode 1: the joints vary more along the uncontrolled manifold than across it"
-SPECS = experiment.load(experiment.seed("healthy")).claims
+SPECS = experiment_file.load(experiment_file.seed("healthy")).claims
 
 
 def _open(path):
@@ -42,13 +44,13 @@ def test_the_run_directory_holds_the_protocol(paper_run):
     assert manifest["geometry"]["built_in_synergy"] == [0.0, 0.75, 0.0, 1.0]
     text = (paper_run / "claims.md").read_text()
     kinds = list(manifest["kinds"].values())
-    assert [kinds.count(k) for k in experiment.KINDS] == [8, 5, 1, 3]
+    assert [kinds.count(k) for k in experiment_file.KINDS] == [8, 5, 1, 3]
     verdicts = list(manifest["verdicts"].values())
     assert claims.UNTESTABLE not in verdicts and claims.VIOLATED not in verdicts
     assert manifest["summary"] in text and "(of 8 tests)" in manifest["summary"]
     # The identification's limits: bootstrap over the pointings, for each method.
     lim = ident["limits"]
-    assert lim["resamples"] == paper.BOOTSTRAP and 0.0 <= lim["p_top"] <= 1.0
+    assert lim["resamples"] == experiment.BOOTSTRAP and 0.0 <= lim["p_top"] <= 1.0
     assert lim["null_regression"]["samples"] > 0 and "what these pointings can say" in (
         text.lower()
     )
@@ -118,7 +120,7 @@ def test_the_after_effect_is_signed(wash, direction):
             "recorded": ("trial", np.ones(n1 + nw, bool)),
         },
     )
-    a = paper.learning_predictions(curves, [[0.0, 1.0, 0.0, 3.0]], "mode 1")["after_effects"]
+    a = experiment.learning_predictions(curves, [[0.0, 1.0, 0.0, 3.0]], "mode 1")["after_effects"]
     first = a["blocks"]["wash-out"]["first 3"]
     assert first["direction"] == direction
     assert first["shift"] == pytest.approx(np.mean(shift[n1 : n1 + 3]) - np.mean(shift[:n1]))
@@ -127,7 +129,7 @@ def test_the_after_effect_is_signed(wash, direction):
 
 def test_bad_protocol_lengths_are_refused_before_any_work(tmp_path):
     with pytest.raises(ConfigError, match="familiarisation"):
-        paper.run("healthy", tmp_path / "run", familiarisation=-1)
+        experiment.run("healthy", tmp_path / "run", familiarisation=-1)
     assert not (tmp_path / "run").exists()
 
 
@@ -324,7 +326,7 @@ def test_too_few_pointings_are_not_testable():
 
 
 def test_equivalence_and_effects():
-    from absynth.study import stats
+    from absynth.study.analysis import stats
 
     rng = np.random.default_rng(1)
     a = rng.normal(1.0, 0.1, 8)
@@ -339,19 +341,19 @@ def test_equivalence_and_effects():
 
 def test_protocol_refuses_controller_overrides_and_axes():
     with pytest.raises(ConfigError, match="blocks set the controller"):
-        paper.seed_experiment("healthy", ["controller.k=2"])
+        experiment.seed_experiment("healthy", ["controller.k=2"])
     with pytest.raises(ConfigError, match="not axes"):
-        paper.seed_experiment("healthy", ["subject.height=[1.6, 1.8]"])
+        experiment.seed_experiment("healthy", ["subject.height=[1.6, 1.8]"])
 
 
 @pytest.fixture(scope="module")
 def population_run(tmp_path_factory):
     """The protocol on 3 subjects who are all the healthy preset (their noise seeds differ)."""
-    from absynth.study import paper_population
+    from absynth.study.commands import experiment_population
 
     out = tmp_path_factory.mktemp("paper") / "population"
     preset = "{ height = [1.75, 1.75], mass = [75.0, 75.0], feedback_delay = [0.05, 0.05] }"
-    paper_population.run(
+    experiment_population.run(
         "healthy",
         3,
         out,

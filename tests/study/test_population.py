@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from absynth.study import config, grid, population
-from absynth.study.config import ConfigError
+from absynth.study.config import grid, population, sweep_file
+from absynth.study.config.schema import ConfigError
 
 POP = "population = {{ n = {n}, seed = {seed}, vary = {{ feedback_delay = [0.03, 0.06] }} }}"
 
@@ -87,7 +87,7 @@ def test_a_vector_parameter_varies_between_two_vectors():
     assert syn.shape == (200, 4)
     assert np.all(syn[:, [0, 2]] == 0.0) and np.all(syn[:, 3] == 1.0)
     assert syn[:, 1].min() >= 0.6 and syn[:, 1].max() <= 0.9 and np.ptp(syn[:, 1]) > 0.25
-    spec = config.loads(
+    spec = sweep_file.loads(
         "[subject]\npopulation = { n = 3, vary = { synergy = [[0, 0.6, 0, 1], [0, 0.9, 0, 1]] } }"
     )
     coords = grid.coordinates(grid.make_plan(spec))
@@ -95,7 +95,7 @@ def test_a_vector_parameter_varies_between_two_vectors():
 
 
 def test_the_subject_dimension_carries_the_sampled_values():
-    spec = config.loads("[subject]\n" + POP.format(n=5, seed=1))
+    spec = sweep_file.loads("[subject]\n" + POP.format(n=5, seed=1))
     plan = grid.make_plan(spec)
     assert plan.dims[0] == "subject" and plan.shape[0] == 5
     coords = grid.coordinates(plan)
@@ -139,16 +139,16 @@ def test_the_subject_dimension_carries_the_sampled_values():
 )
 def test_bad_populations_are_refused_with_the_key_named(table, message):
     with pytest.raises(ConfigError) as e:
-        config.loads(f"[subject]\n{table}\n")
+        sweep_file.loads(f"[subject]\n{table}\n")
     assert message in str(e.value)
 
 
 def test_each_subject_in_the_batch_is_that_subject_run_alone(tmp_path):
-    from absynth.study import sweep
+    from absynth.study.commands import sweep
 
     base = '[run]\nname = "p"\n[sim]\nduration = 0.3\n[controller]\nk = 1.0\n'
     base += "C = [[0, 1, 0, 3]]\n[targets]\npoints = [[0.10, 0.30, -0.20]]\n"
-    pop_spec = config.loads(base + "[subject]\n" + POP.format(n=3, seed=5))
+    pop_spec = sweep_file.loads(base + "[subject]\n" + POP.format(n=3, seed=5))
     sweep.run(pop_spec, tmp_path / "pop")
     with xr.open_dataset(tmp_path / "pop" / "metrics.nc", engine="scipy") as ds:
         ds = ds.load()
@@ -163,7 +163,7 @@ def test_each_subject_in_the_batch_is_that_subject_run_alone(tmp_path):
         return f"{v:.17g}"
 
     alone_text = base + "[subject]\n" + "\n".join(f"{k} = {toml(v)}" for k, v in one.items())
-    sweep.run(config.loads(alone_text), tmp_path / "alone")
+    sweep.run(sweep_file.loads(alone_text), tmp_path / "alone")
     with xr.open_dataset(tmp_path / "alone" / "metrics.nc", engine="scipy") as alone:
         alone = alone.load()
     # The batch holds the subject's parameters as a batched axis, the lone run as

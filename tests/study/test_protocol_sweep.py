@@ -52,14 +52,15 @@ def _open(path):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    from absynth.study import config, sweep
+    from absynth.study.commands import sweep
+    from absynth.study.config import sweep_file
 
     root = tmp_path_factory.mktemp("protocol")
     out = {}
     naive = BASE.replace("chunk_size = 3", "chunk_size = 3\nfamiliarisation = 0")
     for name, text in (("plain", naive), ("one", BASE + ONE_TRIAL), ("blocks", BASE + BLOCKS)):
         (root / f"{name}.toml").write_text(text)
-        spec = config.load(root / f"{name}.toml")
+        spec = sweep_file.load(root / f"{name}.toml")
         out[name] = root / name
         sweep.run(spec, out[name])
     return root, out

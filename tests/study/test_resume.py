@@ -19,7 +19,8 @@ from conftest import TINY_SWEEP, cli_env, sweep_killed_after
 
 from absynth.cli import main
 from absynth.store import rundir
-from absynth.study import config, sweep
+from absynth.study.commands import sweep
+from absynth.study.config import sweep_file
 
 
 def _open(path):
@@ -88,7 +89,7 @@ def test_a_corrupt_chunk_is_recomputed_never_merged(reference_run, tmp_path, cap
     else:
         arrays = rundir.load_npz(path)
         rundir.atomic_write_npz(path, {k: v[:1] if v.ndim else v for k, v in arrays.items()})
-    sweep.run(config.loads(TINY_SWEEP), out, resume=True)
+    sweep.run(sweep_file.loads(TINY_SWEEP), out, resume=True)
     assert f"{path}: " in capsys.readouterr().err  # named, and recomputed
     assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
 
@@ -126,7 +127,7 @@ def test_chunks_swapped_or_from_another_run_are_recomputed(reference_run, tmp_pa
     other = rundir.load_npz(rundir.chunk_path(out, 5))
     other["config_hash"] = np.array("another run")
     rundir.atomic_write_npz(rundir.chunk_path(out, 5), other)
-    sweep.run(config.loads(TINY_SWEEP), out, resume=True)
+    sweep.run(sweep_file.loads(TINY_SWEEP), out, resume=True)
     err = capsys.readouterr().err
     assert f"{a}: records chunk 4" in err and f"{b}: records chunk 3" in err, err
     assert "of the run with config hash another run" in err

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.study import sensitivity
-from absynth.study.config import ConfigError
+from absynth.study.commands import sensitivity
+from absynth.study.config.schema import ConfigError
 
 CONFIG = """
 [run]
@@ -111,7 +111,7 @@ def _ishigami(X):
 def test_sobol_indices_of_the_ishigami_function():
     """The path global runs take (draw, evaluate, analyse) on a function with known
     indices (Ishigami & Homma 1990; a = 7, b = 0.1: S1 = .314, .442, 0; ST = .558, .442, .244)."""
-    from absynth.study import global_sensitivity as gs
+    from absynth.study.commands import global_sensitivity as gs
 
     problem = {
         "num_vars": 3,
@@ -131,7 +131,7 @@ def test_sobol_indices_of_the_ishigami_function():
 
 
 def test_a_population_becomes_the_global_factors():
-    from absynth.study import global_sensitivity as gs
+    from absynth.study.commands import global_sensitivity as gs
 
     raw = {"n": 4, "seed": 1, "vary": {"feedback_delay": [0.03, 0.06]}}
     problem = gs.factors(raw, {})
@@ -151,7 +151,7 @@ def test_a_sample_without_a_value_is_refused_not_analysed(tmp_path):
     import xarray as xr
 
     from absynth.store import datasets
-    from absynth.study import global_sensitivity as gs
+    from absynth.study.commands import global_sensitivity as gs
 
     def write(reference_diverged, value):
         ds = xr.Dataset(

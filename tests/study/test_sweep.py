@@ -198,7 +198,7 @@ def test_dry_run_warns_of_an_oversized_chunk_and_the_run_refuses_it(
 ):
     """The memory estimate against the device's (here made 1 MiB), and a time estimate
     from the benchmark's measured rate on this kind of device."""
-    from absynth.study import sweep
+    from absynth.study.commands import sweep
 
     monkeypatch.setattr(sweep, "device_memory_bytes", lambda: 2**10)
     status, stdout, err = run_cli(capsys, "sweep", str(tiny_file), "--dry-run")

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from absynth.sim import batch
-from absynth.study import config, optim, tune
+from absynth.study.commands import optim, tune
+from absynth.study.config import sweep_file
 
 TINY = """
 [run]
@@ -125,7 +126,7 @@ def gradient_problem():
         "plant.encoder_resolution=1e-12",
     ]
     with jax.enable_x64(True):
-        problem = tune.Problem(config.loads(GRAD, overrides), check=no_check)
+        problem = tune.Problem(sweep_file.loads(GRAD, overrides), check=no_check)
         sc, axes = problem.batch()
         refs = problem.references(sc, axes)
         theta = {n: jnp.asarray(v) for n, v in problem.theta0.items()}
@@ -177,7 +178,7 @@ def test_gradients_through_the_rollout_equal_central_differences(gradient_proble
 
 @pytest.fixture(scope="module")
 def tuned_twice(tmp_path_factory):
-    spec = config.loads(TINY)
+    spec = sweep_file.loads(TINY)
     runs = []
     for i in range(2):
         out = tmp_path_factory.mktemp(f"tune{i}")
@@ -236,6 +237,6 @@ def test_bounds_hold_and_the_same_config_gives_the_same_trajectory(tuned_twice):
         for key in ra:
             if key != "time_s":
                 assert ra[key] == rb[key], key
-    tuned = config.read_with_includes(a / "tuned.toml")
+    tuned = sweep_file.read_with_includes(a / "tuned.toml")
     assert set(tuned["controller"]) == {"k", "eps"}
     assert (a / "holdout.json").is_file()

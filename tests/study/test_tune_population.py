@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.study import config, tune
-from absynth.study.config import ConfigError
+from absynth.study.commands import tune
+from absynth.study.config import sweep_file
+from absynth.study.config.schema import ConfigError
 
 POPULATION = """\
 [subject.population]   # anthropometry and the null feedback only
@@ -54,11 +55,11 @@ def test_cvar_is_the_mean_of_the_worst_share():
 
 def test_a_risk_over_subjects_needs_a_population():
     with pytest.raises(ConfigError, match="needs a subject.population"):
-        tune.Problem(config.loads(TOY.replace(POPULATION, "")))
+        tune.Problem(sweep_file.loads(TOY.replace(POPULATION, "")))
 
 
 def test_population_tuning_lowers_the_held_out_risk(tmp_path):
-    spec = config.loads(TOY)
+    spec = sweep_file.loads(TOY)
     run_dir = tune.run(spec, tmp_path / "tune")
     holdout = json.loads((run_dir / "holdout.json").read_text())
     assert holdout["subjects"] == 4 and holdout["subjects_seed"] == 4

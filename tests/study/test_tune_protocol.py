@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.study import config
-from absynth.study.tune import Problem
+from absynth.study.commands.tune import Problem
+from absynth.study.config import sweep_file
 
 BASE = """
 [run]
@@ -43,7 +43,7 @@ k = 0.0
 
 
 def _loss_and_grad(text, overrides=()):
-    spec = config.loads(text, overrides)
+    spec = sweep_file.loads(text, overrides)
     problem = Problem(spec)
     sc, axes = problem.batch()
     refs = problem.references(sc, axes)
@@ -53,7 +53,7 @@ def _loss_and_grad(text, overrides=()):
 
 
 def _loss(text):
-    spec = config.loads(text)
+    spec = sweep_file.loads(text)
     problem = Problem(spec)
     sc, axes = problem.batch()
     refs = problem.references(sc, axes)

@@ -1,4 +1,4 @@
-"""The uncontrolled-manifold split of joint variance (``absynth.study.variability``),
+"""The uncontrolled-manifold split of joint variance (``absynth.study.analysis.variability``),
 on postures whose structure is known: deviations along the arm's null direction, across
 it, or isotropic."""
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from absynth.sim import subject
-from absynth.study import reachability, variability
+from absynth.study.analysis import reachability, variability
 
 SUBJECT = subject.healthy()
 ARM = reachability.ArmKinematics(SUBJECT)

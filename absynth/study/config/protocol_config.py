@@ -27,7 +27,7 @@ import numpy as np
 
 from absynth.sim import protocol as protocol_lib
 from absynth.sim.rollout import FIELD_DEFAULTS
-from absynth.study.schema import SCHEMA, ConfigError, _is_int, _is_number, _unknown
+from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
 PROTOCOL_KEYS = ("familiarisation", "trials", "blocks")
 BLOCK_KEYS = ("name", "trials", "k", "eps", "C")
@@ -44,9 +44,9 @@ def parse(raw, fixed: dict, axes: list) -> dict:
         raise ConfigError(f"[protocol] must be a table, got {raw!r}")
     for key in raw:
         if key not in PROTOCOL_KEYS:
-            raise ConfigError(_unknown(f"protocol.{key}", [f"protocol.{k}" for k in PROTOCOL_KEYS]))
+            raise ConfigError(unknown(f"protocol.{key}", [f"protocol.{k}" for k in PROTOCOL_KEYS]))
     fam = raw.get("familiarisation", 0)
-    if not (_is_int(fam) and 0 <= fam <= MAX_TRIALS):
+    if not (is_int(fam) and 0 <= fam <= MAX_TRIALS):
         raise ConfigError(
             f"protocol.familiarisation = {fam!r}: a whole number of practice trials in "
             f"[0, {MAX_TRIALS}]"
@@ -65,7 +65,7 @@ def parse(raw, fixed: dict, axes: list) -> dict:
         where = f"protocol.blocks[{i}]"
         for key in b:
             if key not in BLOCK_KEYS:
-                raise ConfigError(_unknown(f"{where}.{key}", [f"{where}.{k}" for k in BLOCK_KEYS]))
+                raise ConfigError(unknown(f"{where}.{key}", [f"{where}.{k}" for k in BLOCK_KEYS]))
         name = b.get("name", f"block{i}")
         if not isinstance(name, str) or not name or name in names:
             raise ConfigError(f"{where}.name = {name!r}: a name no other block has")
@@ -79,7 +79,7 @@ def parse(raw, fixed: dict, axes: list) -> dict:
 
 
 def _check_trials(where, n):
-    if not (_is_int(n) and 1 <= n <= MAX_TRIALS):
+    if not (is_int(n) and 1 <= n <= MAX_TRIALS):
         raise ConfigError(
             f"{where} = {n!r}: a whole number of recorded trials in [1, {MAX_TRIALS}]"
         )
@@ -108,7 +108,7 @@ def _block_field(where, b, rows):
     k, eps = b["k"], b.get("eps", 0.0)
     for key, value in (("k", k), ("eps", eps)):
         spec = SCHEMA["controller"][key]
-        if not (_is_number(value) and spec.low <= value <= spec.high):
+        if not (is_number(value) and spec.low <= value <= spec.high):
             raise ConfigError(f"{where}.{key} = {value!r}: must be {spec.allowed()}")
     C = b.get("C")
     if C is None:
@@ -118,9 +118,7 @@ def _block_field(where, b, rows):
     else:
         good = (
             isinstance(C, list)
-            and all(
-                isinstance(r, list) and len(r) == 4 and all(_is_number(v) for v in r) for r in C
-            )
+            and all(isinstance(r, list) and len(r) == 4 and all(is_number(v) for v in r) for r in C)
             and len(C) == rows
         )
         if not good or np.linalg.matrix_rank(np.asarray(C, float)) < rows:

@@ -52,10 +52,11 @@ from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.numerics import safe_norm
 from absynth.store import rundir, tomlfile
-from absynth.study import config as config_lib
-from absynth.study import grid, optim, protocol_config, tune_config
-from absynth.study.config import sim_config
-from absynth.study.progress import Progress
+from absynth.study.commands import optim
+from absynth.study.commands.progress import Progress
+from absynth.study.config import grid, protocol_config, tune_config
+from absynth.study.config.schema import ConfigError
+from absynth.study.config.sweep_file import sim_config
 
 TERMS = ("hand_path", "energy", "constraint", "coordination")
 # Forward mode up to this many free scalars (auto): on an H100 at 1,024 reaches, jacfwd
@@ -114,7 +115,7 @@ class Problem:
         self.upper = {n: np.full(np.shape(v), hi[n]) for n, v in self.theta0.items()}
         for n, v in self.theta0.items():
             if np.any(v < self.lower[n]) or np.any(v > self.upper[n]):
-                raise config_lib.ConfigError(
+                raise ConfigError(
                     f"controller.{n} = {v.tolist()}: the start value lies outside "
                     f"tune.bounds [{lo[n]:g}, {hi[n]:g}]"
                 )
@@ -128,9 +129,7 @@ class Problem:
         # With a [protocol], each batch row is a learning subject's ordered trials and the
         # loss averages the recorded trials of tune.blocks (default: every recorded one).
         if spec.tune["risk"] == "cvar" and "subject" not in self.plan.dims:
-            raise config_lib.ConfigError(
-                "tune.risk = 'cvar': a risk over subjects needs a subject.population"
-            )
+            raise ConfigError("tune.risk = 'cvar': a risk over subjects needs a subject.population")
         self.schedule = protocol_config.schedule_of(self.plan, self.plant)
         if self.schedule is not None:
             blocks = spec.tune["blocks"]
@@ -340,7 +339,7 @@ def run(spec, run_dir: Path, stream=None, check=None) -> Path:
     """Tune, log, evaluate on held-out seeds and targets; returns run_dir."""
     stream = sys.stderr if stream is None else stream  # the one at call time
     if spec.tune is None:
-        raise config_lib.ConfigError("this config has no [tune] section: nothing is free")
+        raise ConfigError("this config has no [tune] section: nothing is free")
     rundir.check_run_dir(Path(run_dir), resume=False, resumable=False)
     problem = Problem(spec, check=check)  # its plan's checks refuse before anything is written
     rundir.prepare_run_dir(Path(run_dir), resume=False, resumable=False)
@@ -377,7 +376,7 @@ def run(spec, run_dir: Path, stream=None, check=None) -> Path:
     )
     final = {n: np.asarray(v, float) for n, v in theta.items()}
     rundir.atomic_write_text(run_dir / "tuned.toml", tuned_toml(spec, final))
-    from absynth.study import tune_eval  # it builds on this module's names
+    from absynth.study.commands import tune_eval  # it builds on this module's names
 
     holdout = tune_eval.evaluate_holdout(problem, spec, problem.theta0, final)
     rundir.atomic_write_json(run_dir / "holdout.json", holdout)

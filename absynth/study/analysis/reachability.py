@@ -16,7 +16,7 @@ import numpy as np
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.plant import ARM_PREFIX, EXO_PREFIX, PAPER_JOINTS
-from absynth.study import identify
+from absynth.study.analysis import identify
 
 TOLERANCE = 0.01  # m
 SYNERGY_MARGIN = 0.05
@@ -66,7 +66,6 @@ class ArmKinematics:
         mujoco.mj_comPos(m, d)
         mujoco.mj_jacSite(m, d, self._jac, None, self.site)
         return d.site_xpos[self.site].copy(), self._jac[:, self.dadr].copy()
-
 
     def coupled_inertia(self, q):
         """(4, 4) joint-space inertia of the exo and the arm moving together at ``q`` (the

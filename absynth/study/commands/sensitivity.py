@@ -17,7 +17,7 @@ changes per ``scale`` of ``p``, where ``scale`` is ``|p|`` (so it is the
 elasticity) or, where ``p`` is 0, a tenth of its vector's largest entry or of
 its allowed range (stated per parameter, ``zero_scale``).
 
-Global (``--method sobol`` or ``morris``): ``absynth.study.global_sensitivity``.
+Global (``--method sobol`` or ``morris``): ``absynth.study.commands.global_sensitivity``.
 """
 
 import dataclasses
@@ -37,9 +37,9 @@ from absynth.sim.controller import FIELD_INFO, FieldParams
 from absynth.sim.plant import PLANT_INFO, PlantParams
 from absynth.sim.subject import SUBJECT_INFO, SubjectParams
 from absynth.store import datasets, rundir, tomlfile
-from absynth.study import config as config_lib
-from absynth.study import grid
-from absynth.study.config import sim_config
+from absynth.study.config import grid, sweep_file
+from absynth.study.config.schema import ConfigError
+from absynth.study.config.sweep_file import sim_config
 
 # The outcomes a lab asks about first (the issue's defaults); any metric may be named.
 DEFAULT_OUTPUTS = (
@@ -84,28 +84,26 @@ def check_outputs(names):
     allowed = list(DERIVED) + [m for m in metrics.METRIC_NAMES if not m.startswith("diverged")]
     for n in names:
         if n not in allowed:
-            raise config_lib.ConfigError(
-                f"--outputs {n}: not an outcome; one of {', '.join(allowed)}"
-            )
+            raise ConfigError(f"--outputs {n}: not an outcome; one of {', '.join(allowed)}")
     if len(set(names)) != len(names) or not names:
-        raise config_lib.ConfigError(f"--outputs {','.join(names)}: distinct outcome names")
+        raise ConfigError(f"--outputs {','.join(names)}: distinct outcome names")
     return tuple(names)
 
 
 def nominal_spec(path, overrides=()):
     """The config without its population (the nominal point), and the raw config."""
-    raw = config_lib.apply_overrides(config_lib.read_with_includes(path), overrides)
+    raw = sweep_file.apply_overrides(sweep_file.read_with_includes(path), overrides)
     nominal = json.loads(json.dumps(raw))
     nominal.get("subject", {}).pop("population", None)
-    spec = config_lib.resolve(nominal)
+    spec = sweep_file.resolve(nominal)
     if spec.axes:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"{spec.axes[0].keys[0]}: an axis; sensitivity runs at one nominal point (give "
             "fixed values; ranges belong in subject.population.vary)"
         )
     if spec.protocol:
-        raise config_lib.ConfigError("[protocol]: sensitivity runs single reaches; drop it")
-    config_lib.resolve(raw)  # the population, validated too
+        raise ConfigError("[protocol]: sensitivity runs single reaches; drop it")
+    sweep_file.resolve(raw)  # the population, validated too
     return spec, raw
 
 
@@ -134,7 +132,7 @@ def select(params, patterns):
     chosen = [p for p in params if any(r.match(p[0]) for r in rx)]
     if not chosen:
         names = sorted({p[0].split("[")[0] for p in params})
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"--parameters {','.join(patterns)}: matches no parameter; they are {', '.join(names)}"
         )
     return chosen
@@ -211,7 +209,7 @@ def local(spec, outputs=DEFAULT_OUTPUTS, patterns=(), gradient="auto", plant=Non
     jac = jax.jacfwd if mode == "forward" else jax.jacrev
     y, bad = jax.jit(f)(x0)
     if int(bad):
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"{int(bad)} of the nominal point's reaches diverged: no derivative to take there"
         )
     J = jax.jit(jac(lambda x: f(x)[0]))(x0)
@@ -281,7 +279,7 @@ def run(
     outputs = check_outputs(list(outputs))
     spec, raw = nominal_spec(path, overrides)
     if method != "local":
-        from absynth.study import global_sensitivity
+        from absynth.study.commands import global_sensitivity
 
         return global_sensitivity.run(raw, spec, run_dir, outputs, method, samples, stream)
     rundir.check_run_dir(Path(run_dir), resume=False, resumable=False)

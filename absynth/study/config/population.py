@@ -31,7 +31,7 @@ subject). The subjects' references are their own transparent reaches.
 import numpy as np
 
 from absynth.sim import subject as subj
-from absynth.study.schema import SCHEMA, ConfigError, _is_int, _is_number, _unknown
+from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
 POPULATION_KEYS = ("n", "seed", "preset", "sex", "vary", "behaviour")
 SEXES = ("both", "male", "female")
@@ -89,12 +89,12 @@ def parse(raw, subject_table: dict) -> dict:
         )
     for key in raw:
         if key not in POPULATION_KEYS:
-            raise ConfigError(_unknown(f"{where}.{key}", [f"{where}.{k}" for k in POPULATION_KEYS]))
+            raise ConfigError(unknown(f"{where}.{key}", [f"{where}.{k}" for k in POPULATION_KEYS]))
     n = raw.get("n")
-    if not (_is_int(n) and 1 <= n <= MAX_SUBJECTS):
+    if not (is_int(n) and 1 <= n <= MAX_SUBJECTS):
         raise ConfigError(f"{where}.n = {n!r}: the number of subjects, in [1, {MAX_SUBJECTS}]")
     seed = raw.get("seed", 0)
-    if not (_is_int(seed) and 0 <= seed < 2**32):
+    if not (is_int(seed) and 0 <= seed < 2**32):
         raise ConfigError(f"{where}.seed = {seed!r}: an integer in [0, 2^32)")
     preset = raw.get("preset", subject_table.get("preset", "healthy"))
     if preset not in subj.PRESETS:
@@ -114,7 +114,7 @@ def parse(raw, subject_table: dict) -> dict:
     for key, value in vary.items():
         full = f"{where}.vary.{key}"
         if key not in VARIABLE + VECTORS:
-            raise ConfigError(_unknown(full, VARIABLE + VECTORS, "parameter a population can vary"))
+            raise ConfigError(unknown(full, VARIABLE + VECTORS, "parameter a population can vary"))
         if key in subject_table:
             raise ConfigError(
                 f"{full}: subject.{key} is also given in [subject]; a population parameter "
@@ -154,13 +154,13 @@ def _range(where, spec, value):
     """``("uniform", low, high)`` or ``("normal", mean, sd)``, inside the parameter's range."""
     allowed = f"[low, high] or {{ normal = [mean, sd] }} within {spec.allowed()}"
     if isinstance(value, list):
-        ok = len(value) == 2 and all(_is_number(v) for v in value) and value[0] <= value[1]
+        ok = len(value) == 2 and all(is_number(v) for v in value) and value[0] <= value[1]
         if not ok or value[0] < spec.low or value[1] > spec.high:
             raise ConfigError(f"{where} = {value!r}: {allowed}")
         return ("uniform", float(value[0]), float(value[1]))
     if isinstance(value, dict) and set(value) == {"normal"}:
         v = value["normal"]
-        ok = isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v) and v[1] >= 0
+        ok = isinstance(v, list) and len(v) == 2 and all(is_number(x) for x in v) and v[1] >= 0
         if not ok or not spec.low <= v[0] <= spec.high:
             raise ConfigError(f"{where} = {value!r}: {allowed} (sd >= 0, the mean inside)")
         return ("normal", float(v[0]), float(v[1]))
@@ -173,9 +173,7 @@ def _vector_range(where, spec, value):
     ok = (
         isinstance(value, list)
         and len(value) == 2
-        and all(
-            isinstance(v, list) and len(v) == n and all(_is_number(x) for x in v) for v in value
-        )
+        and all(isinstance(v, list) and len(v) == n and all(is_number(x) for x in v) for v in value)
     )
     if ok:
         lo, hi = (np.asarray(v, float) for v in value)

@@ -6,13 +6,13 @@ of those, or a ``linspace`` / ``logspace`` / ``random`` table, is an axis.
 
 import numpy as np
 
-from absynth.study.schema import (
+from absynth.study.config.schema import (
     ConfigError,
     Param,
-    _is_int,
-    _is_number,
     _is_rows,
     _stable_hash,
+    is_int,
+    is_number,
 )
 
 
@@ -53,9 +53,9 @@ def axis_values(key, spec, value, seed):
             if not (
                 isinstance(args, list)
                 and len(args) == 3
-                and _is_int(args[2])
+                and is_int(args[2])
                 and args[2] >= 1
-                and all(_is_number(a) for a in args[:2])
+                and all(is_number(a) for a in args[:2])
             ):
                 raise ConfigError(f"{key} = {value!r}: {kind} takes [start, stop, count]")
             fn = np.linspace if kind == "linspace" else np.logspace
@@ -63,10 +63,10 @@ def axis_values(key, spec, value, seed):
         if not (
             isinstance(args, dict)
             and set(args) == {"n", "low", "high"}
-            and _is_int(args["n"])
+            and is_int(args["n"])
             and args["n"] >= 1
-            and _is_number(args["low"])
-            and _is_number(args["high"])
+            and is_number(args["low"])
+            and is_number(args["high"])
             and args["low"] <= args["high"]
         ):
             raise ConfigError(
@@ -96,7 +96,7 @@ def check_value(key, spec: Param, value):
             raise bad
         return value
     if spec.shape == "int":
-        if not _is_int(value) or not spec.low <= value <= spec.high:
+        if not is_int(value) or not spec.low <= value <= spec.high:
             raise bad
         return value
     if spec.shape == "matrix":
@@ -115,14 +115,14 @@ def check_value(key, spec: Param, value):
             )
         return C.tolist()
     if spec.shape == ():
-        if not _is_number(value):
+        if not is_number(value):
             raise bad
         values = [float(value)]
     else:
         if not (
             isinstance(value, list)
             and len(value) == spec.shape[0]
-            and all(_is_number(v) for v in value)
+            and all(is_number(v) for v in value)
         ):
             raise bad
         values = [float(v) for v in value]

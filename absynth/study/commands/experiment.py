@@ -8,7 +8,7 @@ between. The first block (transparent) identifies the subject's coupling:
 pairwise regressions, the most linear pair kept as the seed did, PCA, and the
 limits of both (``identify.limits``, ``identify.null_regression``). Blocks whose
 C is "identified" or "pca" impose what it found. Then every claim of the file
-is tested (``absynth.study.claims``) into ``claims.md``.
+is tested (``absynth.study.analysis.claims``) into ``claims.md``.
 
 ``run`` is ``absynth paper``: the seed's protocol, ``experiments/crocher_seed.toml``
 (``crocher_patient.toml`` for the patient preset, whose modes 3 and 4 impose the
@@ -27,13 +27,12 @@ from absynth.sim import batch, learning, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim import protocol as trials_lib
 from absynth.store import datasets, rundir, tomlfile
-from absynth.study import claims as claims_lib
-from absynth.study import config as config_lib
-from absynth.study import experiment as experiment_lib
-from absynth.study import grid, identify, reachability, stats, variability
-from absynth.study.config import sim_config
+from absynth.study.analysis import claims, identify, reachability, stats, variability
+from absynth.study.config import experiment_file, grid, sweep_file
+from absynth.study.config.schema import ConfigError
+from absynth.study.config.sweep_file import sim_config
 
-HEALTHY_C = claims_lib.HEALTHY_C
+HEALTHY_C = claims.HEALTHY_C
 # A transparent block's C acts on nothing (k = 0); the identifying block runs with this
 # one, its residual recomputed against the identified C afterwards.
 PLACEHOLDER_C = HEALTHY_C
@@ -49,24 +48,24 @@ def resolve_protocol(raw, overrides, runs_on, allowed_axes=()):
     """
     for item in overrides:
         if item.strip().startswith("controller."):
-            raise config_lib.ConfigError(
+            raise ConfigError(
                 f"--set {item!r}: the protocol's blocks set the "
                 "controller; override subject., plant., sim., run. or blocks.NAME.KEY"
             )
-    spec = config_lib.resolve(config_lib.apply_overrides(raw, overrides))
+    spec = sweep_file.resolve(sweep_file.apply_overrides(raw, overrides))
     others = [a for a in spec.axes if a.dim not in allowed_axes]
     if others:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"{others[0].keys[0]}: the protocol runs {runs_on}; give fixed values, not axes"
         )
     if len(spec.targets) != 1:
-        raise config_lib.ConfigError("targets: the protocol's lane starts at one target")
+        raise ConfigError("targets: the protocol's lane starts at one target")
     return spec
 
 
 def protocol_spec(exp, subjects=None, seed=None, runs_on="one subject"):
     """The experiment's population (one subject, or ``subjects``) as a validated spec."""
-    raw = experiment_lib.spec_raw(exp, subjects, seed)
+    raw = experiment_file.spec_raw(exp, subjects, seed)
     allowed = ("subject",) if subjects is not None else ()
     return resolve_protocol(raw, (), runs_on, allowed_axes=allowed)
 
@@ -76,7 +75,7 @@ def check_trial_counts(familiarisation, washout):
     if (familiarisation is not None and familiarisation < 0) or (
         washout is not None and washout < 1
     ):
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"familiarisation = {familiarisation}, washout = {washout}: familiarisation "
             "is a whole number >= 0, washout >= 1"
         )
@@ -90,9 +89,9 @@ def seed_experiment(subject_name, overrides=(), familiarisation=None, washout=No
     compiled program serves every block.
     """
     check_trial_counts(familiarisation, washout)
-    path = experiment_lib.seed(subject_name)
+    path = experiment_file.seed(subject_name)
     extra = [] if familiarisation is None else [f"experiment.familiarisation={familiarisation}"]
-    exp = experiment_lib.load(path, list(overrides) + extra)
+    exp = experiment_file.load(path, list(overrides) + extra)
     if washout is None:
         washout = exp.paired[0].familiarisation + exp.raw["run"].get("repetitions", 1)
     extra += [
@@ -100,7 +99,7 @@ def seed_experiment(subject_name, overrides=(), familiarisation=None, washout=No
         for b in exp.blocks
         if b.name in releases(exp) and not b.paired
     ]
-    return experiment_lib.load(path, list(overrides) + extra)
+    return experiment_file.load(path, list(overrides) + extra)
 
 
 def timings(engine, simulated_s, t_start) -> dict:
@@ -224,7 +223,7 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
         subject=subject_name,
         pointings_per_mode=n,
         experiment=exp.name,
-        experiment_file=experiment_lib.shown(exp.path),
+        experiment_file=experiment_file.shown(exp.path),
     )
     rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(exp.effective))
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
@@ -322,7 +321,7 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
     curves = learning_curves(blocks, imposed_C, subject_name, scores)
     rundir.atomic_write_bytes(run_dir / "learning.nc", datasets.to_netcdf(curves))
     geometry = protocol_geometry(plan, outs[first.name], imposed_C)
-    data = claims_lib.Protocol(
+    data = claims.Protocol(
         modes=protocol,
         values=values,
         covs=covs,
@@ -341,12 +340,12 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
         curves=curves,
         target_sets=exp.target_sets,
     )
-    table = claims_lib.claims(data, exp.claims)
-    text = claims_lib.claims_markdown(table, data, ident, n, geometry, exp)
+    table = claims.claims(data, exp.claims)
+    text = claims.claims_markdown(table, data, ident, n, geometry, exp)
     predictions = learning_predictions(curves, imposed_C, first.name, releases(exp))
-    text += claims_lib.learning_markdown(predictions, exp)
+    text += claims.learning_markdown(predictions, exp)
     if subject_name == "patient":
-        text += claims_lib.patient_predictions(protocol, values, covs, outs)
+        text += claims.patient_predictions(protocol, values, covs, outs)
     rundir.atomic_write_text(run_dir / "claims.md", text)
     manifest.update(
         status="complete",
@@ -355,7 +354,7 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
         geometry=geometry,
         verdicts={c["claim"]: c["verdict"] for c in table},
         kinds={c["claim"]: c["kind"] for c in table},
-        summary=claims_lib.summary_line(table),
+        summary=claims.summary_line(table),
         familiarisation=exp.paired[0].familiarisation,
         washout=next((b.trials for b in exp.blocks if not b.paired), None),
         learning=predictions,
@@ -564,7 +563,7 @@ def learning_predictions(curves, imposed_C, baseline, releases=None) -> dict:
             "cuff_force_first_N": ends(b.cuff_force)[0],
             "cuff_force_last_N": ends(b.cuff_force)[1],
         }
-    base = claims_lib._window(curves, baseline, None, None)
+    base = claims._window(curves, baseline, None, None)
     after = {}
     for name in names:
         trials = int((curves.block == name).sum())
@@ -573,7 +572,7 @@ def learning_predictions(curves, imposed_C, baseline, releases=None) -> dict:
             continue  # a paired block (its practice comes first) or a field's block
         windows = {}
         for label, (lo, hi) in (("first 3", (0, 3)), ("rest", (3, trials))):
-            w = claims_lib._window(curves, name, (lo, hi), None)
+            w = claims._window(curves, name, (lo, hi), None)
             if w.shape[-1] == 0:
                 continue
             e = stats.welch(base, w)
@@ -583,7 +582,7 @@ def learning_predictions(curves, imposed_C, baseline, releases=None) -> dict:
                 "low": None if not e.testable else e.low,
                 "high": None if not e.testable else e.high,
                 "n": e.n,
-                "direction": claims_lib.direction_of(e),
+                "direction": claims.direction_of(e),
             }
         after[name] = windows
     out["after_effects"] = {

@@ -50,8 +50,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from absynth.study import config as config_lib
-from absynth.study.schema import SCHEMA, ConfigError, _is_int, _is_number, _unknown
+from absynth.study.config import sweep_file
+from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
 # Where the shipped experiments live (a source checkout, as sweeps/).
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
@@ -122,7 +122,7 @@ def load(path, overrides=()) -> Experiment:
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{path}: a directory; give an experiment file (experiments/*.toml)")
-    return parse(config_lib.read_toml(path), overrides, str(path))
+    return parse(sweep_file.read_toml(path), overrides, str(path))
 
 
 def shown(path) -> str:
@@ -143,18 +143,18 @@ def parse(raw: dict, overrides=(), path="<experiment>") -> Experiment:
     raw = _apply_block_overrides(json.loads(json.dumps(raw)), overrides)
     for key in raw:
         if key not in TOP_KEYS:
-            raise ConfigError(_unknown(key, list(TOP_KEYS), "table"))
+            raise ConfigError(unknown(key, list(TOP_KEYS), "table"))
     head = _table(raw, "experiment")
     for key in head:
         if key not in EXPERIMENT_KEYS:
             raise ConfigError(
-                _unknown(f"experiment.{key}", [f"experiment.{k}" for k in EXPERIMENT_KEYS])
+                unknown(f"experiment.{key}", [f"experiment.{k}" for k in EXPERIMENT_KEYS])
             )
     name = head.get("name")
     if not (isinstance(name, str) and name):
         raise ConfigError("experiment.name: required, a non-empty string")
     fam = head.get("familiarisation", 0)
-    if not (_is_int(fam) and 0 <= fam <= MAX_TRIALS):
+    if not (is_int(fam) and 0 <= fam <= MAX_TRIALS):
         raise ConfigError(
             f"experiment.familiarisation = {fam!r}: a whole number of practice trials in "
             f"[0, {MAX_TRIALS}]"
@@ -175,7 +175,7 @@ def parse(raw: dict, overrides=(), path="<experiment>") -> Experiment:
     # refuses axes but a population's subjects).
     # --subjects N makes a population (its n); --set may give its other keys.
     many = isinstance(sweep_like.get("subject", {}).get("population"), dict)
-    spec = config_lib.resolve(_tables(sweep_like, sets["points"][0], 2 if many else None, 1))
+    spec = sweep_file.resolve(_tables(sweep_like, sets["points"][0], 2 if many else None, 1))
     if spec.axes and not many:
         raise ConfigError(
             f"{spec.axes[0].keys[0]}: an experiment runs one subject (or --subjects N, a "
@@ -193,12 +193,12 @@ def parse(raw: dict, overrides=(), path="<experiment>") -> Experiment:
         imposed=imposed,
         effective=raw,
     )
-    from absynth.study import claims as claims_lib
+    from absynth.study.analysis import claims
 
     given = raw.get("claims", [])
     if not (isinstance(given, list) and all(isinstance(c, dict) for c in given)):
         raise ConfigError("claims: an array of tables, [[claims]] with claim, kind, check")
-    checked = tuple(claims_lib.validate(c, f"claims[{i}]", exp) for i, c in enumerate(given))
+    checked = tuple(claims.validate(c, f"claims[{i}]", exp) for i, c in enumerate(given))
     return exp._replace(claims=checked)
 
 
@@ -222,9 +222,9 @@ def _apply_block_overrides(raw, overrides):
                 f"--set {item!r}: a block's key is blocks.NAME.KEY=VALUE, NAME one of "
                 + ", ".join(repr(n) for n in names)
             )
-        value = config_lib.apply_overrides({}, [f"x.v={item.split('=', 1)[1]}"])["x"]["v"]
+        value = sweep_file.apply_overrides({}, [f"x.v={item.split('=', 1)[1]}"])["x"]["v"]
         raw["blocks"][names.index(parts[1])][parts[2]] = value
-    return config_lib.apply_overrides(raw, rest)
+    return sweep_file.apply_overrides(raw, rest)
 
 
 def _table(raw, name):
@@ -238,7 +238,7 @@ def _points(where, pts):
     good = (
         isinstance(pts, list)
         and pts
-        and all(isinstance(p, list) and len(p) == 3 and all(_is_number(v) for v in p) for p in pts)
+        and all(isinstance(p, list) and len(p) == 3 and all(is_number(v) for v in p) for p in pts)
     )
     if not good:
         raise ConfigError(f"{where} = {pts!r}: a non-empty list of [x, y, z] offsets [m]")
@@ -266,14 +266,14 @@ def _blocks(given, fam, sets) -> list:
         where = f"blocks[{i}]"
         for key in b:
             if key not in BLOCK_KEYS:
-                raise ConfigError(_unknown(f"{where}.{key}", [f"{where}.{k}" for k in BLOCK_KEYS]))
+                raise ConfigError(unknown(f"{where}.{key}", [f"{where}.{k}" for k in BLOCK_KEYS]))
         name = b.get("name")
         if not isinstance(name, str) or not name or name in names:
             raise ConfigError(f"{where}.name = {name!r}: a name no other block has")
         k, eps = b.get("k", 0.0), b.get("eps", 0.0)
         for key, value in (("k", k), ("eps", eps)):
             spec = SCHEMA["controller"][key]
-            if not (_is_number(value) and spec.low <= value <= spec.high):
+            if not (is_number(value) and spec.low <= value <= spec.high):
                 raise ConfigError(f"{where}.{key} = {value!r}: must be {spec.allowed()}")
         C = b.get("C")
         if isinstance(C, str):
@@ -288,22 +288,22 @@ def _blocks(given, fam, sets) -> list:
             C = "identified"
         else:
             good = isinstance(C, list) and all(
-                isinstance(r, list) and len(r) == 4 and all(_is_number(v) for v in r) for r in C
+                isinstance(r, list) and len(r) == 4 and all(is_number(v) for v in r) for r in C
             )
             if not good or not 1 <= len(C) < 4 or np.linalg.matrix_rank(np.asarray(C)) < len(C):
                 raise ConfigError(f"{where}.C = {C!r}: {SCHEMA['controller']['C'].allowed()}")
             C = [[float(v) for v in r] for r in C]
         trials = b.get("trials")
-        if trials is not None and not (_is_int(trials) and 1 <= trials <= MAX_TRIALS):
+        if trials is not None and not (is_int(trials) and 1 <= trials <= MAX_TRIALS):
             raise ConfigError(
                 f"{where}.trials = {trials!r}: a whole number of recorded trials in "
                 f"[1, {MAX_TRIALS}] (omit it for paired pointings)"
             )
         block_fam = b.get("familiarisation", fam)
-        if not (_is_int(block_fam) and 0 <= block_fam <= MAX_TRIALS):
+        if not (is_int(block_fam) and 0 <= block_fam <= MAX_TRIALS):
             raise ConfigError(f"{where}.familiarisation = {block_fam!r}: a whole number >= 0")
         rest = b.get("rest", 0)
-        if not (_is_int(rest) and 0 <= rest <= MAX_TRIALS):
+        if not (is_int(rest) and 0 <= rest <= MAX_TRIALS):
             raise ConfigError(
                 f"{where}.rest = {rest!r}: a whole number of trials' worth of rest in "
                 f"[0, {MAX_TRIALS}]"

@@ -15,9 +15,10 @@ import numpy as np
 from absynth.sim import batch
 from absynth.sim import subject as subj
 from absynth.store import datasets, rundir
-from absynth.study import config as config_lib
-from absynth.study import grid, identify, tune_config
-from absynth.study.tune import TERMS, param_columns
+from absynth.study.analysis import identify
+from absynth.study.commands.tune import TERMS, param_columns
+from absynth.study.config import grid, sweep_file, tune_config
+from absynth.study.config.schema import ConfigError
 
 
 def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
@@ -32,7 +33,7 @@ def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
     population = effective.get("subject", {}).get("population")
     if population is not None:  # held-out subjects: the same population, another seed
         population["seed"] = h["seed"]
-    held = config_lib.resolve(effective)
+    held = sweep_file.resolve(effective)
     plan = grid.make_plan(held, check=problem.check)
     sc, axes = problem.batch(plan)
     refs = problem.references(sc, axes, problem.groups(plan))
@@ -122,21 +123,21 @@ def write_landscape(tune_dir: Path, sweep_dir: Path) -> Path:
 
     tune_dir, sweep_dir = Path(tune_dir), Path(sweep_dir)
     if not (tune_dir / "tune_log.csv").is_file():
-        raise config_lib.ConfigError(f"{tune_dir}: not a tune run (no tune_log.csv)")
-    spec = config_lib.read_with_includes(tune_dir / "config.toml")
+        raise ConfigError(f"{tune_dir}: not a tune run (no tune_log.csv)")
+    spec = sweep_file.read_with_includes(tune_dir / "config.toml")
     weights = dict(tune_config.LOSS_KEYS, **spec.get("tune", {}).get("loss", {}))
     if weights.get("coordination"):
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"--landscape: {tune_dir} weights the coordination term, which needs "
             "covariances a sweep does not keep"
         )
     path = sweep_dir / "metrics.nc"
     if not path.is_file():
-        raise config_lib.ConfigError(f"--landscape {sweep_dir}: no metrics.nc there")
+        raise ConfigError(f"--landscape {sweep_dir}: no metrics.nc there")
     with xr.open_dataset(path, engine=datasets.NETCDF_ENGINE) as ds:
         ds = ds.load()
     if not {"k", "eps"} <= set(ds.dims):
-        raise config_lib.ConfigError(f"--landscape {sweep_dir}: its metrics have no k x eps grid")
+        raise ConfigError(f"--landscape {sweep_dir}: its metrics have no k x eps grid")
     loss = loss_of_metrics(ds, weights)
     loss = loss.mean([d for d in loss.dims if d not in ("k", "eps")], skipna=True)
     out = xr.Dataset({"loss": loss.transpose("k", "eps")}, attrs={"sweep": str(sweep_dir)})

@@ -1,6 +1,6 @@
 """Claims as tests on a simulated protocol, with verdicts; what each check computes.
 
-An experiment file (``absynth.study.experiment``) lists its claims, each with a
+An experiment file (``absynth.study.config.experiment_file``) lists its claims, each with a
 ``check`` of ``CHECKS``, the check's parameters (blocks, metric, threshold) and a
 kind, all fixed before the run:
 
@@ -33,7 +33,7 @@ import numpy as np
 
 from absynth.sim import metrics
 from absynth.sim import subject as subj
-from absynth.study import identify, stats
+from absynth.study.analysis import identify, stats
 
 HEALTHY_C = subj.PAPER_NATURAL_SYNERGY[None].tolist()
 
@@ -472,11 +472,11 @@ METRIC_WORDS = ("cuff_force", "abs_power", "residual_imposed")
 
 def validate(c: dict, where: str, exp) -> dict:
     """A claim of an experiment file, checked against its blocks (one-line errors)."""
-    from absynth.study.schema import ConfigError, _is_int, _is_number, _unknown
+    from absynth.study.config.schema import ConfigError, is_int, is_number, unknown
 
     check = c.get("check")
     if check not in CHECKS:
-        raise ConfigError(_unknown(f"{where}.check = {check!r}", list(CHECKS), "check"))
+        raise ConfigError(unknown(f"{where}.check = {check!r}", list(CHECKS), "check"))
     _, required, optional = CHECKS[check]
     allowed = (
         set(required)
@@ -485,7 +485,7 @@ def validate(c: dict, where: str, exp) -> dict:
     )
     for key in c:
         if key not in allowed:
-            raise ConfigError(_unknown(f"{where}.{key}", sorted(allowed)))
+            raise ConfigError(unknown(f"{where}.{key}", sorted(allowed)))
     for key in ("claim", "provenance"):
         if not (isinstance(c.get(key), str) and c[key]):
             raise ConfigError(f"{where}.{key}: required, a non-empty string")
@@ -515,16 +515,16 @@ def validate(c: dict, where: str, exp) -> dict:
             bad = "a list of paired blocks, of " + ", ".join(map(repr, paired))
         elif what == "block" and v not in names:
             bad = "a block, one of " + ", ".join(map(repr, names))
-        elif what == "number" and not _is_number(v):
+        elif what == "number" and not is_number(v):
             bad = "a number"
-        elif what == "share" and not (_is_number(v) and v >= 0):
+        elif what == "share" and not (is_number(v) and v >= 0):
             bad = "a number >= 0 (a share: 0.1 is 10 %)"
         elif what == "pair" and not (
             v == "built-in"
             or (
                 isinstance(v, list)
                 and len(v) == 2
-                and all(_is_int(x) and 1 <= x <= 4 for x in v)
+                and all(is_int(x) and 1 <= x <= 4 for x in v)
                 and v[0] < v[1]
             )
         ):
@@ -534,7 +534,7 @@ def validate(c: dict, where: str, exp) -> dict:
         elif what == "direction" and v not in DIRECTIONS:
             bad = "one of " + ", ".join(map(repr, DIRECTIONS))
         elif what == "window" and not (
-            isinstance(v, list) and len(v) == 2 and all(_is_int(x) for x in v) and 0 <= v[0] < v[1]
+            isinstance(v, list) and len(v) == 2 and all(is_int(x) for x in v) and 0 <= v[0] < v[1]
         ):
             bad = "[start, stop): trials of the block, 0-based, start < stop"
         elif what == "target set" and v not in exp.target_sets:
@@ -691,7 +691,8 @@ def limits_markdown(lim: dict) -> list:
         f"Bootstrap: {lim['resamples']} resamples of the {lim['pointings']} pointings. A verdict "
         f'is "{identify.NOT_IDENTIFIABLE}" where the top pair is top in fewer than '
         f"{identify.TOP_PAIR_P:.0%} of resamples, or a fitted synergy (PCA, regression) moves "
-        f"more than {identify.PCA_ANGLE_DEG:g} deg in 5 % of them (absynth/study/identify.py).",
+        f"more than {identify.PCA_ANGLE_DEG:g} deg in 5 % of them "
+        "(absynth/study/analysis/identify.py).",
     ]
 
 
@@ -704,7 +705,8 @@ def claims_markdown(table, p: Protocol, ident, n, geometry, exp) -> str:
         f"**{summary_line(table)}.**",
         "",
         f"{_sentence(exp.description)}. Protocol: {exp.source}. Every verdict below is "
-        "computed from the simulated numbers (absynth/study/claims.py) with the claims of the "
+        "computed from the simulated numbers (absynth/study/analysis/claims.py) with the claims "
+        "of the "
         f"experiment file ({experiment_file(exp)}), their thresholds fixed before the run: "
         "effects are paired "
         f"differences over the pointings with {stats.CONFIDENCE:.0%} intervals (t) and "
@@ -775,9 +777,9 @@ def _sentence(text: str) -> str:
 
 
 def experiment_file(exp) -> str:
-    from absynth.study import experiment
+    from absynth.study.config import experiment_file
 
-    return experiment.shown(exp.path)
+    return experiment_file.shown(exp.path)
 
 
 def claims_table(table, simulated="simulated", share=False) -> list:

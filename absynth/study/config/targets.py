@@ -3,21 +3,21 @@
 import numpy as np
 
 from absynth.sim import subject as subj
-from absynth.study.schema import (
+from absynth.study.config.schema import (
     TARGET_KEYS,
     ConfigError,
-    _is_int,
-    _is_number,
     _is_rows,
     _stable_hash,
-    _unknown,
+    is_int,
+    is_number,
+    unknown,
 )
 
 
 def parse(cfg, seed):
     for key in cfg:
         if key not in TARGET_KEYS:
-            raise ConfigError(_unknown(f"targets.{key}", [f"targets.{k}" for k in TARGET_KEYS]))
+            raise ConfigError(unknown(f"targets.{key}", [f"targets.{k}" for k in TARGET_KEYS]))
     check = cfg.get("check_reachability", True)
     if not isinstance(check, bool):
         raise ConfigError(f"targets.check_reachability = {check!r}: true or false")
@@ -43,14 +43,14 @@ def parse(cfg, seed):
         ranges = []
         for ax in "xyz":
             r = value[ax]
-            if _is_number(r):
+            if is_number(r):
                 ranges.append(np.array([float(r)]))
             elif (
                 isinstance(r, list)
                 and len(r) == 3
-                and _is_int(r[2])
+                and is_int(r[2])
                 and r[2] >= 1
-                and all(_is_number(v) for v in r[:2])
+                and all(is_number(v) for v in r[:2])
             ):
                 ranges.append(np.linspace(r[0], r[1], r[2]))
             else:
@@ -60,12 +60,12 @@ def parse(cfg, seed):
         if not (
             isinstance(value, dict)
             and set(value) == {"n", "low", "high"}
-            and _is_int(value["n"])
+            and is_int(value["n"])
             and value["n"] >= 1
             and all(
                 isinstance(value[b], list)
                 and len(value[b]) == 3
-                and all(_is_number(v) for v in value[b])
+                and all(is_number(v) for v in value[b])
                 for b in ("low", "high")
             )
         ):

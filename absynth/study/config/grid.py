@@ -23,8 +23,8 @@ from absynth.sim import subject as subj
 from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.rollout import FIELD_DEFAULTS, Scenario
 from absynth.sim.subject import SubjectParams
-from absynth.study import config
-from absynth.study.config import SweepSpec
+from absynth.study.config import sweep_file
+from absynth.study.config.sweep_file import SweepSpec
 
 CONTROLLER_DEFAULTS = {f"controller.{k}": v for k, v in FIELD_DEFAULTS._asdict().items()}
 
@@ -34,7 +34,7 @@ class Plan:
     spec: SweepSpec
     dims: tuple  # dimension names, rep last
     shape: tuple
-    axes: list  # the sweep's own axes (config.Axis), in dims order
+    axes: list  # the sweep's own axes (sweep_file.Axis), in dims order
     targets: np.ndarray  # (T, 3) reachable target offsets [m]
     dropped: list  # (offset, reason) of unreachable targets
     seeds: np.ndarray  # (reps,) noise seed per rep
@@ -207,7 +207,7 @@ def coordinates(plan):
             continue
         coords[a.dim] = (a.dim, np.arange(a.n))
         for key in a.keys:
-            name = config.coordinate_name(key)
+            name = sweep_file.coordinate_name(key)
             name = f"{name}_value" if name == a.dim else name
             vals = np.asarray(a.values[key])
             extra = tuple(f"{name}_{i}" for i in range(vals.ndim - 1))
@@ -304,7 +304,7 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
     if check is None:  # the real, host-side checks (tests may inject a stub for both)
         _check_synergies(plan)
         check_gains(plan.subjects(), *gains_and_couplings(spec), spec.sim["dt"])
-        from absynth.study.reachability import check_targets as check
+        from absynth.study.analysis.reachability import check_targets as check
     keep = np.ones(len(targets), bool)
     reasons = [""] * len(targets)
     for s in plan.subjects():
@@ -313,7 +313,7 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
                 keep[i], reasons[i] = False, r
     dropped = tuple((targets[i].tolist(), reasons[i]) for i in np.flatnonzero(~keep))
     if not keep.any():
-        from absynth.study.config import ConfigError
+        from absynth.study.config.schema import ConfigError
 
         raise ConfigError(
             "[targets]: no target is reachable: " + "; ".join(f"{t} {r}" for t, r in dropped[:5])
@@ -350,8 +350,8 @@ def gains_and_couplings(spec) -> tuple:
 def check_gains(subjects, gains, couplings, dt, where="controller.k"):
     """Refuse a gain above the explicit field's stable bound (``reachability.stable_gain``)
     for any coupling, at the lightest and the shortest of the subjects."""
-    from absynth.study.config import ConfigError
-    from absynth.study.reachability import STABLE_K_DT_OVER_M, stable_gain
+    from absynth.study.analysis.reachability import STABLE_K_DT_OVER_M, stable_gain
+    from absynth.study.config.schema import ConfigError
 
     top = max(gains, default=0.0)
     if top <= 0.0 or not couplings:
@@ -376,8 +376,8 @@ def check_gains(subjects, gains, couplings, dt, where="controller.k"):
 
 def _check_synergies(plan):
     """Refuse a subject whose synergy cannot be held from its start posture."""
-    from absynth.study.config import ConfigError
-    from absynth.study.reachability import START_POSTURE_MARGIN, synergy_posedness
+    from absynth.study.analysis.reachability import START_POSTURE_MARGIN, synergy_posedness
+    from absynth.study.config.schema import ConfigError
 
     for s in plan.subjects():
         posed = synergy_posedness(s)

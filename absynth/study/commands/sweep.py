@@ -33,10 +33,10 @@ from absynth.sim import batch, learning, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim.types import Trace
 from absynth.store import datasets, rundir, tomlfile
-from absynth.study import config as config_lib
-from absynth.study import grid, protocol_config
-from absynth.study.config import sim_config
-from absynth.study.progress import Progress
+from absynth.study.commands.progress import Progress
+from absynth.study.config import grid, protocol_config
+from absynth.study.config.schema import ConfigError
+from absynth.study.config.sweep_file import sim_config
 
 REF_KEYS = ("ref_hand", "ref_qdot_outer", "ref_diverged")
 TRACE_KEYS = tuple(f"trace_{f}" for f in Trace._fields) + ("trace_hand", "trace_window")
@@ -176,7 +176,7 @@ def check_memory(plan, plant, layout, force: bool):
     )
     need, have = per * layout["size"], device_memory_bytes()
     if have and need > have and not force:
-        from absynth.study.config import ConfigError
+        from absynth.study.config.schema import ConfigError
 
         raise ConfigError(
             f"run.chunk_size: a chunk of {layout['size']} needs ~{need / 2**20:.0f} MiB, more "
@@ -250,7 +250,7 @@ def select_trace_points(plan) -> np.ndarray:
     mask = np.ones(plan.shape, bool)
     for dim, want in match.items():
         if dim not in plan.dims:
-            raise config_lib.ConfigError(
+            raise ConfigError(
                 f"traces.match.{dim}: not a dimension of this sweep ({', '.join(plan.dims)})"
             )
         pos = plan.dims.index(dim)
@@ -260,7 +260,7 @@ def select_trace_points(plan) -> np.ndarray:
         for w in wants:
             close = np.isclose(values, w) if values.dtype.kind == "f" else values == w
             if not close.any():
-                raise config_lib.ConfigError(
+                raise ConfigError(
                     f"traces.match.{dim} = {w!r}: no such value; {dim} has "
                     f"{', '.join(_short(v) for v in values[:8])}"
                 )
@@ -271,7 +271,7 @@ def select_trace_points(plan) -> np.ndarray:
     flat = np.flatnonzero(mask.ravel())
     limit = plan.spec.traces["limit"]
     if len(flat) > limit:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"[traces]: match selects {len(flat)} points, more than traces.limit = {limit}; "
             "narrow traces.match or raise traces.limit"
         )
@@ -390,14 +390,14 @@ def _start_manifest(spec, plan, run_dir, resume, writer, devices, layout):
     if resume:
         manifest = rundir.read_manifest(run_dir) if writer else {"config_hash": config_hash}
         if manifest["config_hash"] != config_hash:
-            raise config_lib.ConfigError(
+            raise ConfigError(
                 f"{run_dir}: its config (hash {manifest['config_hash']}) differs from this one "
                 f"({config_hash}); a run is resumed only with its own config"
             )
         if writer:
             layout = manifest.get("layout", layout)
             if "per_device" not in layout:
-                raise config_lib.ConfigError(
+                raise ConfigError(
                     f"{run_dir}: started by an older absynth (a reference pass and a main "
                     "pass); it cannot be resumed by this one: run the sweep again"
                 )

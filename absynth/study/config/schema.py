@@ -142,7 +142,7 @@ DEFAULT_SIM = {name: _SIM_DEFAULTS[name] for name in rollout.SIM_INFO} | {
 }
 
 
-def _unknown(key, allowed, what="key"):
+def unknown(key, allowed, what="key"):
     # The full key against full keys, else its last part against bare names.
     last = key.rsplit(".", 1)[-1].split("=")[-1].strip(" '\"")
     close = difflib.get_close_matches(key, allowed, n=1) or difflib.get_close_matches(
@@ -156,11 +156,11 @@ def _stable_hash(text):
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
 
 
-def _is_number(x):
+def is_number(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _is_int(x):
+def is_int(x):
     return isinstance(x, int) and not isinstance(x, bool)
 
 
@@ -169,5 +169,5 @@ def _is_rows(x, n):
     return (
         isinstance(x, list)
         and bool(x)
-        and all(isinstance(r, list) and len(r) == n and all(_is_number(v) for v in r) for r in x)
+        and all(isinstance(r, list) and len(r) == n and all(is_number(v) for v in r) for r in x)
     )

@@ -1,7 +1,7 @@
 """The ``[tune]`` table of a tuning config: what is free, its bounds, the loss, the held-out set."""
 
 from absynth.sim import subject as subj
-from absynth.study.schema import SCHEMA, ConfigError, _is_int, _is_number, _unknown
+from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
 FREE_PARAMS = {  # free parameter -> default bounds
     "controller.k": (0.0, 5.0),
@@ -33,8 +33,8 @@ LOSS_KEYS = {
 }
 HOLDOUT_KEYS = ("repetitions", "seed", "points")
 _TUNE_ALLOWED = {
-    "steps": ("an integer in [1, 100000]", lambda v: _is_int(v) and 1 <= v <= 100000, 50),
-    "learning_rate": ("a number in (0, 10]", lambda v: _is_number(v) and 0 < v <= 10, 0.05),
+    "steps": ("an integer in [1, 100000]", lambda v: is_int(v) and 1 <= v <= 100000, 50),
+    "learning_rate": ("a number in (0, 10]", lambda v: is_number(v) and 0 < v <= 10, 0.05),
     "schedule": (
         "'constant', 'cosine' or 'exponential'",
         lambda v: v in ("constant", "cosine", "exponential"),
@@ -49,7 +49,7 @@ _TUNE_ALLOWED = {
     # Over a population's subjects: the mean of their losses, or its worst tail (the mean
     # of the worst cvar_alpha share of subjects; Rockafellar & Uryasev 2000).
     "risk": ("'mean' or 'cvar'", lambda v: v in ("mean", "cvar"), "mean"),
-    "cvar_alpha": ("a number in (0, 1]", lambda v: _is_number(v) and 0 < v <= 1, 0.1),
+    "cvar_alpha": ("a number in (0, 1]", lambda v: is_number(v) and 0 < v <= 1, 0.1),
 }
 
 
@@ -59,7 +59,7 @@ def parse(raw, axes):
         raise ConfigError(f"[tune] must be a table, got {raw!r}")
     for key in raw:
         if key not in TUNE_KEYS:
-            raise ConfigError(_unknown(f"tune.{key}", [f"tune.{k}" for k in TUNE_KEYS]))
+            raise ConfigError(unknown(f"tune.{key}", [f"tune.{k}" for k in TUNE_KEYS]))
     controller_axes = [k for a in axes for k in a.keys if k.startswith("controller.")]
     if controller_axes:
         raise ConfigError(
@@ -84,7 +84,7 @@ def parse(raw, axes):
         if key not in free:
             raise ConfigError(f"tune.bounds.{key}: not a free parameter ({', '.join(free)})")
         if not (
-            isinstance(b, list) and len(b) == 2 and all(_is_number(x) for x in b) and b[0] < b[1]
+            isinstance(b, list) and len(b) == 2 and all(is_number(x) for x in b) and b[0] < b[1]
         ):
             raise ConfigError(f"tune.bounds.{key} = {b!r}: [low, high] with low < high")
         spec = SCHEMA["controller"][key.split(".")[1]]
@@ -117,13 +117,13 @@ def _loss(given, free):
         raise ConfigError(f"tune.loss = {given!r}: a table of weights")
     for key, value in given.items():
         if key not in LOSS_KEYS:
-            raise ConfigError(_unknown(f"tune.loss.{key}", [f"tune.loss.{k}" for k in LOSS_KEYS]))
+            raise ConfigError(unknown(f"tune.loss.{key}", [f"tune.loss.{k}" for k in LOSS_KEYS]))
         if key == "coordination_reference":
             if value not in subj.PRESETS:
                 raise ConfigError(
                     f"tune.loss.{key} = {value!r}: one of {', '.join(sorted(subj.PRESETS))}"
                 )
-        elif not (_is_number(value) and value >= 0):
+        elif not (is_number(value) and value >= 0):
             raise ConfigError(f"tune.loss.{key} = {value!r}: a number >= 0")
         loss[key] = value
     if not any(loss[k] for k in ("hand_path", "energy", "constraint", "coordination")):
@@ -144,18 +144,18 @@ def _holdout(holdout):
     for key in holdout:
         if key not in HOLDOUT_KEYS:
             raise ConfigError(
-                _unknown(f"tune.holdout.{key}", [f"tune.holdout.{k}" for k in HOLDOUT_KEYS])
+                unknown(f"tune.holdout.{key}", [f"tune.holdout.{k}" for k in HOLDOUT_KEYS])
             )
     h = {
         "repetitions": holdout.get("repetitions", 4),
         "seed": holdout.get("seed", 1_000_003),
         "points": holdout.get("points"),
     }
-    if not (_is_int(h["repetitions"]) and h["repetitions"] >= 0):
+    if not (is_int(h["repetitions"]) and h["repetitions"] >= 0):
         raise ConfigError(
             f"tune.holdout.repetitions = {h['repetitions']!r}: an integer >= 0 "
             "(0: no held-out evaluation)"
         )
-    if not (_is_int(h["seed"]) and 0 <= h["seed"] < 2**32):
+    if not (is_int(h["seed"]) and 0 <= h["seed"] < 2**32):
         raise ConfigError(f"tune.holdout.seed = {h['seed']!r}: an integer seed")
     return h

@@ -25,8 +25,8 @@ reduce.
 import numpy as np
 from scipy import stats as scipy_stats
 
-from absynth.study import stats
-from absynth.study.reachability import null_direction
+from absynth.study.analysis import stats
+from absynth.study.analysis.reachability import null_direction
 
 # Phases at which the variance is taken: 10 %, 20 %, ..., 100 % of the planned
 # duration (Domkin et al. 2005 use every 10 % of the normalised movement time).

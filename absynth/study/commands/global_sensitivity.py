@@ -25,8 +25,8 @@ import numpy as np
 
 from absynth.sim import subject as subj
 from absynth.store import datasets, rundir, tomlfile
-from absynth.study import config as config_lib
-from absynth.study import population
+from absynth.study.config import population, sweep_file
+from absynth.study.config.schema import ConfigError
 
 METHODS = ("sobol", "morris")
 RESAMPLES = 200  # bootstrap resamples of every index's interval
@@ -46,7 +46,7 @@ def factors(raw_population: dict, subject_table: dict) -> dict:
         names.append(key), bounds.append([float(lo), float(hi)]), dists.append("unif")
     vectors = [k for k, r in pop["vary"].items() if r[0] == "vector"]
     if vectors:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"subject.population.vary.{vectors[0]}: a vector range; the global methods take "
             "scalar factors only (vary a scalar, or run it as a sweep axis)"
         )
@@ -119,18 +119,18 @@ def sweep_config(raw: dict, problem, X) -> dict:
 
 def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
     """Sample, run the sweep, analyse; writes ``DIR/<method>.nc`` and ``DIR/samples``."""
-    from absynth.study import sweep
+    from absynth.study.commands import sweep
 
     stream = sys.stderr if stream is None else stream
     if method not in METHODS:
-        raise config_lib.ConfigError(f"--method {method}: one of local, {', '.join(METHODS)}")
+        raise ConfigError(f"--method {method}: one of local, {', '.join(METHODS)}")
     subject_table = raw.get("subject", {})
     if "population" not in subject_table:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"--method {method}: the config has no subject.population; its vary ranges "
             "(and its anthropometry) are the factors a global method samples"
         )
-    settings = config_lib.sensitivity_settings(raw)
+    settings = sweep_file.sensitivity_settings(raw)
     n = samples or settings["samples"]
     seed = settings["seed"] if settings["seed"] is not None else spec.run["seed"]
     problem = factors(subject_table["population"], subject_table)
@@ -144,7 +144,7 @@ def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
 
     def evaluate(X):
         cfg = sweep_config(raw, problem, X)
-        sample_spec = config_lib.resolve(cfg)
+        sample_spec = sweep_file.resolve(cfg)
         print(
             f"{method}: {len(X)} samples of {problem['num_vars']} factors "
             f"({', '.join(problem['names'])}), as a sweep in {run_dir / 'samples'}",
@@ -181,7 +181,7 @@ def outcomes(metrics_path, outputs) -> dict:
     for flag, what in (("diverged", "rollouts"), ("reference_diverged", "transparent references")):
         bad = int(ds[flag].values.sum()) if flag in ds else 0
         if bad:
-            raise config_lib.ConfigError(
+            raise ConfigError(
                 f"{bad} of the sampled {what} diverged ({metrics_path}): the indices need "
                 "every sample; narrow the ranges"
             )
@@ -191,7 +191,7 @@ def outcomes(metrics_path, outputs) -> dict:
         out[o] = np.asarray(v.mean(pooled, skipna=False).values, float).ravel()
         missing = int(np.isnan(out[o]).sum())
         if missing:
-            raise config_lib.ConfigError(
+            raise ConfigError(
                 f"{o}: {missing} samples have no value ({metrics_path}); the indices need "
                 "every sample"
             )

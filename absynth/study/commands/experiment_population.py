@@ -1,12 +1,12 @@
 """An experiment on a population of simulated subjects: ``--subjects N``.
 
-Every subject runs the whole experiment (``absynth.study.paper``), learning
+Every subject runs the whole experiment (``absynth.study.commands.experiment``), learning
 across its trials: the subjects are the lanes of one compiled scan over trials,
 so N subjects cost one program, not N. Each subject's first block identifies its
 own coupling, which its "identified" and "pca" blocks impose; every other block
 imposes the same C on everyone. Each subject has its own noise seeds.
 
-The claims are then tested twice (``absynth.study.claims``, their thresholds
+The claims are then tested twice (``absynth.study.analysis.claims``, their thresholds
 those of the file):
 
 * on subject means, paired across subjects: each subject's mean over its
@@ -26,12 +26,11 @@ import numpy as np
 from absynth.sim import batch, metrics
 from absynth.sim import plant as plant_lib
 from absynth.store import datasets, rundir, tomlfile
-from absynth.study import claims as claims_lib
-from absynth.study import config as config_lib
-from absynth.study import experiment as experiment_lib
-from absynth.study import grid, identify, reachability, stats, variability
-from absynth.study import paper as paper_lib
-from absynth.study.config import sim_config
+from absynth.study.analysis import claims, identify, reachability, stats, variability
+from absynth.study.commands import experiment
+from absynth.study.config import experiment_file, grid
+from absynth.study.config.schema import ConfigError
+from absynth.study.config.sweep_file import sim_config
 
 # What varies between the simulated subjects by default, besides sex, stature and
 # mass (ANSUR II, study/population.py): the reflex delay over the long-latency
@@ -43,9 +42,9 @@ NOISE_SEED_STRIDE = 7919  # lane i's seeds start at i * this (apart from every t
 
 def population_spec(exp, n_subjects, seed=POPULATION_SEED):
     """The experiment's population as a spec: one ``subject`` axis, one target."""
-    raw = experiment_lib.spec_raw(exp, n_subjects, seed)
+    raw = experiment_file.spec_raw(exp, n_subjects, seed)
     raw["subject"]["population"].setdefault("vary", dict(DEFAULT_VARY))
-    return paper_lib.resolve_protocol(
+    return experiment.resolve_protocol(
         raw, (), "one target on the population", allowed_axes=("subject",)
     )
 
@@ -61,11 +60,11 @@ def run(
 ) -> Path:
     """``absynth paper --subjects N``: the seed's experiment on ``n_subjects``."""
     if n_subjects < 2:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"--subjects {n_subjects}: a population has at least 2 subjects (its "
             "statistics are across subjects); omit --subjects for one"
         )
-    exp = paper_lib.seed_experiment(subject_name, overrides, familiarisation, washout)
+    exp = experiment.seed_experiment(subject_name, overrides, familiarisation, washout)
     return run_experiment(exp, n_subjects, run_dir, stream)
 
 
@@ -73,7 +72,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     """Run an experiment on ``n_subjects`` simulated subjects into ``run_dir``."""
     stream = sys.stderr if stream is None else stream
     if n_subjects < 2:
-        raise config_lib.ConfigError(
+        raise ConfigError(
             f"--subjects {n_subjects}: a population has at least 2 subjects (its "
             "statistics are across subjects); omit --subjects for one"
         )
@@ -84,15 +83,15 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     cfg = sim_config(spec)
     plan = grid.make_plan(spec)
     n_pointings = spec.run["repetitions"]
-    paper_lib.check_block_gains(exp, plan, spec.sim["dt"])
+    experiment.check_block_gains(exp, plan, spec.sim["dt"])
     rundir.prepare_run_dir(Path(run_dir), resume=False, resumable=False)
-    subject_name = paper_lib._preset(exp)
+    subject_name = experiment._preset(exp)
     # One lane per subject: rep 0, the target; its pointings are ordered trials.
     lanes = np.ravel_multi_index(
         (np.arange(n_subjects), np.zeros(n_subjects, int), np.zeros(n_subjects, int)), plan.shape
     )
     sc, axes = plan.scenarios(lanes, p)
-    C0 = np.broadcast_to(np.asarray(paper_lib.PLACEHOLDER_C, float), (n_subjects, 1, 4))
+    C0 = np.broadcast_to(np.asarray(experiment.PLACEHOLDER_C, float), (n_subjects, 1, 4))
     sc = sc._replace(
         field=batch.field(0.0, 0.0, C0),
         seed=np.arange(n_subjects, dtype=np.uint32) * NOISE_SEED_STRIDE,
@@ -104,13 +103,13 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
         subjects=n_subjects,
         pointings_per_mode=n_pointings,
         experiment=exp.name,
-        experiment_file=experiment_lib.shown(exp.path),
+        experiment_file=experiment_file.shown(exp.path),
     )
     rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(exp.effective))
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
 
     engine = batch.Engine(p, cfg, jax.devices(), log=None)
-    lanes = paper_lib.Blocks(
+    lanes = experiment.Blocks(
         engine,
         sc,
         axes,
@@ -125,7 +124,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     )
     t_start = time.perf_counter()
     first = exp.blocks[0]
-    outs = {first.name: lanes.run(first, paper_lib.PLACEHOLDER_C)}
+    outs = {first.name: lanes.run(first, experiment.PLACEHOLDER_C)}
     cov1 = _subject_covs(outs[first.name])  # (subjects, 4, 4), each pooled over its pointings
     own = [identify.most_linear_pair(c) for c in cov1]
     own_C = np.array([[o["C"]] for o in own], float)
@@ -135,7 +134,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     found = {"identified": own_C, "pca": own_pca, first.name: own_C}
     print(f"  {first.name} done", file=stream)
     for b in exp.blocks[1:]:
-        C = paper_lib.resolve_C(b, found)
+        C = experiment.resolve_C(b, found)
         found[b.name] = C
         targets = exp.target_sets[b.targets] if b.targets else None
         if np.ndim(C) == 3:  # each subject's own C, in its lane
@@ -175,7 +174,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
         imposed,
         subject_name,
         ds,
-        paper_lib.cycle(exp.target_sets["points"], n_pointings),
+        experiment.cycle(exp.target_sets["points"], n_pointings),
     )
     rundir.atomic_write_bytes(run_dir / "learning.nc", datasets.to_netcdf(curves))
     covs = {m: _subject_covs(outs[m]) for m, *_ in protocol}
@@ -202,8 +201,8 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
                 for m, *_ in protocol
             }
         )
-        lim = identify.limits(mine(outs[first.name]).sums, resamples=paper_lib.BOOTSTRAP)
-        lim["null_regression"] = paper_lib.null_regression_of(
+        lim = identify.limits(mine(outs[first.name]).sums, resamples=experiment.BOOTSTRAP)
+        lim["null_regression"] = experiment.null_regression_of(
             arm, mine(outs[first.name]), cfg, p.dt
         )
         limits.append(lim)
@@ -224,7 +223,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
         return np.asarray(C, float).mean(0) if np.ndim(C) == 3 else C
 
     # On subject means, paired across subjects.
-    means = claims_lib.Protocol(
+    means = claims.Protocol(
         modes=[(n, d, k, e, mean_C(C)) for n, d, k, e, C in protocol],
         values={m: {k: np.nanmean(v, axis=1) for k, v in values[m].items()} for m in values},
         covs={m: c.mean(0) for m, c in covs.items()},
@@ -239,13 +238,13 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
         curves=curves,
         target_sets=exp.target_sets,
     )
-    table = claims_lib.claims(means, exp.claims)
+    table = claims.claims(means, exp.claims)
     # Per subject, on its own pointings.
     held = {c["claim"]: 0 for c in table}
     testable = {c["claim"]: 0 for c in table}
     per_subject = []
     for s in range(n_subjects):
-        one = claims_lib.Protocol(
+        one = claims.Protocol(
             modes=[
                 (n, d, k, e, np.asarray(C, float)[s] if np.ndim(C) == 3 else C)
                 for n, d, k, e, C in protocol
@@ -262,7 +261,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
             curves=curves.isel(subject=s),
             target_sets=exp.target_sets,
         )
-        verdicts = {c["claim"]: c for c in claims_lib.claims(one, exp.claims)}
+        verdicts = {c["claim"]: c for c in claims.claims(one, exp.claims)}
         per_subject.append({k: c["verdict"] for k, c in verdicts.items()})
         for claim, c in verdicts.items():
             if c["testable"] and c["kind"] != "by construction":
@@ -291,11 +290,11 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
         kinds={c["claim"]: c["kind"] for c in table},
         share_of_subjects={c["claim"]: c["share"] for c in table},
         per_subject_verdicts=per_subject,
-        summary=claims_lib.summary_line(table),
+        summary=claims.summary_line(table),
         familiarisation=exp.paired[0].familiarisation,
         washout=next((b.trials for b in exp.blocks if not b.paired), None),
     )
-    manifest["timings"] = paper_lib.timings(engine, simulated_s, t_start)
+    manifest["timings"] = experiment.timings(engine, simulated_s, t_start)
     rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     print(text, file=stream)
     return run_dir
@@ -307,7 +306,7 @@ def learning_curves(blocks, engine, reference, imposed_C, subject_name, ds, refe
     ``metrics.nc``)."""
     import xarray as xr
 
-    scores = paper_lib.score_blocks(
+    scores = experiment.score_blocks(
         blocks, engine, reference.hand, reference.sums.qdot_outer, reference_targets
     )
     per = []
@@ -322,7 +321,7 @@ def learning_curves(blocks, engine, reference, imposed_C, subject_name, ds, refe
             )
             for name, first, C, out, where in blocks
         ]
-        per.append(paper_lib.learning_curves(one, imposed_C, subject_name, scores[s]))
+        per.append(experiment.learning_curves(one, imposed_C, subject_name, scores[s]))
     curves = xr.concat(per, dim="subject", coords="minimal", compat="override")
     subject_coords = {k: v for k, v in ds.coords.items() if v.dims == ("subject",)}
     curves = curves.assign_coords(subject_coords)
@@ -349,7 +348,7 @@ def _residual_per_subject(C, sums):
 def dataset(protocol, values, plan, spec):
     """``metrics.nc``: (subject, mode, rep), the sampled subject values as coordinates."""
     names = [m[0] for m in protocol]
-    coords = paper_lib.mode_coords(protocol) | {
+    coords = experiment.mode_coords(protocol) | {
         "rep": ("rep", np.arange(plan.shape[-1])),
         "seed": ("rep", plan.seeds.astype(np.int32)),
     }
@@ -362,7 +361,7 @@ def dataset(protocol, values, plan, spec):
     }  # (subject, mode, rep)
     excluded = data["diverged"].astype(bool)
     return datasets.metrics_dataset(
-        ("subject", "mode", "rep"), coords, data, excluded, paper_lib.dataset_attrs(spec)
+        ("subject", "mode", "rep"), coords, data, excluded, experiment.dataset_attrs(spec)
     )
 
 
@@ -379,14 +378,14 @@ def claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp) -> str:
     lines = [
         f"# {exp.name} on {n_subjects} simulated {p.subject} subjects",
         "",
-        f"**On subject means: {claims_lib.summary_line(table)}.**",
+        f"**On subject means: {claims.summary_line(table)}.**",
         "",
-        f"{claims_lib._sentence(exp.description)}. Protocol: {exp.source}. Each subject ran "
+        f"{claims._sentence(exp.description)}. Protocol: {exp.source}. Each subject ran "
         "the whole experiment "
         f"({n_pointings} pointings per paired block, practice, every block of trials), "
         "learning across its trials. 'simulated' and the verdict are computed on subject "
         "means (each subject's mean over its pointings is one observation), paired across "
-        f"the {n_subjects} subjects, with the thresholds of {claims_lib.experiment_file(exp)}; "
+        f"the {n_subjects} subjects, with the thresholds of {claims.experiment_file(exp)}; "
         "'share' is the "
         "number of subjects for whom the claim holds on their own pointings, of those for "
         "whom it is testable. Only tests are counted; calibrations and by-construction rows "
@@ -406,10 +405,10 @@ def claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp) -> str:
         "",
         "Mean (SD) over subjects of each subject's mean:",
         "",
-    ] + claims_lib.per_mode_table(p)
+    ] + claims.per_mode_table(p)
     lines += ["", "## Claims", ""]
-    lines += claims_lib.claims_table(table, "simulated (subject means)", share=True)
-    lines += claims_lib.apart_table(table, share=True)
+    lines += claims.claims_table(table, "simulated (subject means)", share=True)
+    lines += claims.apart_table(table, share=True)
     sub = ds.coords
     lines += [
         "",

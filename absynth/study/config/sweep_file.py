@@ -33,10 +33,10 @@ import numpy as np
 
 from absynth.sim import metrics
 from absynth.sim import subject as subj
-from absynth.study import population, protocol_config, tune_config
-from absynth.study import targets as targets_lib
-from absynth.study import values as values_lib
-from absynth.study.schema import (  # noqa: F401 - ConfigError and SCHEMA are this module's API too
+from absynth.study.config import population, protocol_config, tune_config
+from absynth.study.config import targets as targets_lib
+from absynth.study.config import values as values_lib
+from absynth.study.config.schema import (  # noqa: F401 - ConfigError and SCHEMA are this module's API too
     DEFAULT_RUN,
     DEFAULT_SIM,
     SCHEMA,
@@ -44,10 +44,10 @@ from absynth.study.schema import (  # noqa: F401 - ConfigError and SCHEMA are th
     TRACE_KEYS,
     ConfigError,
     Param,
-    _is_int,
-    _is_number,
     _stable_hash,
-    _unknown,
+    is_int,
+    is_number,
+    unknown,
 )
 
 
@@ -185,7 +185,7 @@ def resolve(raw: dict) -> SweepSpec:
     """Validate a config dict and resolve it into a ``SweepSpec``."""
     for section in raw:
         if section not in SECTIONS:
-            raise ConfigError(_unknown(section, SECTIONS, "section"))
+            raise ConfigError(unknown(section, SECTIONS, "section"))
     run = dict(DEFAULT_RUN, **_table(raw, "run"))
     sim = dict(DEFAULT_SIM, **_table(raw, "sim"))
     for section, values in (("run", run), ("sim", sim)):
@@ -212,7 +212,7 @@ def resolve(raw: dict) -> SweepSpec:
             full = f"{section}.{key}"
             spec = SCHEMA[section].get(key)
             if spec is None:
-                raise ConfigError(_unknown(full, [f"{section}.{k}" for k in SCHEMA[section]]))
+                raise ConfigError(unknown(full, [f"{section}.{k}" for k in SCHEMA[section]]))
             values = values_lib.axis_values(full, spec, value, rng_seed)
             if values is None:
                 fixed[full] = values_lib.check_value(full, spec, value)
@@ -239,7 +239,7 @@ def resolve(raw: dict) -> SweepSpec:
     traces = _table(raw, "traces")
     for key in traces:
         if key not in TRACE_KEYS:
-            raise ConfigError(_unknown(f"traces.{key}", [f"traces.{k}" for k in TRACE_KEYS]))
+            raise ConfigError(unknown(f"traces.{key}", [f"traces.{k}" for k in TRACE_KEYS]))
     traces = {"match": traces.get("match", None), "limit": traces.get("limit", 64)}
     if traces["match"] is not None and not isinstance(traces["match"], dict):
         raise ConfigError(f"traces.match = {traces['match']!r}: a table of dimension = value(s)")
@@ -294,10 +294,10 @@ def sensitivity_settings(raw) -> dict:
     for key, value in table.items():
         if key not in SENSITIVITY_SETTINGS:
             raise ConfigError(
-                _unknown(f"sensitivity.{key}", [f"sensitivity.{k}" for k in SENSITIVITY_SETTINGS])
+                unknown(f"sensitivity.{key}", [f"sensitivity.{k}" for k in SENSITIVITY_SETTINGS])
             )
         low = {"samples": 1, "levels": 2, "seed": 0}[key]
-        if not (_is_int(value) and value >= low):
+        if not (is_int(value) and value >= low):
             raise ConfigError(f"sensitivity.{key} = {value!r}: an integer >= {low}")
         out[key] = value
     return out
@@ -349,7 +349,7 @@ def _table(raw, section):
 def _check_static(section, key, value):
     spec = SCHEMA[section].get(key)
     if spec is None:
-        raise ConfigError(_unknown(f"{section}.{key}", [f"{section}.{k}" for k in SCHEMA[section]]))
+        raise ConfigError(unknown(f"{section}.{key}", [f"{section}.{k}" for k in SCHEMA[section]]))
     if isinstance(value, dict) or (isinstance(value, list) and spec.shape in ((), "int", "str")):
         raise ConfigError(
             f"{section}.{key} = {value!r}: cannot be an axis; must be {spec.allowed()}"
