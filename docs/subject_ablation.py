@@ -73,7 +73,7 @@ def mode_1(engine, plant, subj, plant_params, targets=None, device=PRACTISED):
     practice trials it has had (the learner's closed form; 0 naive) or ``COMPLETE``."""
     sc = rollout.make_scenario(plant, subject=subj, plant_params=plant_params)
     sc = sc._replace(seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1)
-    axes = batch.unbatched(sc)._replace(seed=0)
+    axes = batch.in_axes(sc, ("seed",))
     if targets is not None:
         sc, axes = sc._replace(target=np.asarray(targets, sc.target.dtype)), axes._replace(target=0)
     sc, axes = batch.naive_learnt(sc, axes)  # one compiled program for every device model

@@ -14,7 +14,8 @@ CONSTRAINT_HELP = (
 
 def simulate(sub):
     from absynth.sim import subject as subj
-    from absynth.sim.rollout import FIELD_DEFAULTS, SimConfig
+    from absynth.sim.controller import FIELD_DEFAULTS
+    from absynth.sim.types import SimConfig
     from absynth.study.config.schema import SCHEMA
 
     sim = sub.add_parser(

@@ -1,60 +1,20 @@
 """The physics and the closed loop, pure JAX: ABLE, a reaching subject, the constraint field.
 
-Knows nothing of configs, files or the command line. One module per stage
-(controller, exo_loop, anthropometry, plant, subject, rollout, metrics) and one
-batch engine (``batch``) that every command's batches go through. The public
-API, flat (the rollout itself is ``absynth.sim.rollout.rollout``: its module's
-name is taken):
+Knows nothing of configs, files or the command line. One module per stage, each
+the home of its parameters' type, units, ranges and defaults:
+
+- ``controller``: the constraint field (``FieldParams``, ``field()``, ``transparent()``,
+  ``FIELD_DEFAULTS``), both laws and their power;
+- ``plant``: ABLE coupled to the arm in MJX (``build_plant``, ``PlantParams``);
+- ``anthropometry``, ``subject``, ``motor``, ``learning``: the reaching person, its
+  muscles and reflexes, its planner, what it learns across trials;
+- ``exo_loop``: ABLE's sensing and control period;
+- ``types``: a rollout's static settings, inputs and outputs (``SimConfig``,
+  ``Scenario``, ``Outcome``);
+- ``rollout``: one reach; ``protocol``: ordered trials of a learning subject;
+- ``metrics``: what a reach measured;
+- ``batch``: the one engine every command's batches go through (``Engine``,
+  ``in_axes``), which returns finished metrics.
+
+Import the module, not a name from this package: ``from absynth.sim import controller``.
 """
-
-from absynth.sim.batch import PROGRAMS, Engine, vmapped
-from absynth.sim.controller import (
-    ALPHA_MAX,
-    FieldParams,
-    field_power,
-    field_torque,
-    nonlinear_field_torque,
-    projector,
-)
-from absynth.sim.metrics import (
-    METRIC_NAMES,
-    METRICS,
-    constraint_residual_of,
-    normalized_covariance,
-    reach_metrics,
-    velocity_covariance,
-)
-from absynth.sim.plant import Plant, PlantParams, build_plant
-from absynth.sim.rollout import make_scenario
-from absynth.sim.subject import PRESETS, SubjectParams
-from absynth.sim.types import FIELD_DEFAULTS, Outcome, ReachSums, Scenario, SimConfig, Trace
-
-__all__ = [
-    "ALPHA_MAX",
-    "FIELD_DEFAULTS",
-    "METRICS",
-    "METRIC_NAMES",
-    "PRESETS",
-    "PROGRAMS",
-    "Engine",
-    "FieldParams",
-    "Outcome",
-    "Plant",
-    "PlantParams",
-    "ReachSums",
-    "Scenario",
-    "SimConfig",
-    "SubjectParams",
-    "Trace",
-    "build_plant",
-    "constraint_residual_of",
-    "field_power",
-    "field_torque",
-    "make_scenario",
-    "nonlinear_field_torque",
-    "normalized_covariance",
-    "projector",
-    "reach_metrics",
-    "velocity_covariance",
-    "vmapped",
-]

@@ -33,7 +33,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from absynth.sim import learning, metrics, protocol, rollout
+from absynth.sim import controller, learning, metrics, protocol, rollout
 from absynth.sim.controller import FieldParams
 from absynth.sim.plant import Plant
 from absynth.sim.rollout import Scenario, SimConfig
@@ -87,13 +87,14 @@ UNBATCHED_FIELD = FieldParams(None, None, None, None)
 COMPLETE_ITERATIONS = 4
 
 
-def scored(rows: dict, reference: dict, cfg: SimConfig, dt: float) -> dict:
+def _scored(rows: dict, reference: dict, cfg: SimConfig, dt: float) -> dict:
     """Every metric (``metrics.METRIC_NAMES``) of rows of the ``"sweep"`` program.
 
     The program leaves out the metrics against a reference; they are scored here,
     on the host, against ``reference`` (its ``hand`` (n, S, 3) and ``qdot_outer``
     (n, 4, 4), or one row of each for all): the hand-path deviation and the shift of
-    the coordination toward each row's own C.
+    the coordination toward each row's own C. Row by row: a row's metrics do not
+    depend on the rows beside it.
     """
     m = {k: rows[k] for k in metrics.METRIC_NAMES if k not in metrics.REFERENCE_METRICS}
     m["hand_path_dev_rms"], m["hand_path_dev_max"] = metrics.hand_deviation(
@@ -116,20 +117,9 @@ def host_floats(tree):
     return jax.tree_util.tree_map(cast, tree)
 
 
-def field(k, eps, C, alpha_max=rollout.FIELD_DEFAULTS.alpha_max) -> FieldParams:
-    """``FieldParams`` of host arrays (the one assembly of the controller's pytree)."""
-    return FieldParams(
-        k=np.asarray(k, float),
-        eps=np.asarray(eps, float),
-        C=np.asarray(C, float),
-        alpha_max=np.asarray(alpha_max, float),
-    )
-
-
 def transparent(sc: Scenario, axes: Scenario):
     """The same batch with the field off (k = 0), nothing of the field batched."""
-    off = field(0.0, 0.0, rollout.FIELD_DEFAULTS.C)
-    return sc._replace(field=off), axes._replace(field=UNBATCHED_FIELD)
+    return sc._replace(field=controller.transparent()), axes._replace(field=UNBATCHED_FIELD)
 
 
 def per_row(tree, axes, n: int):
@@ -200,9 +190,27 @@ def rows(sc: Scenario, axes: Scenario, index) -> Scenario:
     )
 
 
-def unbatched(tree):
-    """The ``in_axes`` of a tree none of whose leaves is batched (None everywhere)."""
-    return jax.tree_util.tree_map(lambda _: None, tree, is_leaf=lambda x: x is None)
+def in_axes(tree, batched=()):
+    """The vmap ``in_axes`` of ``tree``: 0 for every leaf at or under one of the dotted
+    paths ``batched`` ("field.k", "subject", "target", ...), None for the rest.
+
+    The one way a batch's ``in_axes`` is built; with no paths, nothing is batched. A
+    path that names nothing in the tree is an error that lists the tree's leaves.
+    """
+    wanted, found = set(batched), set()
+
+    def axis(path, _):
+        dotted = ".".join(getattr(p, "name", str(p)) for p in path)
+        hit = {w for w in wanted if dotted == w or dotted.startswith(w + ".")}
+        found.update(hit)
+        return 0 if hit else None
+
+    axes = jax.tree_util.tree_map_with_path(axis, tree)
+    if wanted - found:
+        leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+        names = [".".join(getattr(p, "name", str(p)) for p in path) for path, _ in leaves]
+        raise ValueError(f"in_axes: no leaf at {sorted(wanted - found)}; the leaves: {names}")
+    return axes
 
 
 def axes_key(axes) -> tuple:
@@ -263,7 +271,15 @@ class Engine:
         """The batch length that holds ``n`` rollouts: a multiple of the device count."""
         return -(-n // self.n_devices) * self.n_devices
 
-    def run(self, program: str, sc: Scenario, axes: Scenario, *extras, size: int | None = None):
+    def run(
+        self,
+        program: str,
+        sc: Scenario,
+        axes: Scenario,
+        *extras,
+        size: int | None = None,
+        reference=None,
+    ):
         """Run ``program`` over the batch; host arrays of its ``n`` real rollouts.
 
         Args:
@@ -273,9 +289,30 @@ class Engine:
           extras: per-rollout inputs of the reduction (``n`` rows each).
           size: pad the batch to this length (>= n) instead of the next multiple
             of the device count, so chunks of one pass share one compiled shape.
+          reference: for the ``"sweep"`` programs, what each row's metrics against a
+            reference are scored against: ``{"hand", "qdot_outer"}`` of one row each
+            (or one row for all), or a function of the rows that returns it (the rows
+            may hold their own references). With it the rows come back finished:
+            every metric of ``metrics.METRIC_NAMES``.
         """
         fn, args, n = self._prepare(program, sc, axes, extras, size)
-        return jax.tree_util.tree_map(lambda x: self._fetch(x)[:n], fn(*args))
+        rows = jax.tree_util.tree_map(lambda x: self._fetch(x)[:n], fn(*args))
+        return rows if reference is None else self._finish(rows, reference)
+
+    def _finish(self, rows: dict, reference) -> dict:
+        """``rows`` (leading axes (n,) or (n, trials)) with every metric scored."""
+        reference = reference(rows) if callable(reference) else reference
+        lead = np.shape(rows["diverged"])
+
+        def flat(x):
+            return np.reshape(x, (-1,) + np.shape(x)[len(lead) :])
+
+        flat_rows = {k: flat(rows[k]) for k in ("hand", "reach_window", "projector", "qdot_outer")}
+        flat_rows |= {k: flat(rows[k]) for k in metrics.METRIC_NAMES if k in rows}
+        one = np.shape(reference["hand"])[0] == 1 and np.prod(lead) != 1
+        ref = {k: reference[k] if one else flat(reference[k]) for k in ("hand", "qdot_outer")}
+        m = _scored(flat_rows, ref, self.cfg, self.plant.dt)
+        return rows | {k: np.reshape(v, lead) for k, v in m.items()}
 
     def familiarise(self, program: str, sc: Scenario, axes: Scenario, *, size=None, trials=None):
         """The batch's subjects after practice in the exo: ``(scenario, in_axes)``.
@@ -320,6 +357,8 @@ class Engine:
         state: learning.LearnerState,
         transparent=None,
         size: int | None = None,
+        recorded=None,
+        reference=None,
     ):
         """``program`` over ordered trials (``protocol.trials``), the lanes learning.
 
@@ -330,6 +369,9 @@ class Engine:
           state: each lane's learner at the block's start (leaves of ``n`` rows).
           transparent: optional bool per lane: lanes at k = 0 in every trial.
           size: pad the lanes to this length, as for ``run``.
+          recorded: optional indices of the trials to return (default all).
+          reference: as for ``run``, per lane and returned trial (``(n, T, ...)``):
+            the outcomes come back finished.
 
         Returns:
           ``(state, outputs)``: each lane's learner after the block, and per lane and
@@ -338,8 +380,12 @@ class Engine:
         """
         fn, args, n = self._prepare_trials(program, sc, axes, rows, state, transparent, size)
         final, outs = fn(*args)
+        keep = slice(None) if recorded is None else np.asarray(recorded)
         fetch = lambda x: self._fetch(x)[:n]  # noqa: E731
-        return jax.tree_util.tree_map(fetch, final), jax.tree_util.tree_map(fetch, outs)
+        outs = jax.tree_util.tree_map(lambda x: fetch(x)[:, keep], outs)
+        if reference is not None:
+            outs["outcome"] = self._finish(outs["outcome"], reference)
+        return jax.tree_util.tree_map(fetch, final), outs
 
     def _prepare_trials(self, program, sc, axes, rows, state, transparent, size):
         n = batch_size(sc, axes)

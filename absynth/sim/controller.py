@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from absynth.sim import subject as subj
 from absynth.sim.params import Info, check_table
 
 # Default cap on alpha. The identity is exact while the velocity is within
@@ -66,6 +67,32 @@ FIELD_INFO = {
     "alpha_max": Info("-", 0.0, 1e6, "cap on the modulation alpha", open_low=True),
 }
 check_table(FIELD_INFO, FieldParams._fields, "FieldParams")
+
+# The controller's defaults, the one place they are set: transparent (k = 0), the
+# seed's identified natural coupling C = [0 0.75 0 1], alpha capped at ALPHA_MAX.
+FIELD_DEFAULTS = FieldParams(
+    k=0.0, eps=0.0, C=subj.PAPER_NATURAL_SYNERGY[None].tolist(), alpha_max=ALPHA_MAX
+)
+
+
+def field(k=None, eps=None, C=None, alpha_max=None) -> FieldParams:
+    """The one constructor of the controller's parameters.
+
+    What is not given is ``FIELD_DEFAULTS``'s; host values (numbers, lists, numpy
+    arrays) become float64 numpy arrays, JAX arrays and tracers are kept as they
+    are (so a gradient flows through). Any leaf may carry a batch axis.
+    """
+    def leaf(value, default):
+        value = default if value is None else value
+        return value if isinstance(value, jax.Array) else np.asarray(value, float)
+
+    return FieldParams(*map(leaf, (k, eps, C, alpha_max), FIELD_DEFAULTS))
+
+
+def transparent(C=None) -> FieldParams:
+    """The field off: k = 0 (and eps = 0) along ``C`` (default the natural coupling;
+    at k = 0 the C acts on nothing)."""
+    return field(k=0.0, eps=0.0, C=C)
 
 
 def projector(C: jax.Array) -> jax.Array:

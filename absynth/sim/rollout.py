@@ -37,12 +37,11 @@ import jax.numpy as jnp
 from absynth.sim import anthropometry, controller, exo_loop, learning, motor
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
-from absynth.sim.controller import FieldParams
+from absynth.sim.controller import FIELD_DEFAULTS
 from absynth.sim.numerics import safe_norm
 from absynth.sim.plant import Plant, PlantParams, soft_limit_torque
 from absynth.sim.subject import SubjectParams
 from absynth.sim.types import (  # noqa: F401 - the rollout's types are its API
-    FIELD_DEFAULTS,
     SIM_INFO,
     TRACE_UNITS,
     Outcome,
@@ -466,7 +465,7 @@ def make_scenario(
 
     subject = subject if subject is not None else subj.healthy()
     return Scenario(
-        field=arrays(FieldParams(k=k, eps=eps, C=C, alpha_max=alpha_max)),
+        field=arrays(controller.field(k, eps, C, alpha_max)),
         subject=arrays(subject),
         plant=arrays(plant_params if plant_params is not None else plant.defaults),
         target=jnp.asarray(target, floats),

@@ -12,8 +12,6 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from absynth.sim import controller
-from absynth.sim import subject as subj
 from absynth.sim.controller import FieldParams
 from absynth.sim.learning import LearnerState
 from absynth.sim.params import Info
@@ -83,13 +81,6 @@ SIM_INFO = {
     "speed_threshold": Info("m/s", 0.0, 1.0, "hand speed that marks movement", open_low=True),
     "coupling_pair": Info("-", 1, 4, "joints (1-based) of coupling_slope/_r2", shape=(2,)),
 }
-
-
-# The controller's defaults, the one place they are set: transparent (k = 0), the
-# seed's identified natural coupling C = [0 0.75 0 1], alpha capped at ALPHA_MAX.
-FIELD_DEFAULTS = FieldParams(
-    k=0.0, eps=0.0, C=subj.PAPER_NATURAL_SYNERGY[None].tolist(), alpha_max=controller.ALPHA_MAX
-)
 
 
 class Scenario(NamedTuple):

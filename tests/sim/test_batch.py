@@ -19,9 +19,7 @@ def _gain_batch(plant, ks, seeds):
     sc = sc._replace(
         field=sc.field._replace(k=np.asarray(ks, float)), seed=np.asarray(seeds, np.uint32)
     )
-    axes = batch.unbatched(sc)._replace(
-        field=rollout.FieldParams(k=0, eps=None, C=None, alpha_max=None), seed=0
-    )
+    axes = batch.in_axes(sc, ("field.k", "seed"))
     return sc, axes
 
 

@@ -130,7 +130,7 @@ def test_use_dependent_learning_moves_the_preference_toward_what_was_performed_n
 def run_trials(plant):
     """``run(rows, subject)``: one lane's protocol of TRIALS trials from naive."""
     sc = rollout.make_scenario(plant, subject=_subject(), k=0.0, C=MODIFIED_C)
-    axes = batch.unbatched(sc)
+    axes = batch.in_axes(sc)
     f = jax.jit(protocol.trials(plant, CFG, axes, lambda out: out.sums))
 
     def run(rows, subj=None):
@@ -272,7 +272,7 @@ def test_gradients_through_a_learning_block_equal_central_differences():
             C=[[0.0, 1.0, 0.0, 3.0]],
             plant_params=plant.defaults._replace(encoder_resolution=1e-12),
         )
-        run = protocol.trials(plant, cfg, batch.unbatched(sc), lambda out: out.sums.effort)
+        run = protocol.trials(plant, cfg, batch.in_axes(sc), lambda out: out.sums.effort)
         rows = jax.tree_util.tree_map(jnp.asarray, batch.host_floats(protocol.block(3)))
         state0 = jax.tree_util.tree_map(jnp.asarray, learning.naive_host(1))
 

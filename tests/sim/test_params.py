@@ -26,7 +26,7 @@ def test_subject_presets_lie_in_their_ranges():
 
 def test_plant_and_controller_defaults_lie_in_their_ranges(plant):
     _check(plant.defaults, plant_lib.PLANT_INFO, "plant")
-    _check(rollout.FIELD_DEFAULTS, controller.FIELD_INFO, "controller")
+    _check(controller.FIELD_DEFAULTS, controller.FIELD_INFO, "controller")
 
 
 def test_sim_defaults_lie_in_their_ranges():

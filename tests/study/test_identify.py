@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from conftest import PAPER_POINTINGS
 
-from absynth.sim import batch, metrics
+from absynth.sim import batch, controller, metrics
 from absynth.study.analysis import identify
 from absynth.study.commands import experiment
 from absynth.study.config import grid
@@ -51,7 +51,7 @@ def transparent_reaches(plant):
     sc, axes = plan.scenarios(np.arange(plan.n_points), plant)
     sc = sc._replace(seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1)
     engine = batch.Engine(plant, sim_config(spec), jax.devices()[:1], log=None)
-    off = batch.field(0.0, 0.0, experiment.HEALTHY_C)
+    off = controller.transparent(experiment.HEALTHY_C)
     outs = []
     for c in SYNERGIES:
         one = sc._replace(subject=sc.subject._replace(synergy=np.asarray(c)))
@@ -112,7 +112,7 @@ def test_the_more_of_the_exo_its_model_holds_the_more_linear_its_own_coupling(
     uncompensated dynamics push along the arm's redundant direction and spread the
     coupling), and the naive subject's pair is not the most linear."""
     engine, (sc, axes), complete = transparent_reaches
-    one, one_axes = batch.with_field(sc, axes, batch.field(0.0, 0.0, experiment.HEALTHY_C))
+    one, one_axes = batch.with_field(sc, axes, controller.transparent(experiment.HEALTHY_C))
     naive = engine.run("outcome", one, one_axes)
     practised = engine.run("outcome", *engine.familiarise("outcome", one, one_axes))
 

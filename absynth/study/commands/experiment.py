@@ -23,7 +23,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from absynth.sim import batch, learning, metrics
+from absynth.sim import batch, controller, learning, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim import protocol as trials_lib
 from absynth.store import datasets, rundir, tomlfile
@@ -231,7 +231,7 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
     engine = batch.Engine(p, cfg, jax.devices()[:1], log=None)
     # One subject, one lane: its pointings are ordered trials, the learnt state carried.
     lane_sc, lane_axes = batch.with_field(
-        batch.rows(sc, axes, [0]), axes, batch.field(0.0, 0.0, PLACEHOLDER_C)
+        batch.rows(sc, axes, [0]), axes, controller.transparent(PLACEHOLDER_C)
     )
     lane_sc = lane_sc._replace(seed=np.zeros_like(lane_sc.seed))
     lane = Blocks(

@@ -23,7 +23,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from absynth.sim import batch, metrics
+from absynth.sim import batch, controller, metrics
 from absynth.sim import plant as plant_lib
 from absynth.store import datasets, rundir, tomlfile
 from absynth.study.analysis import claims, identify, reachability, stats, variability
@@ -93,7 +93,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     sc, axes = plan.scenarios(lanes, p)
     C0 = np.broadcast_to(np.asarray(experiment.PLACEHOLDER_C, float), (n_subjects, 1, 4))
     sc = sc._replace(
-        field=batch.field(0.0, 0.0, C0),
+        field=controller.transparent(C0),
         seed=np.arange(n_subjects, dtype=np.uint32) * NOISE_SEED_STRIDE,
     )
     axes = axes._replace(field=batch.UNBATCHED_FIELD._replace(C=0), seed=0)

@@ -2,7 +2,7 @@
 
 import time
 
-from absynth.sim import batch, metrics, rollout
+from absynth.sim import batch, controller, metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 
@@ -23,14 +23,15 @@ def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
     cfg = rollout.SimConfig(duration=duration)
     cfg.steps(plant.dt)  # a ValueError names a duration that is not whole samples
     sc = rollout.make_scenario(plant, subject=subj.PRESETS[subject](), target=target, seed=seed)
-    sc = sc._replace(field=batch.field([0.0, k], [0.0, eps], [C, C]))
-    axes = batch.unbatched(sc)._replace(field=rollout.FieldParams(k=0, eps=0, C=0, alpha_max=None))
+    sc = sc._replace(field=controller.field([0.0, k], [0.0, eps], [C, C]))
+    axes = batch.in_axes(sc, ("field.k", "field.eps", "field.C"))
     engine = batch.Engine(plant, cfg, log=None)
     t0 = time.perf_counter()
     sc, axes = engine.familiarise("sweep", sc, axes)  # a subject who has practised in the exo
-    rows = engine.run("sweep", sc, axes)  # the sweep's program: no traces to compile
-    reference = {k: rows[k][:1] for k in ("hand", "qdot_outer")}
-    values = batch.scored(rows, reference, cfg, plant.dt)
+    # The sweep's program (no traces to compile), scored against the first reach.
+    values = engine.run(
+        "sweep", sc, axes, reference=lambda rows: {k: rows[k][:1] for k in ("hand", "qdot_outer")}
+    )
     seconds = time.perf_counter() - t0
     per_reach = [{name: values[name][i] for name in metrics.METRIC_NAMES} for i in (0, 1)]
     return per_reach[0], per_reach[1], seconds

@@ -490,11 +490,19 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
         return plan.scenarios(flat, engine.plant, mask, learnt)
 
     def simulate(flat, mask, refs, points):
+        """The chunk's rows, finished: each point scored against its reference (which
+        ran in this chunk, ahead of it, or before), each reference against itself."""
+        of = np.concatenate([refs, plan.ref_index(points)])
+
+        def against(rows):  # this chunk's references first: its points may need them
+            ref_hand[refs], ref_diverged[refs] = rows["hand"][mask], rows["diverged"][mask]
+            ref_qdot_outer[refs] = rows["qdot_outer"][mask]
+            return {"hand": ref_hand[of], "qdot_outer": ref_qdot_outer[of]}
+
         sc, axes = scenarios(flat, mask, refs, points)
         if trials is None:
-            return engine.run(program, sc, axes, size=size)
-        _, out = engine.run_trials(program, sc, axes, *trials.args(mask, sc.learnt), size=size)
-        return trials.recorded_of(out)
+            return engine.run(program, sc, axes, size=size, reference=against)
+        return trials.run(engine, program, sc, axes, mask, size, reference=against)
 
     identity = lambda i: {"chunk_index": i, "config_hash": plan.spec.config_hash()}  # noqa: E731
     done = _finished(run_dir, ranges, expected, writer, identity)
@@ -518,11 +526,8 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
         if i in todo:
             out = simulate(flat, mask, refs, points)
             part = None
-            if writer:  # the references first: this chunk's points may need them
-                ref_hand[refs], ref_diverged[refs] = out["hand"][mask], out["diverged"][mask]
-                ref_qdot_outer[refs] = out["qdot_outer"][mask]
-                reference = {"hand": ref_hand, "qdot_outer": ref_qdot_outer}
-                part = _score(out, mask, points, plan, selected, reference, cfg, dt)
+            if writer:
+                part = _chunk_file(out, mask, points, selected)
                 rundir.atomic_write_npz(rundir.chunk_path(run_dir, i), part | identity(i))
         else:
             part = done[i]
@@ -548,32 +553,16 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
     return [parts[i] for i in range(len(ranges))], ref_diverged, traced
 
 
-def _score(out, mask, points, plan, selected, reference, cfg, dt):
-    """A chunk's file: its references' paths, its points' metrics (and selected traces).
-
-    ``reference``: every reference's ``hand`` and ``qdot_outer`` so far. With a
-    ``[protocol]`` the rows are ``(points, trials, ...)``: each trial is scored
-    against its reference's same trial.
-    """
+def _chunk_file(out, mask, points, selected):
+    """A chunk's file: its references' paths, its points' finished metrics (and their
+    learning, and the selected points' traces)."""
     rows = jax.tree_util.tree_map(lambda x: x[~mask], out)
     part = {
         "ref_hand": out["hand"][mask],
         "ref_qdot_outer": out["qdot_outer"][mask],
         "ref_diverged": out["diverged"][mask],
     }
-    of = plan.ref_index(points)
-    lead = rows["diverged"].shape  # (points,) or (points, trials)
-
-    def flat(x, skip):
-        return x.reshape((-1,) + x.shape[skip:])
-
-    m = batch.scored(
-        jax.tree_util.tree_map(lambda x: flat(x, len(lead)), rows),
-        {k: flat(reference[k][of], len(lead)) for k in ("hand", "qdot_outer")},
-        cfg,
-        dt,
-    )
-    part |= {k: v.reshape(lead) for k, v in m.items()}
+    part |= {k: rows[k] for k in metrics.METRIC_NAMES}
     part |= {k: rows[k] for k in protocol_config.LEARNING_KEYS if k in rows}
     if len(selected):
         keep = np.isin(points, selected)

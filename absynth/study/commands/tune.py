@@ -76,7 +76,7 @@ def start_values(spec) -> dict:
     """Free parameter -> start value (the fixed [controller] value, else the default)."""
     out = {}
     for key in spec.tune["free"]:
-        value = spec.fixed.get(key, grid.CONTROLLER_DEFAULTS[key])
+        value = spec.fixed.get(key, controller.FIELD_DEFAULTS._asdict()[_free_name(key)])
         value = np.asarray(value, float)
         if key == "controller.C":
             value = value / np.linalg.norm(value, axis=1, keepdims=True)
@@ -179,14 +179,10 @@ class Problem:
             other = self.engine.run("covariance", other_sc, ref_axes)
         else:  # the same protocol with the field off: (rows, trials, ...)
             transparent = np.ones(n, bool)
-            s = self.schedule
-
-            def run(x):
-                return self.engine.run_trials(
-                    "covariance", x, ref_axes, *s.args(transparent, x.learnt)
-                )
-
-            own, other = (s.recorded_of(run(x)[1]) for x in (ref_sc, other_sc))
+            own, other = (
+                self.schedule.run(self.engine, "covariance", x, ref_axes, transparent)
+                for x in (ref_sc, other_sc)
+            )
         return {
             "hand": own["hand"],
             "cov": other["normalized_cov"],
@@ -204,14 +200,10 @@ class Problem:
                 if name == "C":
                     v = v / safe_norm(v, axis=1, keepdims=True)
             else:
-                v = jnp.asarray(
-                    self.spec.fixed.get(
-                        f"controller.{name}", grid.CONTROLLER_DEFAULTS[f"controller.{name}"]
-                    ),
-                    jnp.float32,
-                )
+                default = controller.FIELD_DEFAULTS._asdict()[name]
+                v = jnp.asarray(self.spec.fixed.get(f"controller.{name}", default), jnp.float32)
             values[name] = v
-        return controller.FieldParams(**values)
+        return controller.field(**values)
 
     def loss_weights(self) -> dict:
         """The config's numeric loss weights, as the arrays the compiled loss takes."""

@@ -12,7 +12,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from absynth.sim import batch
+from absynth.sim import batch, controller
 from absynth.sim import subject as subj
 from absynth.store import datasets, rundir
 from absynth.study.analysis import identify
@@ -72,7 +72,7 @@ def coordination_report(problem, sc, axes, theta) -> dict:
     """Couplings identified (pairwise regression, PCA) from mean joint-velocity covariances,
     of single reaches (also where the tuning ran a protocol: ``report["reaches"]`` says so)."""
     field = problem._field({n: jnp.asarray(v, jnp.float32) for n, v in theta.items()})
-    tuned = batch.field(*(np.asarray(v, float) for v in field))
+    tuned = controller.field(*(np.asarray(v, float) for v in field))
     ref_name = problem.weights["coordination_reference"]
     off_sc, off_axes = batch.transparent(sc, axes)
     n = batch.batch_size(sc, axes)

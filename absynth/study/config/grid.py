@@ -18,15 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from absynth.sim import controller, learning
+from absynth.sim import batch, controller, learning
 from absynth.sim import subject as subj
 from absynth.sim.plant import Plant, PlantParams
-from absynth.sim.rollout import FIELD_DEFAULTS, Scenario
 from absynth.sim.subject import SubjectParams
+from absynth.sim.types import Scenario
 from absynth.study.config import sweep_file
 from absynth.study.config.sweep_file import SweepSpec
-
-CONTROLLER_DEFAULTS = {f"controller.{k}": v for k, v in FIELD_DEFAULTS._asdict().items()}
 
 
 @dataclass(frozen=True)
@@ -105,42 +103,35 @@ class Plan:
           ``(scenario, in_axes)``: two ``Scenario`` trees, numpy leaves and 0/None.
         """
         idx = np.unravel_index(np.asarray(flat), self.shape)
-        field, field_axes = {}, {}
-        for key, default in CONTROLLER_DEFAULTS.items():
-            name = key.split(".")[1]
-            field[name], batched = self._values(key, idx, default)
-            field_axes[name] = 0 if batched else None
+        field, batched = {}, ["target", "seed", "learnt"]
+        for name, default in controller.FIELD_DEFAULTS._asdict().items():
+            field[name], varies = self._values(f"controller.{name}", idx, default)
+            batched += [f"field.{name}"] if varies else []
         if transparent is not None:
             k = np.broadcast_to(field["k"], np.shape(flat))
-            field["k"], field_axes["k"] = np.where(transparent, 0.0, k), 0
+            field["k"] = np.where(transparent, 0.0, k)
+            batched += [] if "field.k" in batched else ["field.k"]
         sub, sub_axes = self._subject(idx)
-        plant_vals, plant_axes = {}, {}
+        batched += [f"subject.{name}" for name, a in sub_axes.items() if a == 0]
+        plant_vals = {}
         for name in PlantParams._fields:
-            plant_vals[name], batched = self._values(
+            plant_vals[name], varies = self._values(
                 f"plant.{name}", idx, getattr(plant.defaults, name)
             )
-            plant_axes[name] = 0 if batched else None
+            batched += [f"plant.{name}"] if varies else []
         tdim = self.dims.index("target")
         seed = self.seeds[idx[-1]].astype(np.uint32)
         if learnt is None:
             learnt = learning.naive_host(len(seed))
         scenario = Scenario(
-            field=controller.FieldParams(**field),
+            field=controller.field(**field),
             subject=SubjectParams(**sub),
             plant=PlantParams(**plant_vals),
             target=self.targets[idx[tdim]],
             seed=seed,
             learnt=learnt,
         )
-        in_axes = Scenario(
-            field=controller.FieldParams(**field_axes),
-            subject=SubjectParams(**sub_axes),
-            plant=PlantParams(**plant_axes),
-            target=0,
-            seed=0,
-            learnt=learning.BATCHED,
-        )
-        return scenario, in_axes
+        return scenario, batch.in_axes(scenario, batched)
 
     def _subject(self, idx):
         kind, where = self._source("subject.preset")

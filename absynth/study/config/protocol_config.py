@@ -22,11 +22,10 @@ trial has the point's own seed). ``metrics.nc`` gets a ``trial`` dimension
 over the recorded trials, labelled by ``block`` and ``trial_in_block``.
 """
 
-import jax
 import numpy as np
 
 from absynth.sim import protocol as protocol_lib
-from absynth.sim.rollout import FIELD_DEFAULTS
+from absynth.sim.controller import FIELD_DEFAULTS
 from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
 PROTOCOL_KEYS = ("familiarisation", "trials", "blocks")
@@ -177,12 +176,16 @@ class Schedule:
         from ``learnt`` (a chunk's naive subjects: the practice trials familiarise them)."""
         return self.rows, learnt, np.asarray(transparent, bool)
 
-    def recorded_of(self, out):
-        """The recorded trials of a ``run_trials`` output, as one dict per lane."""
-        keep = lambda x: x[:, self.recorded]  # noqa: E731
-        return jax.tree_util.tree_map(keep, out["outcome"]) | {
-            k: keep(out[k]) for k in LEARNING_KEYS
-        }
+    def run(self, engine, program, sc, axes, transparent, size=None, reference=None):
+        """The recorded trials of lanes that start from ``sc.learnt``, through
+        ``engine``: one dict of ``(lanes, recorded trials, ...)`` arrays, the program's
+        (finished against ``reference``, as ``Engine.run_trials`` does) and
+        ``LEARNING_KEYS``."""
+        rows, learnt, off = self.args(transparent, sc.learnt)
+        _, out = engine.run_trials(
+            program, sc, axes, rows, learnt, off, size, recorded=self.recorded, reference=reference
+        )
+        return out["outcome"] | {k: out[k] for k in LEARNING_KEYS}
 
 
 def schedule_of(plan, plant) -> Schedule | None:
