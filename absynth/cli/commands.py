@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+import absynth
+
 
 class UsageError(ValueError):
     """A flag's value is not allowed; the message names the flag."""
@@ -337,7 +339,7 @@ def cmd_experiment(args) -> int:
 def cmd_bench(args) -> int:
     import runpy
 
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / "throughput.py"
+    script = absynth.CHECKOUT / "benchmarks" / "throughput.py"
     if not script.is_file():
         raise UsageError(
             f"{script}: not found; absynth bench needs a source checkout (pip install -e .)"

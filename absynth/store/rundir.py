@@ -177,7 +177,7 @@ def versions() -> dict:
 
 
 def git_commit() -> dict:
-    root = Path(absynth.__file__).resolve().parents[1]
+    root = absynth.CHECKOUT
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
@@ -197,23 +197,62 @@ def git_commit() -> dict:
     return {"commit": commit or None, "dirty": dirty if commit else None}
 
 
-def new_manifest(kind: str, spec, devices=None, config_hash: str | None = None) -> dict:
+def new_manifest(kind: str, name: str, seed: int, config_hash: str, devices=None) -> dict:
     """A run's manifest as it starts: what ran, from which config, on which devices."""
     import jax
 
     devices = devices if devices is not None else jax.devices()
     return {
         "kind": kind,
-        "name": spec.name,
+        "name": name,
         "status": "running",
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "versions": versions(),
         "git": git_commit(),
         "devices": device_names(devices),
-        "seed": spec.run["seed"],
-        "config_hash": config_hash or spec.config_hash(),
+        "seed": seed,
+        "config_hash": config_hash,
         "timings": {},
     }
+
+
+def start(
+    run_dir: Path,
+    kind: str,
+    *,
+    name: str,
+    seed: int,
+    config_hash: str,
+    config: dict,
+    devices=None,
+    resumable: bool = False,
+    resume: bool = False,
+    hold: contextlib.ExitStack | None = None,
+    **fields,
+) -> dict:
+    """Start a run directory, the one way every command does: refuse one that is not
+    empty (nothing is overwritten; ``resumable``: the message offers ``--resume``),
+    create it, take its lock into ``hold`` (an ``ExitStack`` the caller closes when
+    the run ends), write ``config.toml`` (the effective ``config``) and
+    ``manifest.json`` (``new_manifest`` and ``fields``). ``resume``: the run's own
+    directory, which must hold a run (its config and manifest are written anew).
+
+    Returns the manifest, for the command to complete and ``write_manifest`` again.
+    """
+    from absynth.store import tomlfile
+
+    run_dir = Path(run_dir)
+    prepare_run_dir(run_dir, resume=resume, resumable=resumable)
+    if hold is not None:
+        hold.enter_context(lock(run_dir))
+    manifest = new_manifest(kind, name, seed, config_hash, devices) | fields
+    atomic_write_text(run_dir / "config.toml", tomlfile.dumps(config))
+    write_manifest(run_dir, manifest)
+    return manifest
+
+
+def write_manifest(run_dir: Path, manifest: dict):
+    atomic_write_json(Path(run_dir) / "manifest.json", manifest)
 
 
 def device_names(devices) -> list:

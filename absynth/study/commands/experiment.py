@@ -26,7 +26,7 @@ import numpy as np
 from absynth.sim import batch, controller, learning, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim import protocol as trials_lib
-from absynth.store import datasets, rundir, tomlfile
+from absynth.store import datasets, rundir
 from absynth.study.analysis import claims, identify, reachability, stats, variability
 from absynth.study.config import experiment_file, grid, sweep_file
 from absynth.study.config.schema import ConfigError
@@ -215,18 +215,20 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
     plan = grid.make_plan(spec)
     sc, axes = plan.scenarios(np.arange(plan.n_points), p)
     check_block_gains(exp, plan, spec.sim["dt"])
-    rundir.prepare_run_dir(Path(run_dir), resume=False, resumable=False)
     n = plan.n_points
     subject_name = _preset(exp)
-    manifest = rundir.new_manifest("experiment", spec)
-    manifest.update(
+    manifest = rundir.start(
+        run_dir,
+        "experiment",
+        name=spec.name,
+        seed=spec.run["seed"],
+        config_hash=spec.config_hash(),
+        config=exp.effective,
         subject=subject_name,
         pointings_per_mode=n,
         experiment=exp.name,
         experiment_file=experiment_file.shown(exp.path),
     )
-    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(exp.effective))
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
 
     engine = batch.Engine(p, cfg, jax.devices()[:1], log=None)
     # One subject, one lane: its pointings are ordered trials, the learnt state carried.
@@ -360,7 +362,7 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
         learning=predictions,
     )
     manifest["timings"] = timings(engine, simulated_s, t_start)
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.write_manifest(run_dir, manifest)
     print(text, file=stream)
     return run_dir
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from absynth.sim import batch, controller, metrics
 from absynth.sim import plant as plant_lib
-from absynth.store import datasets, rundir, tomlfile
+from absynth.store import datasets, rundir
 from absynth.study.analysis import claims, identify, reachability, stats, variability
 from absynth.study.commands import experiment
 from absynth.study.config import experiment_file, grid
@@ -84,7 +84,6 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     plan = grid.make_plan(spec)
     n_pointings = spec.run["repetitions"]
     experiment.check_block_gains(exp, plan, spec.sim["dt"])
-    rundir.prepare_run_dir(Path(run_dir), resume=False, resumable=False)
     subject_name = experiment._preset(exp)
     # One lane per subject: rep 0, the target; its pointings are ordered trials.
     lanes = np.ravel_multi_index(
@@ -97,16 +96,19 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
         seed=np.arange(n_subjects, dtype=np.uint32) * NOISE_SEED_STRIDE,
     )
     axes = axes._replace(field=batch.UNBATCHED_FIELD._replace(C=0), seed=0)
-    manifest = rundir.new_manifest("experiment", spec)
-    manifest.update(
+    manifest = rundir.start(
+        run_dir,
+        "experiment",
+        name=spec.name,
+        seed=spec.run["seed"],
+        config_hash=spec.config_hash(),
+        config=exp.effective,
         subject=subject_name,
         subjects=n_subjects,
         pointings_per_mode=n_pointings,
         experiment=exp.name,
         experiment_file=experiment_file.shown(exp.path),
     )
-    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(exp.effective))
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
 
     engine = batch.Engine(p, cfg, jax.devices(), log=None)
     lanes = experiment.Blocks(
@@ -295,7 +297,7 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
         washout=next((b.trials for b in exp.blocks if not b.paired), None),
     )
     manifest["timings"] = experiment.timings(engine, simulated_s, t_start)
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.write_manifest(run_dir, manifest)
     print(text, file=stream)
     return run_dir
 

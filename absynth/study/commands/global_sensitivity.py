@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from absynth.sim import subject as subj
-from absynth.store import datasets, rundir, tomlfile
+from absynth.store import datasets, rundir
 from absynth.study.config import population, sweep_file
 from absynth.study.config.schema import ConfigError
 
@@ -136,10 +136,16 @@ def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
     problem = factors(subject_table["population"], subject_table)
     run_dir = Path(run_dir)
     resume = (run_dir / "samples" / "manifest.json").is_file()
-    if not resume:
-        rundir.prepare_run_dir(run_dir, resume=False)
-    manifest = rundir.new_manifest("sensitivity", spec)
-    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(raw))
+    manifest = rundir.start(
+        run_dir,
+        "sensitivity",
+        name=spec.name,
+        seed=spec.run["seed"],
+        config_hash=spec.config_hash(),
+        config=raw,
+        resumable=True,
+        resume=resume,
+    )
     t0 = time.perf_counter()
 
     def evaluate(X):
@@ -164,7 +170,7 @@ def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
         outputs=list(outputs),
         timings={"wall_s": time.perf_counter() - t0},
     )
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.write_manifest(run_dir, manifest)
     print(summary(ds, method, run_dir), file=stream)
     return run_dir
 

@@ -36,7 +36,7 @@ from absynth.sim import plant as plant_lib
 from absynth.sim.controller import FIELD_INFO, FieldParams
 from absynth.sim.plant import PLANT_INFO, PlantParams
 from absynth.sim.subject import SUBJECT_INFO, SubjectParams
-from absynth.store import datasets, rundir, tomlfile
+from absynth.store import datasets, rundir
 from absynth.study.config import grid, sweep_file
 from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import sim_config
@@ -289,11 +289,15 @@ def run(
 
     plant = plant_lib.build_plant(dt=spec.sim["dt"])
     select(parameters(rollout.make_scenario(plant)), patterns)
-    rundir.prepare_run_dir(Path(run_dir), resume=False, resumable=False)
     run_dir = Path(run_dir)
-    manifest = rundir.new_manifest("sensitivity", spec)
-    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(raw))
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    manifest = rundir.start(
+        run_dir,
+        "sensitivity",
+        name=spec.name,
+        seed=spec.run["seed"],
+        config_hash=spec.config_hash(),
+        config=raw,
+    )
     plan = grid.make_plan(spec)
     print(
         f"local sensitivity of {', '.join(outputs)} at the nominal point ({plan.n_points} "
@@ -326,7 +330,7 @@ def run(
         outputs=list(outputs),
         timings={"wall_s": wall},
     )
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.write_manifest(run_dir, manifest)
     print(summary(ds, mode, wall, run_dir), file=stream)
     return run_dir
 

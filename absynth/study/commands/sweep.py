@@ -29,6 +29,7 @@ import jax
 import numpy as np
 from jax.experimental import multihost_utils
 
+import absynth
 from absynth.sim import batch, learning, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim.types import Trace
@@ -141,7 +142,7 @@ def device_memory_bytes() -> int | None:
         return None
 
 
-BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks" / "results"
+BENCHMARKS = absynth.CHECKOUT / "benchmarks" / "results"
 MEASURED = {"cpu": "cpu.json", "gpu": "h100.json"}  # benchmarks/throughput.py's results
 
 
@@ -339,11 +340,7 @@ def _run(spec, run_dir, resume, dry_run, stream, check, writer, held, force=Fals
         print(cache_line(plan, plant, cfg, devices, layout))
         return None
     check_memory(plan, plant, layout, force)
-    if writer:
-        rundir.prepare_run_dir(run_dir, resume)
-        if not resume:
-            held.enter_context(rundir.lock(run_dir))
-    manifest, layout = _start_manifest(spec, plan, run_dir, resume, writer, devices, layout)
+    manifest, layout = _start(spec, plan, run_dir, resume, writer, devices, layout, held)
     engine = batch.Engine(plant, cfg, devices, log=stream)
     t_start = time.perf_counter()
     try:
@@ -357,7 +354,7 @@ def _run(spec, run_dir, resume, dry_run, stream, check, writer, held, force=Fals
         manifest["status"] = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
         manifest["error"] = repr(e)[:500]
         if writer:
-            rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+            rundir.write_manifest(run_dir, manifest)
         raise
     wall = time.perf_counter() - t_start
     compile_total = sum(engine.compile_s.values())
@@ -379,38 +376,17 @@ def _run(spec, run_dir, resume, dry_run, stream, check, writer, held, force=Fals
     if "peak_bytes_in_use" in mem:
         manifest["peak_device_memory_bytes"] = mem["peak_bytes_in_use"]
     if writer:
-        rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+        rundir.write_manifest(run_dir, manifest)
         print(summary(ds, manifest, run_dir), file=stream)
     return run_dir / "metrics.nc"
 
 
-def _start_manifest(spec, plan, run_dir, resume, writer, devices, layout):
-    """The manifest of a new run, or the resumed run's (with its own chunk layout)."""
+def _start(spec, plan, run_dir, resume, writer, devices, layout, held):
+    """Start the run directory (process 0) and its manifest, or take up the resumed
+    run's (with its own chunk layout): ``(manifest, layout)``."""
     config_hash = spec.config_hash()
-    if resume:
-        manifest = rundir.read_manifest(run_dir) if writer else {"config_hash": config_hash}
-        if manifest["config_hash"] != config_hash:
-            raise ConfigError(
-                f"{run_dir}: its config (hash {manifest['config_hash']}) differs from this one "
-                f"({config_hash}); a run is resumed only with its own config"
-            )
-        if writer:
-            layout = manifest.get("layout", layout)
-            if "per_device" not in layout:
-                raise ConfigError(
-                    f"{run_dir}: started by an older absynth (a reference pass and a main "
-                    "pass); it cannot be resumed by this one: run the sweep again"
-                )
-        if jax.process_count() > 1:
-            layout = multihost_utils.broadcast_one_to_all(json.dumps(layout))
-        manifest["status"] = "running"
-        manifest.setdefault("resumed", []).append(
-            {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "devices": rundir.device_names(devices)}
-        )
-    else:
-        manifest = rundir.new_manifest("sweep", spec, devices, config_hash)
     trials = protocol_config.trials(spec.protocol, 1)[0] if spec.protocol else None
-    manifest.update(
+    fields = dict(
         rollouts=plan.n_points,
         references=plan.n_refs,
         trials_per_point=1 if trials is None else len(trials.k),  # practice trials included
@@ -418,10 +394,49 @@ def _start_manifest(spec, plan, run_dir, resume, writer, devices, layout):
         process_count=jax.process_count(),
         dropped_targets=[{"offset": t, "reason": r} for t, r in plan.dropped],
     )
+    if not resume:
+        if not writer:
+            return fields, layout
+        manifest = rundir.start(
+            run_dir,
+            "sweep",
+            name=spec.name,
+            seed=spec.run["seed"],
+            config_hash=config_hash,
+            config=spec.effective,
+            devices=devices,
+            resumable=True,
+            hold=held,
+            **fields,
+        )
+        rundir.atomic_write_json(run_dir / "plan.json", plan_summary(plan, layout))
+        return manifest, layout
+    if writer:
+        rundir.prepare_run_dir(run_dir, resume=True)
+    manifest = rundir.read_manifest(run_dir) if writer else {"config_hash": config_hash}
+    if manifest["config_hash"] != config_hash:
+        raise ConfigError(
+            f"{run_dir}: its config (hash {manifest['config_hash']}) differs from this one "
+            f"({config_hash}); a run is resumed only with its own config"
+        )
+    if writer:
+        layout = manifest.get("layout", layout)
+        if "per_device" not in layout:
+            raise ConfigError(
+                f"{run_dir}: started by an older absynth (a reference pass and a main "
+                "pass); it cannot be resumed by this one: run the sweep again"
+            )
+    if jax.process_count() > 1:
+        layout = multihost_utils.broadcast_one_to_all(json.dumps(layout))
+    manifest["status"] = "running"
+    manifest.setdefault("resumed", []).append(
+        {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "devices": rundir.device_names(devices)}
+    )
+    manifest.update(fields | {"layout": layout})
     if writer:
         rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(spec.effective))
         rundir.atomic_write_json(run_dir / "plan.json", plan_summary(plan, layout))
-        rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+        rundir.write_manifest(run_dir, manifest)
     return manifest, layout
 
 

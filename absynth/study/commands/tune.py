@@ -51,7 +51,7 @@ from absynth.sim import batch, controller, metrics, protocol
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.numerics import safe_norm
-from absynth.store import rundir, tomlfile
+from absynth.store import rundir
 from absynth.study.commands import optim
 from absynth.study.commands.progress import Progress
 from absynth.study.config import grid, protocol_config, tune_config
@@ -334,18 +334,20 @@ def run(spec, run_dir: Path, stream=None, check=None) -> Path:
         raise ConfigError("this config has no [tune] section: nothing is free")
     rundir.check_run_dir(Path(run_dir), resume=False, resumable=False)
     problem = Problem(spec, check=check)  # its plan's checks refuse before anything is written
-    rundir.prepare_run_dir(Path(run_dir), resume=False, resumable=False)
     run_dir = Path(run_dir)
     t = spec.tune
-    manifest = rundir.new_manifest("tune", spec)
-    manifest.update(
+    manifest = rundir.start(
+        run_dir,
+        "tune",
+        name=spec.name,
+        seed=spec.run["seed"],
+        config_hash=spec.config_hash(),
+        config=spec.effective,
         gradient=problem.mode,
         free=t["free"],
         batch=problem.plan.n_points,
         dropped_targets=[{"offset": o, "reason": r} for o, r in problem.plan.dropped],
     )
-    rundir.atomic_write_text(run_dir / "config.toml", tomlfile.dumps(spec.effective))
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
     s = problem.schedule
     rows = (
         f"{problem.plan.n_points} reaches"
@@ -382,7 +384,7 @@ def run(spec, run_dir: Path, stream=None, check=None) -> Path:
         tuned=param_columns(final),
         rejected_steps=sum(1 - r["accepted"] for r in rows),
     )
-    rundir.atomic_write_json(run_dir / "manifest.json", manifest)
+    rundir.write_manifest(run_dir, manifest)
     print(summary(rows, holdout, run_dir), file=stream)
     return run_dir
 

@@ -50,11 +50,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+import absynth
 from absynth.study.config import sweep_file
 from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
 # Where the shipped experiments live (a source checkout, as sweeps/).
-EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+EXPERIMENTS = absynth.CHECKOUT / "experiments"
 SEED = {"healthy": "crocher_seed.toml", "patient": "crocher_patient.toml"}
 
 TOP_KEYS = ("experiment", "run", "subject", "plant", "sim", "targets", "blocks", "claims")
