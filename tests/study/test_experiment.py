@@ -10,7 +10,7 @@ import pytest
 import xarray as xr
 from conftest import PAPER_POINTINGS, PAPER_PRACTICE, run_cli  # noqa: E402
 
-from absynth.study.analysis import claims, identify
+from absynth.study.analysis import claims, claims_text, identify
 from absynth.study.config import experiment_file
 from absynth.study.config.schema import ConfigError
 
@@ -51,7 +51,7 @@ def _set(path, value):
         (_set(["blocks", 3, "C"], [[0, 1, 0]]), "blocks[3].C"),
         (_set(["blocks", 4, "trials"], 0), "blocks[4].trials"),
         (_set(["blocks", 0, "identify"], False), "blocks"),
-        (_set(["experiment", "imposed"], "mode 9"), "experiment_file.imposed"),
+        (_set(["experiment", "imposed"], "mode 9"), "experiment.imposed"),
         (_set(["claims", 3, "check"], "improves"), "claims[3].check"),
         (_set(["claims", 3, "block"], "mode 9"), "claims[3].block"),
         (_set(["claims", 4, "margin"], "a quarter"), "claims[4].margin"),
@@ -74,7 +74,7 @@ def test_a_malformed_experiment_is_refused_naming_the_key(mutate, names):
 
 
 def test_overrides_reach_blocks_and_refuse_the_controller():
-    exp = experiment_file.load(SEED, ["blocks.mode 3.k=2", "experiment_file.familiarisation=3"])
+    exp = experiment_file.load(SEED, ["blocks.mode 3.k=2", "experiment.familiarisation=3"])
     assert exp.block("mode 3").k == 2.0 and exp.block("mode 2").familiarisation == 3
     with pytest.raises(ConfigError, match="blocks set the controller"):
         experiment_file.load(SEED, ["controller.k=2"])
@@ -114,8 +114,8 @@ def test_only_tests_are_counted_and_the_rest_is_listed_apart():
     line = claims.summary_line(table)
     assert line.startswith("2 reproduced, 1 differs from the source, 0 not testable (of 3 tests)")
     assert "1 of 2 predictions hold" in line and "1 calibration (1 met), 2 by construction" in line
-    counted = claims.claims_table(table)[2:]
-    apart = claims.apart_table(table)[5:]  # after the heading and the table head
+    counted = claims_text.claims_table(table)[2:]
+    apart = claims_text.apart_table(table)[5:]  # after the heading and the table head
     assert len(counted) == 5 and len(apart) == 3
     assert not any("calibration" in r or "by construction" in r for r in counted)
     # The seed's file: the healthy synergy is a calibration to mode 1, and says so.
@@ -244,7 +244,7 @@ def control_run(tmp_path_factory):
         [
             f"run.repetitions={PAPER_POINTINGS}",
             "sim.duration=1.5",
-            f"experiment_file.familiarisation={PAPER_PRACTICE}",
+            f"experiment.familiarisation={PAPER_PRACTICE}",
         ],
     )
     out = tmp_path_factory.mktemp("control") / "run"
@@ -270,7 +270,7 @@ def test_the_seed_command_is_the_seed_file(paper_run, tmp_path):
         [
             f"run.repetitions={PAPER_POINTINGS}",
             "sim.duration=1.5",
-            f"experiment_file.familiarisation={PAPER_PRACTICE}",
+            f"experiment.familiarisation={PAPER_PRACTICE}",
             f"blocks.wash-out.trials={PAPER_PRACTICE + PAPER_POINTINGS}",
         ],
     )

@@ -8,7 +8,7 @@ import xarray as xr
 from conftest import PAPER_POINTINGS as POINTINGS  # noqa: E402
 from conftest import PAPER_PRACTICE  # noqa: E402
 
-from absynth.study.analysis import claims
+from absynth.study.analysis import checks, claims
 from absynth.study.commands import experiment
 from absynth.study.config import experiment_file
 from absynth.study.config.schema import ConfigError
@@ -95,7 +95,7 @@ def test_the_subject_learns_across_the_protocols_trials(paper_run):
     assert set(manifest["learning"]) == set(blocks) | {"after_effects"}
     windows = manifest["learning"]["after_effects"]["blocks"]["wash-out"]
     assert set(windows) == {"first 3", "rest"}
-    assert all(w["direction"] in claims.DIRECTIONS for w in windows.values())
+    assert all(w["direction"] in checks.DIRECTIONS for w in windows.values())
     assert "## Learning across trials" in (paper_run / "claims.md").read_text()
 
 

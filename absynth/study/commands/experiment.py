@@ -27,7 +27,15 @@ from absynth.sim import batch, controller, learning, metrics
 from absynth.sim import plant as plant_lib
 from absynth.sim import protocol as trials_lib
 from absynth.store import datasets, rundir
-from absynth.study.analysis import claims, identify, reachability, stats, variability
+from absynth.study.analysis import (
+    checks,
+    claims,
+    claims_text,
+    identify,
+    reachability,
+    stats,
+    variability,
+)
 from absynth.study.config import experiment_file, grid, sweep_file
 from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import sim_config
@@ -343,11 +351,11 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
         target_sets=exp.target_sets,
     )
     table = claims.claims(data, exp.claims)
-    text = claims.claims_markdown(table, data, ident, n, geometry, exp)
+    text = claims_text.claims_markdown(table, data, ident, n, geometry, exp)
     predictions = learning_predictions(curves, imposed_C, first.name, releases(exp))
-    text += claims.learning_markdown(predictions, exp)
+    text += claims_text.learning_markdown(predictions, exp)
     if subject_name == "patient":
-        text += claims.patient_predictions(protocol, values, covs, outs)
+        text += claims_text.patient_predictions(protocol, values, covs, outs)
     rundir.atomic_write_text(run_dir / "claims.md", text)
     manifest.update(
         status="complete",
@@ -565,7 +573,7 @@ def learning_predictions(curves, imposed_C, baseline, releases=None) -> dict:
             "cuff_force_first_N": ends(b.cuff_force)[0],
             "cuff_force_last_N": ends(b.cuff_force)[1],
         }
-    base = claims._window(curves, baseline, None, None)
+    base = checks._window(curves, baseline, None, None)
     after = {}
     for name in names:
         trials = int((curves.block == name).sum())
@@ -574,7 +582,7 @@ def learning_predictions(curves, imposed_C, baseline, releases=None) -> dict:
             continue  # a paired block (its practice comes first) or a field's block
         windows = {}
         for label, (lo, hi) in (("first 3", (0, 3)), ("rest", (3, trials))):
-            w = claims._window(curves, name, (lo, hi), None)
+            w = checks._window(curves, name, (lo, hi), None)
             if w.shape[-1] == 0:
                 continue
             e = stats.welch(base, w)
@@ -584,7 +592,7 @@ def learning_predictions(curves, imposed_C, baseline, releases=None) -> dict:
                 "low": None if not e.testable else e.low,
                 "high": None if not e.testable else e.high,
                 "n": e.n,
-                "direction": claims.direction_of(e),
+                "direction": checks.direction_of(e),
             }
         after[name] = windows
     out["after_effects"] = {

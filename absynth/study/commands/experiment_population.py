@@ -26,7 +26,14 @@ import numpy as np
 from absynth.sim import batch, controller, metrics
 from absynth.sim import plant as plant_lib
 from absynth.store import datasets, rundir
-from absynth.study.analysis import claims, identify, reachability, stats, variability
+from absynth.study.analysis import (
+    claims,
+    claims_text,
+    identify,
+    reachability,
+    stats,
+    variability,
+)
 from absynth.study.commands import experiment
 from absynth.study.config import experiment_file, grid
 from absynth.study.config.schema import ConfigError
@@ -382,12 +389,12 @@ def claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp) -> str:
         "",
         f"**On subject means: {claims.summary_line(table)}.**",
         "",
-        f"{claims._sentence(exp.description)}. Protocol: {exp.source}. Each subject ran "
+        f"{claims_text._sentence(exp.description)}. Protocol: {exp.source}. Each subject ran "
         "the whole experiment "
         f"({n_pointings} pointings per paired block, practice, every block of trials), "
         "learning across its trials. 'simulated' and the verdict are computed on subject "
         "means (each subject's mean over its pointings is one observation), paired across "
-        f"the {n_subjects} subjects, with the thresholds of {claims.experiment_file(exp)}; "
+        f"the {n_subjects} subjects, with the thresholds of {claims_text.experiment_file(exp)}; "
         "'share' is the "
         "number of subjects for whom the claim holds on their own pointings, of those for "
         "whom it is testable. Only tests are counted; calibrations and by-construction rows "
@@ -407,10 +414,10 @@ def claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp) -> str:
         "",
         "Mean (SD) over subjects of each subject's mean:",
         "",
-    ] + claims.per_mode_table(p)
+    ] + claims_text.per_mode_table(p)
     lines += ["", "## Claims", ""]
-    lines += claims.claims_table(table, "simulated (subject means)", share=True)
-    lines += claims.apart_table(table, share=True)
+    lines += claims_text.claims_table(table, "simulated (subject means)", share=True)
+    lines += claims_text.apart_table(table, share=True)
     sub = ds.coords
     lines += [
         "",

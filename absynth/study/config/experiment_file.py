@@ -33,7 +33,7 @@
     [[claims]]
     claim = "mode 3 imposes its C"
     kind = "test"            # test | prediction | calibration | by construction
-    check = "imposes"        # absynth.study.claims.CHECKS, with its parameters
+    check = "imposes"        # absynth.study.analysis.checks.CHECKS, with its parameters
     provenance = "..."       # where the claim and its threshold come from
 
 A block without ``trials`` is paired: ``familiarisation`` practice trials in its
@@ -194,12 +194,12 @@ def parse(raw: dict, overrides=(), path="<experiment>") -> Experiment:
         imposed=imposed,
         effective=raw,
     )
-    from absynth.study.analysis import claims
+    from absynth.study.analysis import checks
 
     given = raw.get("claims", [])
     if not (isinstance(given, list) and all(isinstance(c, dict) for c in given)):
         raise ConfigError("claims: an array of tables, [[claims]] with claim, kind, check")
-    checked = tuple(claims.validate(c, f"claims[{i}]", exp) for i, c in enumerate(given))
+    checked = tuple(checks.validate(c, f"claims[{i}]", exp) for i, c in enumerate(given))
     return exp._replace(claims=checked)
 
 

@@ -1,0 +1,488 @@
+"""The checks a claim can name (``CHECKS``), one function each, and their parameters.
+
+Each check takes the ``claims.Protocol`` of a run and the claim's parameters and
+returns ``(ok, testable, what it measured)``: a directional effect with its 95 %
+interval, an equivalence test with its margin, a signed shift. ``validate`` refuses a
+claim's parameters before any work, in the one-line errors of a config.
+"""
+
+import numpy as np
+
+from absynth.sim import metrics
+from absynth.study.analysis import identify, stats
+
+DIRECTIONS = ("toward C", "away from C", "none")
+
+
+def slope_r2(cov, pair):
+    """Regression of qdot_j on qdot_i (1-based pair) from covariances (..., 4, 4)."""
+    i, j = pair[0] - 1, pair[1] - 1
+    cov = np.asarray(cov, float)
+    return cov[..., i, j] / cov[..., i, i], cov[..., i, j] ** 2 / (cov[..., i, i] * cov[..., j, j])
+
+
+def _two_joint(c):
+    """The pair (1-based) and slope of a two-joint coupling row, else None."""
+    c = np.asarray(c, float)
+    nz = np.flatnonzero(np.abs(c) > 1e-12)
+    if len(nz) != 2:
+        return None
+    i, j = nz
+    return (int(i) + 1, int(j) + 1), float(-c[i] / c[j])
+
+
+def identifiability_text(ident: dict) -> str:
+    """``reachability.identifiability`` in words: what the pair ranking can resolve here."""
+    pairs = " and ".join(f"q{i}-q{j}" for i, j in ident["runner_up"])
+    return (
+        f"held exactly, this reach leaves the runner-up {pairs} at r2 "
+        f"{ident['runner_up_r2']:.3f}: dispersion that costs the pair more than "
+        f"{ident['margin']:.3f} of r2 (and leaves them as they are) makes one of them the "
+        "most linear"
+    )
+
+
+def identifies(p, c):
+    """The identifying block's most linear pair is ``pair`` (or the subject's built-in
+    coupling), its pooled slope within ``tolerance`` of ``slope``."""
+    pair = tuple(p.identified["pair"])
+    block = c["block"]
+    if c["pair"] == "built-in":
+        built = None if p.built_in is None else _two_joint(p.built_in)
+        if built is None:
+            return (
+                "the subjects' built-in couplings differ (or join more than two joints): "
+                "see the share of subjects",
+                "-",
+                False,
+                False,
+            )
+        ref_pair, ref_slope = built
+    else:
+        ref_pair, ref_slope = tuple(c["pair"]), float(c["slope"])
+    slopes, _ = slope_r2(p.per_pointing[block], ref_pair)
+    e = stats.mean_interval(slopes)
+    best_slope, _ = slope_r2(p.covs[block], ref_pair)
+    tol = c["tolerance"]
+    ok = pair == ref_pair and abs(best_slope - ref_slope) <= tol * abs(ref_slope)
+    held = ""
+    if c["pair"] == "built-in" and p.identifiability and p.identifiability["margin"] is not None:
+        held = "; " + identifiability_text(p.identifiability)
+    numbers = (
+        f"most linear pair q{pair[0]}-q{pair[1]} (r2 {p.identified['r2']:.3f}); "
+        f"q{ref_pair[0]}-q{ref_pair[1]} slope pooled {best_slope:.3f}, per {p.unit} "
+        f"{e.text()}{held}"
+    )
+    test = (
+        f"the most linear pair is q{ref_pair[0]}-q{ref_pair[1]} and its pooled slope is within "
+        f"{tol:.0%} of {ref_slope:.3g}"
+    )
+    return numbers, test, ok, True
+
+
+def variance_structure(p, c):
+    """Across the pointings the joints vary more along the uncontrolled manifold than
+    across it: R_V's interval above ``ratio`` (Scholz & Schoener 1999)."""
+    u = (p.ucm or {}).get(c["block"])
+    if u is None:
+        return "not computed", "-", False, False
+    testable = u["low"] is not None and np.isfinite(u["low"])
+    over = "pointings (bootstrap)" if p.unit == "pointing" else "subjects (t)"
+
+    def num(x):
+        return "-" if x is None else f"{x:.3g}"
+
+    others = ", ".join(f"{m} {num(v['r_v'])}" for m, v in p.ucm.items() if m != c["block"])
+    numbers = (
+        f"R_V = V_UCM / V_ORT per degree of freedom {num(u['r_v'])} [{num(u['low'])}, "
+        f"{num(u['high'])}] over {u['n']} {over}; V_UCM {u['v_ucm']:.3g}, V_ORT "
+        f"{u['v_ort']:.3g} rad2, 10-100 % of the reach; R_V in the other modes: {others}"
+    )
+    test = f"the {stats.CONFIDENCE:.0%} interval of R_V lies above {c['ratio']:g}"
+    return numbers, test, testable and u["low"] > c["ratio"], testable
+
+
+def more_linear(p, c):
+    """The identified pair's r2 rises from ``baseline`` to ``block``."""
+    pair = tuple(p.identified["pair"])
+    _, r1 = slope_r2(p.per_pointing[c["baseline"]], pair)
+    _, r2 = slope_r2(p.per_pointing[c["block"]], pair)
+    e = stats.paired(r1, r2)
+    numbers = (
+        f"q{pair[0]}-q{pair[1]} per-{p.unit} r2 {np.mean(r1):.3f} -> {np.mean(r2):.3f}, "
+        f"change {e.text()}"
+    )
+    test = f"the {stats.CONFIDENCE:.0%} interval of the r2 change lies above 0"
+    return numbers, test, e.testable and e.low > 0, e.testable
+
+
+def other_pairs_unchanged(p, c):
+    """Every other pair's slope is equivalent between ``baseline`` and ``block`` (TOST,
+    margin ``margin`` of |baseline slope| + 0.1)."""
+    pair = tuple(p.identified["pair"])
+    worst, all_ok, testable = None, True, True
+    for i, j in identify.PAIRS:
+        q = (i + 1, j + 1)
+        if q == pair:
+            continue
+        s1, _ = slope_r2(p.per_pointing[c["baseline"]], q)
+        s2, _ = slope_r2(p.per_pointing[c["block"]], q)
+        margin = c["margin"] * (abs(np.mean(s1)) + 0.1)
+        ok, e = stats.tost(s1, s2, margin)
+        all_ok &= ok
+        testable &= e.testable
+        size = max(abs(e.low), abs(e.high)) / margin if e.testable else np.inf
+        if worst is None or size > worst[1]:
+            worst = (q, size, e, margin)
+    q, _, e, margin = worst
+    numbers = (
+        f"least equivalent: q{q[0]}-q{q[1]} slope change, 90 % interval [{e.low:.3g}, "
+        f"{e.high:.3g}] against +-{margin:.3g}"
+    )
+    test = (
+        f"TOST: every other pair's slope change within +-{c['margin']:.0%} of "
+        "(|baseline slope| + 0.1)"
+    )
+    return numbers, test, all_ok, testable
+
+
+def _metric(p, mode, name):
+    v = p.values[mode]
+    if name == "cuff_force":  # upper + wrist
+        return np.asarray(v["cuff_force_upper"], float) + np.asarray(v["cuff_force_wrist"], float)
+    if name == "abs_power":
+        return np.abs(np.asarray(v["mean_power"], float))
+    if name == "residual_imposed":
+        return np.asarray(p.residual_of[(mode, p.imposed)], float)
+    return np.asarray(v[name], float)
+
+
+def _unit(name):
+    return {"cuff_force": "N", "abs_power": "W", "residual_imposed": "-"}.get(
+        name, metrics.METRICS[name].unit if name in metrics.METRICS else "-"
+    )
+
+
+def larger(p, c):
+    """``metric`` in ``block`` exceeds ``baseline``'s by more than ``share`` of it."""
+    a, b = _metric(p, c["baseline"], c["metric"]), _metric(p, c["block"], c["metric"])
+    e = stats.paired(a, b)
+    u = _unit(c["metric"])
+    numbers = (
+        f"{c['metric']}: {c['baseline']} {np.mean(a):.3g} {u}, {c['block']} {np.mean(b):.3g} {u}; "
+        f"{c['block']} - {c['baseline']} {e.text(u)}"
+    )
+    test = (
+        f"the {stats.CONFIDENCE:.0%} interval lies above {c['share']:.0%} of {c['baseline']}'s mean"
+    )
+    return numbers, test, e.testable and e.low > c["share"] * np.mean(a), e.testable
+
+
+def smaller(p, c):
+    """``metric`` in ``block`` is under ``share`` of ``baseline``'s, the fall's interval
+    above 0."""
+    a, b = _metric(p, c["baseline"], c["metric"]), _metric(p, c["block"], c["metric"])
+    e = stats.paired(b, a)  # the fall
+    u = _unit(c["metric"])
+    ratio = np.mean(b) / np.mean(a)
+    numbers = (
+        f"{c['metric']}: {c['baseline']} {np.mean(a):.3g} {u}, {c['block']} {np.mean(b):.3g} {u} "
+        f"(ratio {ratio:.2f}); fall {e.text(u)}"
+    )
+    test = f"{c['block']} < {c['share']:.0%} of {c['baseline']} and the fall's interval above 0"
+    return numbers, test, e.testable and e.low > 0 and ratio < c["share"], e.testable
+
+
+def zero(p, c):
+    """``metric`` is exactly 0 in ``block`` (a field that is off)."""
+    x = _metric(p, c["block"], c["metric"])
+    return (
+        f"max |{c['metric']}| over the {p.unit}s {np.max(np.abs(x)):.3g}",
+        "= 0",
+        bool(np.all(x == 0)),
+        True,
+    )
+
+
+def unchanged(p, c):
+    """``metric`` in every paired block (or ``blocks``) is equivalent to ``baseline``'s
+    (TOST, margin ``margin`` of its mean)."""
+    name, base = c["metric"], c["baseline"]
+    x1 = _metric(p, base, name)
+    others = c.get("blocks") or [m[0] for m in p.modes if m[0] != base]
+    worst, all_ok, testable = None, True, True
+    margin = c["margin"] * abs(np.mean(x1))
+    for m in others:
+        ok, e = stats.tost(x1, _metric(p, m, name), margin)
+        all_ok &= ok
+        testable &= e.testable
+        size = max(abs(e.low), abs(e.high)) if e.testable else np.inf
+        if worst is None or size > worst[1]:
+            worst = (m, size, e)
+    m, _, e = worst
+    u = _unit(name)
+    numbers = (
+        f"{name} {base} {np.mean(x1):.3g} {u}; "
+        + ", ".join(f"{o} {np.mean(_metric(p, o, name)) - np.mean(x1):+.3g}" for o in others)
+        + f"; least equivalent {m}, 90 % interval [{e.low:.3g}, {e.high:.3g}] {u}"
+    )
+    test = f"TOST: every block within +-{c['margin']:.0%} of {base}'s mean (+-{margin:.3g} {u})"
+    return numbers, test, all_ok, testable
+
+
+def below(p, c):
+    """``metric``'s upper bound is under ``threshold`` in every paired block (or
+    ``blocks``)."""
+    name = c["metric"]
+    base = c.get("baseline")
+    others = c.get("blocks") or [m[0] for m in p.modes if m[0] != base]
+    devs = {m: stats.mean_interval(_metric(p, m, name)) for m in others}
+    worst = max(devs, key=lambda k: devs[k].high if devs[k].testable else np.inf)
+    u = _unit(name)
+    scale, shown = (1e3, "mm") if u == "m" else (1.0, u)
+    numbers = (
+        ", ".join(f"{k} {d.mean * scale:.3g} {shown}" for k, d in devs.items())
+        + f"; largest upper bound {worst}, {devs[worst].high * scale:.3g} {shown}"
+    )
+    test = f"every block's {stats.CONFIDENCE:.0%} upper bound < {c['threshold'] * scale:g} {shown}"
+    ok = all(d.testable and d.high < c["threshold"] for d in devs.values())
+    return numbers, test, ok, all(d.testable for d in devs.values())
+
+
+def imposes(p, c):
+    """``block`` removes more than ``reduction`` of ``baseline``'s residual of its C, and
+    (a two-joint C) moves that pair's slope at least ``slope_share`` of the way."""
+    base, block = c["baseline"], c["block"]
+    C = p.C_of(block)
+    r1, r3 = (np.asarray(p.residual_of[(m, block)], float) for m in (base, block))
+    e3 = stats.paired(r3, r1)  # the reduction, > 0 when the block imposes its C
+    target = _two_joint(C[0])
+    slope_text, slope_ok = "", True
+    share_goal = c.get("slope_share")
+    if target is not None and C.shape[0] == 1 and share_goal is not None:
+        pair, goal = target
+        s1, _ = slope_r2(p.covs[base], pair)
+        s3, _ = slope_r2(p.covs[block], pair)
+        share = (s3 - s1) / (goal - s1)
+        slope_ok = share >= share_goal
+        slope_text = (
+            f"; q{pair[0]}-q{pair[1]} slope {s1:.3f} -> {s3:.3f}, {share:.0%} of the way to "
+            f"{goal:.3g}"
+        )
+    numbers = (
+        f"residual of C = {np.round(C, 3).tolist()}: {np.mean(r1):.3f} ({base}) -> "
+        f"{np.mean(r3):.3f} ({block}), reduction {e3.text()}{slope_text}"
+    )
+    test = f"the reduction's interval lies above {c['reduction']:.0%} of {base}'s residual" + (
+        f" and the slope moves >= {share_goal:.0%} of the way" if slope_text else ""
+    )
+    ok = e3.testable and e3.low > c["reduction"] * np.mean(r1) and slope_ok
+    return numbers, test, ok, e3.testable
+
+
+def keeps_imposition(p, c):
+    """``block`` (same C as ``against``) gives back less than ``gives_back`` of
+    ``against``'s reduction of ``baseline``'s residual (upper bound)."""
+    r1, r3, r4 = (
+        np.asarray(p.residual_of[(m, c["against"])], float)
+        for m in (c["baseline"], c["against"], c["block"])
+    )
+    keeps = stats.paired(r3, r4)  # residual given back (< 0: imposes more)
+    allowed = c["gives_back"] * max(np.mean(r1) - np.mean(r3), 0.0)
+    numbers = (
+        f"residual {c['baseline']} {np.mean(r1):.3f}, {c['against']} {np.mean(r3):.3f}, "
+        f"{c['block']} {np.mean(r4):.3f}; {c['block']} - {c['against']} {keeps.text()}"
+    )
+    test = (
+        f"{c['block']} gives back < {c['gives_back']:.0%} of {c['against']}'s reduction "
+        f"(upper bound < {allowed:.3g})"
+    )
+    return numbers, test, keeps.testable and keeps.high < allowed, keeps.testable
+
+
+def _window(curves, block, trials, points):
+    """The shift toward C of a block's recorded trials in ``trials`` ([start, stop) of the
+    block, None: all), at ``points`` (None: all): (trials,) or (subjects, trials)."""
+    sel = (curves.block == block) & curves.recorded
+    x = curves.shift_toward_C.where(sel, drop=True)
+    idx = np.arange(x.sizes["trial"])
+    lo, hi = (0, len(idx)) if trials is None else trials
+    keep = (idx >= lo) & (idx < hi)
+    if points is not None:
+        tg = curves.target.where(sel, drop=True).values
+        tg = tg[0] if tg.ndim == 3 else tg  # the same targets for every subject
+        keep &= np.any(np.all(np.isclose(tg[:, None, :], points[None], atol=1e-9), -1), -1)
+    return np.asarray(x.values)[..., keep]
+
+
+def shift(p, c):
+    """The shift toward the imposed C over a window of ``block``'s trials (at a target set),
+    signed by the interval of its difference from ``baseline``'s recorded trials: toward
+    C, away from C or none; ``expect`` is the claim's direction."""
+    if p.curves is None:
+        return "no learning curves", "-", False, False
+    points = None if c.get("targets") is None else p.target_sets[c["targets"]]
+    w = _window(p.curves, c["block"], c.get("trials"), points)
+    b = _window(p.curves, c["baseline"], None, None)
+    where = (
+        f"{c['block']}"
+        + (f" trials {c['trials'][0] + 1}-{c['trials'][1]}" if c.get("trials") else "")
+        + (f" at the {c['targets']} targets" if c.get("targets") else "")
+    )
+    if w.ndim == 2:  # subjects: each subject's mean is one observation, paired
+        e = stats.paired(np.nanmean(b, -1), np.nanmean(w, -1))
+        over = f"over {e.n} subjects"
+    else:
+        e = stats.welch(b, w)
+        over = f"{np.size(w)} trials against {np.size(b)}"
+    direction = direction_of(e)
+    numbers = f"{where}: shift toward C {e.text()} ({over}): {direction}"
+    test = (
+        f"the {stats.CONFIDENCE:.0%} interval of the shift minus {c['baseline']}'s is "
+        + {"toward C": "above 0", "away from C": "below 0", "none": "around 0"}[c["expect"]]
+        + (f", its mean at least {c['at_least']:g}" if c.get("at_least") is not None else "")
+    )
+    ok = direction == c["expect"]
+    if c.get("at_least") is not None:
+        ok &= abs(e.mean) >= c["at_least"]
+    return numbers, test, e.testable and ok, e.testable
+
+
+def direction_of(e) -> str:
+    """Toward C, away from C, or none: the side of 0 the effect's interval lies on."""
+    if not e.testable:
+        return "not testable"
+    return "toward C" if e.low > 0 else "away from C" if e.high < 0 else "none"
+
+
+# name -> (function, required parameters, optional ones); a parameter's kind says how
+# it is checked: a paired block, a block of any kind, a number, a metric, ...
+CHECKS = {
+    "identifies": (
+        identifies,
+        {"block": "paired", "pair": "pair", "tolerance": "share"},
+        {"slope": "number"},
+    ),
+    "variance_structure": (variance_structure, {"block": "paired", "ratio": "number"}, {}),
+    "more_linear": (more_linear, {"baseline": "paired", "block": "paired"}, {}),
+    "other_pairs_unchanged": (
+        other_pairs_unchanged,
+        {"baseline": "paired", "block": "paired", "margin": "share"},
+        {},
+    ),
+    "larger": (
+        larger,
+        {"metric": "metric", "baseline": "paired", "block": "paired", "share": "share"},
+        {},
+    ),
+    "smaller": (
+        smaller,
+        {"metric": "metric", "baseline": "paired", "block": "paired", "share": "share"},
+        {},
+    ),
+    "zero": (zero, {"metric": "metric", "block": "paired"}, {}),
+    "unchanged": (
+        unchanged,
+        {"metric": "metric", "baseline": "paired", "margin": "share"},
+        {"blocks": "paired list"},
+    ),
+    "below": (
+        below,
+        {"metric": "metric", "threshold": "number"},
+        {"baseline": "paired", "blocks": "paired list"},
+    ),
+    "imposes": (
+        imposes,
+        {"baseline": "paired", "block": "paired", "reduction": "share"},
+        {"slope_share": "share"},
+    ),
+    "keeps_imposition": (
+        keeps_imposition,
+        {"baseline": "paired", "against": "paired", "block": "paired", "gives_back": "share"},
+        {},
+    ),
+    "shift": (
+        shift,
+        {"block": "block", "baseline": "paired", "expect": "direction"},
+        {"trials": "window", "targets": "target set", "at_least": "share"},
+    ),
+}
+
+
+METRIC_WORDS = ("cuff_force", "abs_power", "residual_imposed")
+
+
+def validate(c: dict, where: str, exp) -> dict:
+    """A claim of an experiment file, checked against its blocks (one-line errors)."""
+    from absynth.study.config.schema import ConfigError, is_int, is_number, unknown
+
+    check = c.get("check")
+    if check not in CHECKS:
+        raise ConfigError(unknown(f"{where}.check = {check!r}", list(CHECKS), "check"))
+    _, required, optional = CHECKS[check]
+    allowed = (
+        set(required)
+        | set(optional)
+        | {"claim", "kind", "check", "provenance", "calibrates", "reason"}
+    )
+    for key in c:
+        if key not in allowed:
+            raise ConfigError(unknown(f"{where}.{key}", sorted(allowed)))
+    for key in ("claim", "provenance"):
+        if not (isinstance(c.get(key), str) and c[key]):
+            raise ConfigError(f"{where}.{key}: required, a non-empty string")
+    kind = c.get("kind")
+    if kind not in ("test", "prediction", "calibration", "by construction"):
+        raise ConfigError(
+            f"{where}.kind = {kind!r}: one of 'test', 'prediction', 'calibration', "
+            "'by construction'"
+        )
+    if kind == "calibration" and not isinstance(c.get("calibrates"), str):
+        raise ConfigError(f"{where}.calibrates: a calibration says which default it calibrates")
+    if kind == "by construction" and not isinstance(c.get("reason"), str):
+        raise ConfigError(f"{where}.reason: a by-construction row says why it cannot fail")
+    paired = [b.name for b in exp.paired]
+    names = [b.name for b in exp.blocks]
+    for key in required:
+        if key not in c:
+            raise ConfigError(f"{where}.{key}: required by check {check!r}")
+    for key, what in (required | optional).items():
+        if key not in c:
+            continue
+        v = c[key]
+        bad = None
+        if what == "paired" and v not in paired:
+            bad = "a paired block, one of " + ", ".join(map(repr, paired))
+        elif what == "paired list" and not (isinstance(v, list) and all(x in paired for x in v)):
+            bad = "a list of paired blocks, of " + ", ".join(map(repr, paired))
+        elif what == "block" and v not in names:
+            bad = "a block, one of " + ", ".join(map(repr, names))
+        elif what == "number" and not is_number(v):
+            bad = "a number"
+        elif what == "share" and not (is_number(v) and v >= 0):
+            bad = "a number >= 0 (a share: 0.1 is 10 %)"
+        elif what == "pair" and not (
+            v == "built-in"
+            or (
+                isinstance(v, list)
+                and len(v) == 2
+                and all(is_int(x) and 1 <= x <= 4 for x in v)
+                and v[0] < v[1]
+            )
+        ):
+            bad = '"built-in" or two joints [i, j], 1 <= i < j <= 4'
+        elif what == "metric" and v not in METRIC_WORDS + metrics.METRIC_NAMES:
+            bad = "a metric, one of " + ", ".join(METRIC_WORDS + tuple(metrics.METRIC_NAMES))
+        elif what == "direction" and v not in DIRECTIONS:
+            bad = "one of " + ", ".join(map(repr, DIRECTIONS))
+        elif what == "window" and not (
+            isinstance(v, list) and len(v) == 2 and all(is_int(x) for x in v) and 0 <= v[0] < v[1]
+        ):
+            bad = "[start, stop): trials of the block, 0-based, start < stop"
+        elif what == "target set" and v not in exp.target_sets:
+            bad = "a target set, one of " + ", ".join(map(repr, exp.target_sets))
+        if bad:
+            raise ConfigError(f"{where}.{key} = {v!r}: {bad}")
+    if check == "identifies" and c["pair"] != "built-in" and "slope" not in c:
+        raise ConfigError(f"{where}.slope: required where pair is two joints")
+    return dict(c)
