@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import absynth
+from absynth.store import tomlfile
 
 
 def atomic_write_bytes(path: Path, data: bytes):
@@ -239,8 +240,6 @@ def start(
 
     Returns the manifest, for the command to complete and ``write_manifest`` again.
     """
-    from absynth.store import tomlfile
-
     run_dir = Path(run_dir)
     prepare_run_dir(run_dir, resume=resume, resumable=resumable)
     if hold is not None:

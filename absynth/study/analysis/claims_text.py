@@ -6,6 +6,7 @@ import numpy as np
 
 from absynth.sim import metrics
 from absynth.study.analysis import checks, claims, identify, stats
+from absynth.study.config import experiment_file
 
 
 def per_mode_table(p: claims.Protocol) -> list:
@@ -115,7 +116,7 @@ def claims_markdown(table, p: claims.Protocol, ident, n, geometry, exp) -> str:
         f"{_sentence(exp.description)}. Protocol: {exp.source}. Every verdict below is "
         "computed from the simulated numbers (absynth/study/analysis/claims.py) with the claims "
         "of the "
-        f"experiment file ({experiment_file(exp)}), their thresholds fixed before the run: "
+        f"experiment file ({file_of(exp)}), their thresholds fixed before the run: "
         "effects are paired "
         f"differences over the pointings with {stats.CONFIDENCE:.0%} intervals (t) and "
         "Wilcoxon p; 'unchanged' claims are TOST equivalence tests; shifts are signed by "
@@ -188,9 +189,7 @@ def _sentence(text: str) -> str:
     return text[:1].upper() + text[1:]
 
 
-def experiment_file(exp) -> str:
-    from absynth.study.config import experiment_file
-
+def file_of(exp) -> str:
     return experiment_file.shown(exp.path)
 
 

@@ -394,7 +394,7 @@ def claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp) -> str:
         f"({n_pointings} pointings per paired block, practice, every block of trials), "
         "learning across its trials. 'simulated' and the verdict are computed on subject "
         "means (each subject's mean over its pointings is one observation), paired across "
-        f"the {n_subjects} subjects, with the thresholds of {claims_text.experiment_file(exp)}; "
+        f"the {n_subjects} subjects, with the thresholds of {claims_text.file_of(exp)}; "
         "'share' is the "
         "number of subjects for whom the claim holds on their own pointings, of those for "
         "whom it is testable. Only tests are counted; calibrations and by-construction rows "

@@ -25,6 +25,7 @@ import numpy as np
 
 from absynth.sim import subject as subj
 from absynth.store import datasets, rundir
+from absynth.study.commands import sweep
 from absynth.study.config import population, sweep_file
 from absynth.study.config.schema import ConfigError
 
@@ -119,8 +120,6 @@ def sweep_config(raw: dict, problem, X) -> dict:
 
 def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
     """Sample, run the sweep, analyse; writes ``DIR/<method>.nc`` and ``DIR/samples``."""
-    from absynth.study.commands import sweep
-
     stream = sys.stderr if stream is None else stream
     if method not in METHODS:
         raise ConfigError(f"--method {method}: one of local, {', '.join(METHODS)}")

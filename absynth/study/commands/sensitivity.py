@@ -37,6 +37,7 @@ from absynth.sim.controller import FIELD_INFO, FieldParams
 from absynth.sim.plant import PLANT_INFO, PlantParams
 from absynth.sim.subject import SUBJECT_INFO, SubjectParams
 from absynth.store import datasets, rundir
+from absynth.study.commands import global_sensitivity
 from absynth.study.config import grid, sweep_file
 from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import sim_config
@@ -279,14 +280,10 @@ def run(
     outputs = check_outputs(list(outputs))
     spec, raw = nominal_spec(path, overrides)
     if method != "local":
-        from absynth.study.commands import global_sensitivity
-
         return global_sensitivity.run(raw, spec, run_dir, outputs, method, samples, stream)
     rundir.check_run_dir(Path(run_dir), resume=False, resumable=False)
     # The parameters are refused before anything is written (their names are the
     # scenario's fields, known without running anything).
-    from absynth.sim import rollout
-
     plant = plant_lib.build_plant(dt=spec.sim["dt"])
     select(parameters(rollout.make_scenario(plant)), patterns)
     run_dir = Path(run_dir)

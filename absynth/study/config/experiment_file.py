@@ -51,7 +51,7 @@ from typing import NamedTuple
 import numpy as np
 
 import absynth
-from absynth.study.config import sweep_file
+from absynth.study.config import claim_spec, sweep_file
 from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
 # Where the shipped experiments live (a source checkout, as sweeps/).
@@ -194,12 +194,10 @@ def parse(raw: dict, overrides=(), path="<experiment>") -> Experiment:
         imposed=imposed,
         effective=raw,
     )
-    from absynth.study.analysis import checks
-
     given = raw.get("claims", [])
     if not (isinstance(given, list) and all(isinstance(c, dict) for c in given)):
         raise ConfigError("claims: an array of tables, [[claims]] with claim, kind, check")
-    checked = tuple(checks.validate(c, f"claims[{i}]", exp) for i, c in enumerate(given))
+    checked = tuple(claim_spec.validate(c, f"claims[{i}]", exp) for i, c in enumerate(given))
     return exp._replace(claims=checked)
 
 

@@ -23,7 +23,15 @@ from absynth.sim import subject as subj
 from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.subject import SubjectParams
 from absynth.sim.types import Scenario
+from absynth.study.analysis import reachability
+from absynth.study.analysis.reachability import (
+    STABLE_K_DT_OVER_M,
+    START_POSTURE_MARGIN,
+    stable_gain,
+    synergy_posedness,
+)
 from absynth.study.config import sweep_file
+from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import SweepSpec
 
 
@@ -295,7 +303,7 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
     if check is None:  # the real, host-side checks (tests may inject a stub for both)
         _check_synergies(plan)
         check_gains(plan.subjects(), *gains_and_couplings(spec), spec.sim["dt"])
-        from absynth.study.analysis.reachability import check_targets as check
+        check = reachability.check_targets
     keep = np.ones(len(targets), bool)
     reasons = [""] * len(targets)
     for s in plan.subjects():
@@ -304,8 +312,6 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
                 keep[i], reasons[i] = False, r
     dropped = tuple((targets[i].tolist(), reasons[i]) for i in np.flatnonzero(~keep))
     if not keep.any():
-        from absynth.study.config.schema import ConfigError
-
         raise ConfigError(
             "[targets]: no target is reachable: " + "; ".join(f"{t} {r}" for t, r in dropped[:5])
         )
@@ -341,9 +347,6 @@ def gains_and_couplings(spec) -> tuple:
 def check_gains(subjects, gains, couplings, dt, where="controller.k"):
     """Refuse a gain above the explicit field's stable bound (``reachability.stable_gain``)
     for any coupling, at the lightest and the shortest of the subjects."""
-    from absynth.study.analysis.reachability import STABLE_K_DT_OVER_M, stable_gain
-    from absynth.study.config.schema import ConfigError
-
     top = max(gains, default=0.0)
     if top <= 0.0 or not couplings:
         return
@@ -367,9 +370,6 @@ def check_gains(subjects, gains, couplings, dt, where="controller.k"):
 
 def _check_synergies(plan):
     """Refuse a subject whose synergy cannot be held from its start posture."""
-    from absynth.study.analysis.reachability import START_POSTURE_MARGIN, synergy_posedness
-    from absynth.study.config.schema import ConfigError
-
     for s in plan.subjects():
         posed = synergy_posedness(s)
         if posed < START_POSTURE_MARGIN:

@@ -33,20 +33,18 @@ import numpy as np
 
 from absynth.sim import metrics
 from absynth.sim import subject as subj
+from absynth.sim.types import SimConfig
 from absynth.study.config import population, protocol_config, tune_config
 from absynth.study.config import targets as targets_lib
 from absynth.study.config import values as values_lib
-from absynth.study.config.schema import (  # noqa: F401 - ConfigError and SCHEMA are this module's API too
+from absynth.study.config.schema import (
     DEFAULT_RUN,
     DEFAULT_SIM,
     SCHEMA,
     SECTIONS,
     TRACE_KEYS,
     ConfigError,
-    Param,
-    _stable_hash,
     is_int,
-    is_number,
     unknown,
 )
 
@@ -455,8 +453,6 @@ def _unique_dims(axes):
 
 def sim_config(spec: "SweepSpec"):
     """The rollout's static settings from a spec's ``[sim]`` table."""
-    from absynth.sim.rollout import SimConfig
-
     s = spec.sim
     return SimConfig(
         duration=s["duration"],
