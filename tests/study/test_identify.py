@@ -21,7 +21,7 @@ from conftest import PAPER_POINTINGS
 from absynth.sim import batch, controller, metrics
 from absynth.study.analysis import identify
 from absynth.study.commands import experiment
-from absynth.study.config import grid
+from absynth.study.config import experiment_spec, grid
 from absynth.study.config.sweep_file import sim_config
 
 # (c, built-in slope qdot_j / qdot_i of its pair i < j)
@@ -46,7 +46,7 @@ def transparent_reaches(plant):
     exp = experiment_file.load(
         experiment_file.seed("healthy"), [f"run.repetitions={POINTINGS}", "sim.duration=1.5"]
     )
-    spec = experiment.protocol_spec(exp)
+    spec = experiment_spec.protocol_spec(exp)
     plan = grid.make_plan(spec)
     sc, axes = plan.scenarios(np.arange(plan.n_points), plant)
     sc = sc._replace(seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1)

@@ -8,9 +8,9 @@ import xarray as xr
 from conftest import PAPER_POINTINGS as POINTINGS  # noqa: E402
 from conftest import PAPER_PRACTICE  # noqa: E402
 
-from absynth.study.analysis import checks, claims
+from absynth.study.analysis import after_effects, checks, claims
 from absynth.study.commands import experiment
-from absynth.study.config import experiment_file
+from absynth.study.config import experiment_file, experiment_spec
 from absynth.study.config.schema import ConfigError
 
 BUILT_IN_CHECK = "mode 1 identifies the subject's built-in coupling"
@@ -120,7 +120,8 @@ def test_the_after_effect_is_signed(wash, direction):
             "recorded": ("trial", np.ones(n1 + nw, bool)),
         },
     )
-    a = experiment.learning_predictions(curves, [[0.0, 1.0, 0.0, 3.0]], "mode 1")["after_effects"]
+    predictions = after_effects.learning_predictions(curves, [[0.0, 1.0, 0.0, 3.0]], "mode 1")
+    a = predictions["after_effects"]
     first = a["blocks"]["wash-out"]["first 3"]
     assert first["direction"] == direction
     assert first["shift"] == pytest.approx(np.mean(shift[n1 : n1 + 3]) - np.mean(shift[:n1]))
@@ -341,9 +342,9 @@ def test_equivalence_and_effects():
 
 def test_protocol_refuses_controller_overrides_and_axes():
     with pytest.raises(ConfigError, match="blocks set the controller"):
-        experiment.seed_experiment("healthy", ["controller.k=2"])
+        experiment_spec.seed_experiment("healthy", ["controller.k=2"])
     with pytest.raises(ConfigError, match="not axes"):
-        experiment.seed_experiment("healthy", ["subject.height=[1.6, 1.8]"])
+        experiment_spec.seed_experiment("healthy", ["subject.height=[1.6, 1.8]"])
 
 
 @pytest.fixture(scope="module")

@@ -198,9 +198,9 @@ def test_dry_run_warns_of_an_oversized_chunk_and_the_run_refuses_it(
 ):
     """The memory estimate against the device's (here made 1 MiB), and a time estimate
     from the benchmark's measured rate on this kind of device."""
-    from absynth.study.commands import sweep
+    from absynth.study.commands import sweep_plan
 
-    monkeypatch.setattr(sweep, "device_memory_bytes", lambda: 2**10)
+    monkeypatch.setattr(sweep_plan, "device_memory_bytes", lambda: 2**10)
     status, stdout, err = run_cli(capsys, "sweep", str(tiny_file), "--dry-run")
     assert status == 0, err
     assert "warning: the chunk needs more than the device has" in stdout

@@ -288,3 +288,59 @@ def learning_markdown(pred: dict, exp) -> str:
                 )
     lines.append("")
     return "\n".join(lines)
+
+
+def population_claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp) -> str:
+    best = ident["pooled_most_linear_pair"]
+    pairs = [tuple(s["most_linear_pair"]["pair"]) for s in ident["per_subject"]]
+    counts = {q: pairs.count(q) for q in dict.fromkeys(pairs)}
+    verdicts = [s["limits"]["pair_verdict"] for s in ident["per_subject"]]
+    unresolved = sum(v == identify.NOT_IDENTIFIABLE for v in verdicts)
+    pca_unresolved = sum(
+        s["limits"]["pca_verdict"] == identify.NOT_IDENTIFIABLE for s in ident["per_subject"]
+    )
+    first = p.modes[0][0]
+    lines = [
+        f"# {exp.name} on {n_subjects} simulated {p.subject} subjects",
+        "",
+        f"**On subject means: {claims.summary_line(table)}.**",
+        "",
+        f"{_sentence(exp.description)}. Protocol: {exp.source}. Each subject ran "
+        "the whole experiment "
+        f"({n_pointings} pointings per paired block, practice, every block of trials), "
+        "learning across its trials. 'simulated' and the verdict are computed on subject "
+        "means (each subject's mean over its pointings is one observation), paired across "
+        f"the {n_subjects} subjects, with the thresholds of {file_of(exp)}; "
+        "'share' is the "
+        "number of subjects for whom the claim holds on their own pointings, of those for "
+        "whom it is testable. Only tests are counted; calibrations and by-construction rows "
+        "are listed apart.",
+        "",
+        f"## Identification ({first})",
+        "",
+        "Most linear pair per subject: "
+        + ", ".join(f"q{q[0]}-q{q[1]} {c}" for q, c in counts.items())
+        + f"; of the pooled covariance q{best['pair'][0]}-q{best['pair'][1]} "
+        f"(slope {best['slope']:.3f}, r2 {best['r2']:.3f}). On its own pointings, the pair "
+        f"ranking is {identify.NOT_IDENTIFIABLE} for {unresolved} of {n_subjects} subjects "
+        f"and PCA for {pca_unresolved} (identification.json has each subject's limits). "
+        "Blocks whose C is identified impose each subject's own.",
+        "",
+        "## Across subjects, per paired block",
+        "",
+        "Mean (SD) over subjects of each subject's mean:",
+        "",
+    ] + per_mode_table(p)
+    lines += ["", "## Claims", ""]
+    lines += claims_table(table, "simulated (subject means)", share=True)
+    lines += apart_table(table, share=True)
+    sub = ds.coords
+    lines += [
+        "",
+        f"Subjects: {int((sub['sex'].values == 'female').sum())} female, "
+        f"stature {float(sub['height'].min()):.2f}-{float(sub['height'].max()):.2f} m, "
+        f"mass {float(sub['mass'].min()):.0f}-{float(sub['mass'].max()):.0f} kg "
+        "(metrics.nc has every subject's sampled values as coordinates).",
+        "",
+    ]
+    return "\n".join(lines)

@@ -262,3 +262,31 @@ def aim_spread(subject, offset) -> dict:
         "room": np.minimum(q_end - lo, hi - q_end),
         "reason": "",
     }
+
+
+def protocol_geometry(plan, mode_1, imposed_C) -> dict:
+    """Where the protocol points, and whether mode 3's coupling can be obeyed exactly there.
+
+    The seed: "Each pointing starts at a fixed reference point beside the subject
+    torso. The reaching target is placed in front of him, about 20 cm under and
+    30 cm left from the starting point." Below (z) and left (y) are the seed's;
+    the seed gives no forward distance, so ``PAPER_TARGET``'s 10 cm forward (x)
+    is assumed: enough to put a target that starts beside the torso in front of
+    it. Mode 3's coupling is checked by the reachability test of a subject that
+    held it as its own synergy (the minimum-jerk path with ``C qdot = 0``
+    exactly, inside the arm's ranges, the coupling well posed). The subject's own
+    synergy gets ``identifiability``: how far below r2 = 1 the reach's
+    kinematics leave the runner-up pair when the synergy is held exactly.
+    """
+    subject = plan.subjects()[0]
+    C = np.asarray(imposed_C, float)
+    reason = check_targets(subject._replace(synergy=C[0]), plan.targets[:1])[0]
+    return {
+        "built_in_identifiability": identifiability(subject, plan.targets[0]),
+        "start_point_m": np.asarray(mode_1.start[0], float).round(4).tolist(),
+        "target_offset_m": plan.targets[0].round(4).tolist(),
+        "imposed_C": C.tolist(),
+        "imposed_C_feasible": not reason,
+        "imposed_C_reason": reason or None,
+        "built_in_synergy": np.asarray(subject.synergy, float).tolist(),
+    }

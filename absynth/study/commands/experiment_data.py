@@ -1,0 +1,165 @@
+"""An experiment's data as labelled datasets: ``metrics.nc`` (one row per paired
+block and pointing), ``traces.nc`` and ``learning.nc`` (every trial in order, what
+was learnt and what a lab would plot)."""
+
+import json
+
+import jax
+import numpy as np
+
+from absynth.sim import metrics
+from absynth.store import datasets
+from absynth.study.config import grid
+
+
+def learning_curves(blocks, imposed_C, subject_name, scores):
+    """Per trial, every block in order: what was learnt and what a lab would plot.
+
+    ``blocks`` of one lane, (T, ...) each; ``scores`` their metrics from
+    ``score_blocks``: the hand deviation is against the mean transparent reach of
+    mode 1's recorded pointings (the practice trials have no paired transparent reach).
+    """
+    import xarray as xr
+
+    cols = {
+        k: []
+        for k in (
+            "learnt",
+            "felt",
+            "residual_own",
+            "residual_imposed",
+            "shift_toward_C",
+            "cuff_force",
+            "subject_effort",
+            "hand_path_dev_rms",
+            "plan_dev_rms",
+            "movement_time",
+            "diverged",
+        )
+    }
+    block_of, recorded, within, targets = [], [], [], []
+    for (name, first_recorded, C, out, where), m in zip(blocks, scores, strict=True):
+        o = out["outcome"]
+        T = len(out["learnt"])
+        cols["learnt"].append(out["learnt"])
+        cols["felt"].append(out["felt"])
+        cols["residual_own"].append(metrics.constraint_residual_of(C, o.sums))
+        cols["residual_imposed"].append(metrics.constraint_residual_of(imposed_C, o.sums))
+        cols["cuff_force"].append(m["cuff_force_upper"] + m["cuff_force_wrist"])
+        # against the mean mode-1 reach, toward the block's own C (wash-out: mode 3's)
+        cols["shift_toward_C"].append(m["shift_toward_C"])
+        for k in ("subject_effort", "hand_path_dev_rms", "plan_dev_rms", "movement_time"):
+            cols[k].append(m[k])
+        cols["diverged"].append(m["diverged"])
+        block_of += [name] * T
+        recorded += [t >= first_recorded for t in range(T)]
+        within += list(range(T))
+        targets.append(np.asarray(where, float))
+    data = {k: ("trial", np.concatenate(v)) for k, v in cols.items()}
+    # Units of the columns that are not metrics of their own name (metrics.METRICS).
+    units = {
+        "learnt": "N m",
+        "felt": "N m",
+        "residual_own": "-",
+        "residual_imposed": "-",
+        "shift_toward_C": "-",
+        "cuff_force": "N",
+    }
+    units |= {k: metrics.METRICS[k].unit for k in cols if k not in units}
+    ds = xr.Dataset(
+        data,
+        coords={
+            "trial": np.arange(len(block_of)),
+            "block": ("trial", np.array(block_of)),
+            "recorded": ("trial", np.array(recorded)),
+            "trial_in_block": ("trial", np.array(within)),
+            "target": (("trial", "xyz"), np.concatenate(targets)),
+        },
+        attrs={
+            "title": f"absynth paper learning curves, {subject_name}",
+            "imposed_C": json.dumps(np.asarray(imposed_C, float).tolist()),
+        },
+    )
+    for k, u in units.items():
+        ds[k].attrs["units"] = u
+    ds["learnt"].attrs["description"] = (
+        "interaction the subject expected along its redundant direction (two-rate learner)"
+    )
+    ds["felt"].attrs["description"] = "the unexpected interaction it felt there, f_hat"
+    ds["residual_own"].attrs["description"] = "constraint residual of the block's own C"
+    ds["residual_imposed"].attrs["description"] = "constraint residual of the imposed block's C"
+    ds["target"].attrs["units"] = "m"
+    return ds
+
+
+def mode_coords(protocol) -> dict:
+    """The ``mode`` dimension's coordinates: name, description, k and eps of each mode."""
+    return {
+        "mode": ("mode", np.array([m[0] for m in protocol])),
+        "mode_description": ("mode", np.array([m[1] for m in protocol])),
+        "k": ("mode", np.array([m[2] for m in protocol], float)),
+        "eps": ("mode", np.array([m[3] for m in protocol], float)),
+    }
+
+
+def dataset_attrs(spec) -> dict:
+    return {
+        "title": f"absynth paper {spec.name}",
+        "config_hash": spec.config_hash(),
+        "config": json.dumps(spec.effective, sort_keys=True),
+    }
+
+
+def dataset(protocol, values, plan, spec):
+    names = [m[0] for m in protocol]
+    coords = mode_coords(protocol) | {
+        "C_value": (
+            ("mode", "C_row", "joint"),
+            np.array([np.asarray(m[4], float) for m in protocol]),
+        ),
+        "rep": ("rep", np.arange(plan.n_points)),
+        "seed": ("rep", plan.seeds.astype(np.int32)),
+    }
+    data = {k: np.stack([values[m][k] for m in names]) for k in metrics.METRIC_NAMES}
+    excluded = data["diverged"].astype(bool)
+    return datasets.metrics_dataset(("mode", "rep"), coords, data, excluded, dataset_attrs(spec))
+
+
+def traces(protocol, outs, cfg, dt):
+    names = [m[0] for m in protocol]
+    n, samples = outs[names[0]].hand.shape[:2]
+    coords = {
+        "mode": ("point", np.repeat(names, n)),
+        "rep": ("point", np.tile(np.arange(n), len(names))),
+        "condition": ("point", np.repeat([f"{m[0]}: {m[1]}" for m in protocol], n)),
+    }
+    stacked = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *(outs[m] for m in names))
+    return datasets.traces_dataset(
+        coords,
+        stacked.trace,
+        stacked.hand,
+        stacked.reach_window,
+        {"title": "absynth paper traces"},
+        time=cfg.sample_times(dt, samples),
+        rate_hz=1.0 / (cfg.decimation * dt),
+    )
+
+
+def population_dataset(protocol, values, plan, spec):
+    """``metrics.nc``: (subject, mode, rep), the sampled subject values as coordinates."""
+    names = [m[0] for m in protocol]
+    coords = mode_coords(protocol) | {
+        "rep": ("rep", np.arange(plan.shape[-1])),
+        "seed": ("rep", plan.seeds.astype(np.int32)),
+    }
+    all_coords = grid.coordinates(plan)
+    for name, (dims, vals) in all_coords.items():
+        if dims == ("subject",) or name == "subject":
+            coords[name] = ("subject", np.asarray(vals))
+    data = {
+        k: np.stack([values[m][k] for m in names], axis=1) for k in metrics.METRIC_NAMES
+    }  # (subject, mode, rep)
+    excluded = data["diverged"].astype(bool)
+    return datasets.metrics_dataset(
+        ("subject", "mode", "rep"), coords, data, excluded, dataset_attrs(spec)
+    )
