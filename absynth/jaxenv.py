@@ -50,3 +50,45 @@ def initialize_distributed(coordinator: str, num_processes: int, process_id: int
     jax.distributed.initialize(
         coordinator_address=coordinator, num_processes=num_processes, process_id=process_id
     )
+
+
+def cache_can_tell() -> bool:
+    """Whether ``in_persistent_cache`` can answer here: the cache is on, one process
+    (several would wait on process 0's compile), and this JAX compiles as it expects."""
+    from jax._src import compilation_cache, compiler
+
+    return (
+        compilation_cache.is_persistent_cache_enabled()
+        and jax.process_count() == 1
+        and hasattr(compiler, "backend_compile_and_load")
+    )
+
+
+def in_persistent_cache(lowered) -> bool | None:
+    """Whether the persistent compilation cache holds ``lowered`` (a ``jax.stages.Lowered``).
+
+    Found by compiling it with XLA's compile step refused: a hit loads from the cache,
+    a miss would compile and is stopped there. None where that cannot be told (the
+    cache is off, several processes, or a JAX that keeps its cache differently). The
+    one place absynth reaches into JAX's private modules.
+    """
+    from jax._src import compiler
+
+    if not cache_can_tell():
+        return None
+
+    class Missing(Exception):
+        pass
+
+    def refuse(*_args, **_kwargs):
+        raise Missing
+
+    original = compiler.backend_compile_and_load
+    compiler.backend_compile_and_load = refuse  # a miss would compile: stop it there
+    try:
+        lowered.compile()
+    except Missing:
+        return False
+    finally:
+        compiler.backend_compile_and_load = original
+    return True

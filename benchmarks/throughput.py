@@ -198,8 +198,8 @@ GRAD_SETS = {
 
 def time_grads(n, duration, repeats, sets=("2", "6")):
     """Tuning loss vs its gradients (2 and 6 free scalars, forward and reverse)."""
-    from absynth.sim import batch
-    from absynth.study.commands import tune
+    from absynth.sim import trees
+    from absynth.study.commands import tune_problem
     from absynth.study.config import sweep_file
 
     out = {}
@@ -215,14 +215,14 @@ def time_grads(n, duration, repeats, sets=("2", "6")):
                 constraint=constraint,
                 coordination=coordination,
             )
-            problem = tune.Problem(sweep_file.loads(text), check=no_check)
+            problem = tune_problem.Problem(sweep_file.loads(text), check=no_check)
             sc, axes = problem.batch()
             refs = problem.references(sc, axes)
             theta = {k: np.asarray(v, np.float32) for k, v in problem.theta0.items()}
             if "loss_s" not in entry:
                 problem.evaluate(theta, sc, axes, refs)
-                fn = problem._fns[("eval", batch.axes_key(axes))]
-                mem = _memory(fn, theta, batch.host_floats(sc), refs, problem.loss_weights())
+                fn = problem._fns[("eval", trees.axes_key(axes))]
+                mem = _memory(fn, theta, trees.host_floats(sc), refs, problem.loss_weights())
                 entry["loss_s"], _ = _median_time(
                     partial(problem.evaluate, theta, sc, axes, refs), repeats
                 )
@@ -230,8 +230,8 @@ def time_grads(n, duration, repeats, sets=("2", "6")):
             t0 = time.perf_counter()
             jax.block_until_ready(problem.value_and_grad(theta, sc, axes, refs))
             compile_s = time.perf_counter() - t0
-            fn = problem._fns[("grad", mode, batch.axes_key(axes))]
-            mem = _memory(fn, theta, batch.host_floats(sc), refs, problem.loss_weights())
+            fn = problem._fns[("grad", mode, trees.axes_key(axes))]
+            mem = _memory(fn, theta, trees.host_floats(sc), refs, problem.loss_weights())
             run_s, _ = _median_time(partial(problem.value_and_grad, theta, sc, axes, refs), repeats)
             steps = problem.cfg.steps(problem.plant.dt)
             entry[mode] = {

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from absynth import jaxenv
-from absynth.study.commands import tune
+from absynth.study.commands import tune, tune_problem
 from absynth.study.config import sweep_file
 
 CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "tune_population.toml"
@@ -52,17 +52,23 @@ def main():
     held_raw = json.loads(json.dumps(raw))
     held_raw["subject"]["population"]["seed"] = raw["tune"]["holdout"]["seed"]
     held = sweep_file.resolve(held_raw)
-    problem = tune.Problem(held)
+    problem = tune_problem.Problem(held)
     sc, axes = problem.batch()
     refs = problem.references(sc, axes, problem.groups(problem.plan))
     alpha = held.tune["cvar_alpha"]
-    rows = {"start": tune.start_values(held)} | thetas
+    rows = {"start": tune_problem.start_values(held)} | thetas
     print(
         f"\nheld-out patients: {problem.plan.shape[problem.plan.dims.index('subject')]} "
         f"(population seed {held_raw['subject']['population']['seed']})\n"
     )
-    print(f"| gains | k | eps | mean loss | CVaR {alpha:g} | " + " | ".join(tune.TERMS) + " |")
-    print("| --- | ---: | ---: | ---: | ---: | " + " | ".join("---:" for _ in tune.TERMS) + " |")
+    print(
+        f"| gains | k | eps | mean loss | CVaR {alpha:g} | " + " | ".join(tune_problem.TERMS) + " |"
+    )
+    print(
+        "| --- | ---: | ---: | ---: | ---: | "
+        + " | ".join("---:" for _ in tune_problem.TERMS)
+        + " |"
+    )
     for label, theta in rows.items():
         th = {n: jnp.asarray(v, jnp.float32) for n, v in theta.items()}
         _, terms = problem.evaluate(th, sc, axes, refs)
@@ -71,7 +77,7 @@ def main():
         print(
             f"| {label} | {float(theta['k']):.3f} | {float(theta['eps']):.3f} | "
             f"{per.mean():.4g} | {worst:.4g} | "
-            + " | ".join(f"{float(terms[k]):.4g}" for k in tune.TERMS)
+            + " | ".join(f"{float(terms[k]):.4g}" for k in tune_problem.TERMS)
             + " |"
         )
 

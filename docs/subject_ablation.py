@@ -17,7 +17,7 @@ import sys
 import numpy as np
 
 from absynth import jaxenv
-from absynth.sim import batch, metrics, rollout, subject
+from absynth.sim import batch, metrics, rollout, subject, trees
 from absynth.sim import plant as plant_lib
 from absynth.study.analysis import identify, reachability
 
@@ -73,10 +73,10 @@ def mode_1(engine, plant, subj, plant_params, targets=None, device=PRACTISED):
     practice trials it has had (the learner's closed form; 0 naive) or ``COMPLETE``."""
     sc = rollout.make_scenario(plant, subject=subj, plant_params=plant_params)
     sc = sc._replace(seed=np.arange(POINTINGS, dtype=np.uint32) * 7919 + 1)
-    axes = batch.in_axes(sc, ("seed",))
+    axes = trees.in_axes(sc, ("seed",))
     if targets is not None:
         sc, axes = sc._replace(target=np.asarray(targets, sc.target.dtype)), axes._replace(target=0)
-    sc, axes = batch.naive_learnt(sc, axes)  # one compiled program for every device model
+    sc, axes = trees.naive_learnt(sc, axes)  # one compiled program for every device model
     if device == COMPLETE:
         sc, axes = engine.complete_device_model("outcome", sc, axes)
     elif device:

@@ -13,8 +13,9 @@ the home of its parameters' type, units, ranges and defaults:
   ``Scenario``, ``Outcome``);
 - ``rollout``: one reach; ``protocol``: ordered trials of a learning subject;
 - ``metrics``: what a reach measured;
-- ``batch``: the one engine every command's batches go through (``Engine``,
-  ``in_axes``), which returns finished metrics.
+- ``batch``: the one engine every command's batches go through (``Engine``), which
+  returns finished metrics; ``trees``: a batch's host pytrees (``in_axes``, rows, the
+  field off).
 
 Import the module, not a name from this package: ``from absynth.sim import controller``.
 """

@@ -28,13 +28,11 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from absynth.sim import controller, learning, metrics, protocol, rollout
-from absynth.sim.controller import FieldParams
+from absynth.sim import learning, metrics, protocol, rollout, trees
 from absynth.sim.plant import Plant
 from absynth.sim.rollout import Scenario, SimConfig
 
@@ -81,7 +79,6 @@ PROGRAMS = {
     "outcome": Program(True, lambda out, cfg, dt: out),
 }
 
-UNBATCHED_FIELD = FieldParams(None, None, None, None)
 # Refits of Engine.complete_device_model: the fit moves < 1 % between the last two on the
 # seed's reach (tests/study/test_identify.py).
 COMPLETE_ITERATIONS = 4
@@ -106,32 +103,6 @@ def _scored(rows: dict, reference: dict, cfg: SimConfig, dt: float) -> dict:
     return {k: m[k] for k in metrics.METRIC_NAMES}
 
 
-def host_floats(tree):
-    """The one float cast: float64 host leaves to JAX's default float type."""
-    floats = jnp.result_type(float)
-
-    def cast(x):
-        x = np.asarray(x)
-        return x.astype(floats) if x.dtype == np.float64 else x
-
-    return jax.tree_util.tree_map(cast, tree)
-
-
-def transparent(sc: Scenario, axes: Scenario):
-    """The same batch with the field off (k = 0), nothing of the field batched."""
-    return sc._replace(field=controller.transparent()), axes._replace(field=UNBATCHED_FIELD)
-
-
-def per_row(tree, axes, n: int):
-    """Every leaf of ``tree`` with a leading axis of ``n`` rows (unbatched ones repeated)."""
-    return jax.tree_util.tree_map(
-        lambda a, x: np.asarray(x) if a == 0 else np.broadcast_to(x, (n,) + np.shape(x)),
-        axes,
-        tree,
-        is_leaf=lambda x: x is None,
-    )
-
-
 def device_fit_of(out):
     """Each rollout's fit of the device (host numpy) from a program's output: its
     ``device_fit``, or an outcome's sums."""
@@ -149,86 +120,6 @@ def familiarised(fit, subject_rows, trials=None) -> learning.LearnerState:
     return learning.LearnerState(
         device_fast=fast, device_slow=slow, synergy_shift=np.zeros(fit.shape[:-2] + (4,))
     )
-
-
-def naive_learnt(sc: Scenario, axes: Scenario):
-    """The batch with naive subjects (batched by row)."""
-    naive = learning.naive_host(batch_size(sc, axes))
-    return sc._replace(learnt=naive), axes._replace(learnt=learning.BATCHED)
-
-
-def field_off(sc: Scenario, axes: Scenario) -> Scenario:
-    """The same batch at k = 0, every leaf batched as before (so it runs through the
-    same compiled program)."""
-    k = np.zeros_like(np.asarray(sc.field.k, float))
-    return sc._replace(field=sc.field._replace(k=k))
-
-
-def with_field(sc: Scenario, axes: Scenario, params: FieldParams):
-    """The same batch under one field for every rollout."""
-    return sc._replace(field=params), axes._replace(field=UNBATCHED_FIELD)
-
-
-def like(tree, axes, n: int):
-    """``tree`` (one point's values) as ``n`` rows wherever ``axes`` batches a leaf.
-
-    So a batch built from other values (a reference subject, say) has the same
-    ``in_axes`` as the batch it stands beside, and runs through its compiled program.
-    """
-    return jax.tree_util.tree_map(
-        lambda a, x: np.broadcast_to(np.asarray(x), (n,) + np.shape(x)) if a == 0 else x,
-        axes,
-        tree,
-        is_leaf=lambda x: x is None,
-    )
-
-
-def rows(sc: Scenario, axes: Scenario, index) -> Scenario:
-    """The batch's rows ``index`` (an integer array) of every batched leaf; the rest as is."""
-    return jax.tree_util.tree_map(
-        lambda a, x: np.asarray(x)[index] if a == 0 else x, axes, sc, is_leaf=lambda x: x is None
-    )
-
-
-def in_axes(tree, batched=()):
-    """The vmap ``in_axes`` of ``tree``: 0 for every leaf at or under one of the dotted
-    paths ``batched`` ("field.k", "subject", "target", ...), None for the rest.
-
-    The one way a batch's ``in_axes`` is built; with no paths, nothing is batched. A
-    path that names nothing in the tree is an error that lists the tree's leaves.
-    """
-    wanted, found = set(batched), set()
-
-    def axis(path, _):
-        dotted = ".".join(getattr(p, "name", str(p)) for p in path)
-        hit = {w for w in wanted if dotted == w or dotted.startswith(w + ".")}
-        found.update(hit)
-        return 0 if hit else None
-
-    axes = jax.tree_util.tree_map_with_path(axis, tree)
-    if wanted - found:
-        leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
-        names = [".".join(getattr(p, "name", str(p)) for p in path) for path, _ in leaves]
-        raise ValueError(f"in_axes: no leaf at {sorted(wanted - found)}; the leaves: {names}")
-    return axes
-
-
-def axes_key(axes) -> tuple:
-    """A hashable form of an ``in_axes`` tree (which leaves are batched)."""
-    return tuple(jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None))
-
-
-def batch_size(sc: Scenario, axes: Scenario) -> int:
-    """Rollouts in the batch: the leading length of any batched leaf (1 if none is)."""
-    pairs = zip(
-        jax.tree_util.tree_leaves(axes, is_leaf=lambda x: x is None),
-        jax.tree_util.tree_leaves(sc),
-        strict=True,
-    )
-    sizes = {np.shape(x)[0] for a, x in pairs if a == 0}
-    if len(sizes) > 1:
-        raise ValueError(f"batched leaves disagree on the batch size: {sorted(sizes)}")
-    return sizes.pop() if sizes else 1
 
 
 def vmapped(plant: Plant, cfg: SimConfig, axes: Scenario, reduce: Callable | None = None):
@@ -323,10 +214,10 @@ class Engine:
         ``learning.FAMILIARISATION_TRIALS`` trials that felt the same
         (``learning.familiarised``); its preferred synergy is its own.
         """
-        n = batch_size(sc, axes)
-        naive, naive_axes = naive_learnt(field_off(sc, axes), axes)
+        n = trees.batch_size(sc, axes)
+        naive, naive_axes = trees.naive_learnt(trees.field_off(sc, axes), axes)
         fit = device_fit_of(self.run(program, naive, naive_axes, size=size))
-        learnt = familiarised(fit, per_row(sc.subject, axes.subject, n), trials)
+        learnt = familiarised(fit, trees.per_row(sc.subject, axes.subject, n), trials)
         return sc._replace(learnt=learnt), naive_axes
 
     def complete_device_model(self, program: str, sc: Scenario, axes: Scenario, *, size=None):
@@ -338,8 +229,8 @@ class Engine:
         forgets nothing, on one reach). What the two-rate learner holds short of it
         (``learning.asymptote``) is what bends a practised subject's coordination.
         """
-        n = batch_size(sc, axes)
-        state, state_axes = naive_learnt(field_off(sc, axes), axes)
+        n = trees.batch_size(sc, axes)
+        state, state_axes = trees.naive_learnt(trees.field_off(sc, axes), axes)
         for _ in range(COMPLETE_ITERATIONS):
             fit = device_fit_of(self.run(program, state, state_axes, size=size))
             learnt = learning.LearnerState(
@@ -388,7 +279,7 @@ class Engine:
         return jax.tree_util.tree_map(fetch, final), outs
 
     def _prepare_trials(self, program, sc, axes, rows, state, transparent, size):
-        n = batch_size(sc, axes)
+        n = trees.batch_size(sc, axes)
         off = np.zeros(n, bool) if transparent is None else np.asarray(transparent, bool)
         args, n = self._args(sc, axes, (state, off), size)
         args = args + (self._put(rows, None),)
@@ -419,10 +310,10 @@ class Engine:
 
     def _args(self, sc, axes, extras, size):
         """The device arguments of a batch padded to ``size`` rows, and its real length."""
-        n = batch_size(sc, axes)
+        n = trees.batch_size(sc, axes)
         size = self.padded_size(max(size or n, n))
         pad = np.concatenate([np.arange(n), np.full(size - n, n - 1)])
-        args = (self._put(rows(sc, axes, pad), axes),) + tuple(
+        args = (self._put(trees.rows(sc, axes, pad), axes),) + tuple(
             self._put(jax.tree_util.tree_map(lambda x: np.asarray(x)[pad], e), 0) for e in extras
         )
         return args, n
@@ -441,7 +332,8 @@ class Engine:
 
     @staticmethod
     def _key(name, axes, args):
-        return (name, axes_key(axes), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(args)))
+        shapes = tuple(np.shape(x) for x in jax.tree_util.tree_leaves(args))
+        return (name, trees.axes_key(axes), shapes)
 
     def _lower(self, name, axes, args, trials=False):
         prog = PROGRAMS[name]
@@ -469,7 +361,7 @@ class Engine:
             args, _ = self._args(sc, axes, extras, size)
         else:
             rows, state, transparent = trials
-            n = batch_size(sc, axes)
+            n = trees.batch_size(sc, axes)
             off = np.zeros(n, bool) if transparent is None else np.asarray(transparent, bool)
             args, _ = self._args(sc, axes, (state, off), size)
             args = args + (self._put(rows, None),)
@@ -495,7 +387,7 @@ class Engine:
 
     def _put(self, tree, axes):
         def put(ax, x):
-            x = np.asarray(host_floats(x))
+            x = np.asarray(trees.host_floats(x))
             sharding = self._batched if ax == 0 else self._replicated
             return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from absynth.sim import batch, metrics, rollout
+from absynth.sim import batch, metrics, rollout, trees
 
 CFG = rollout.SimConfig(duration=0.2)
 
@@ -19,7 +19,7 @@ def _gain_batch(plant, ks, seeds):
     sc = sc._replace(
         field=sc.field._replace(k=np.asarray(ks, float)), seed=np.asarray(seeds, np.uint32)
     )
-    axes = batch.in_axes(sc, ("field.k", "seed"))
+    axes = trees.in_axes(sc, ("field.k", "seed"))
     return sc, axes
 
 
@@ -46,19 +46,19 @@ def test_the_field_changes_the_reach_and_transparent_turns_it_off(plant, engine)
     sc, axes = _gain_batch(plant, [0.0, 3.0], [5, 5])
     hand = engine.run("sweep", sc, axes, size=4)["hand"]
     assert np.abs(hand[1] - hand[0]).max() > 1e-4
-    off, off_axes = batch.transparent(sc, axes)
-    assert off_axes.field == batch.UNBATCHED_FIELD and float(off.field.k) == 0.0
+    off, off_axes = trees.transparent(sc, axes)
+    assert off_axes.field == trees.UNBATCHED_FIELD and float(off.field.k) == 0.0
 
 
 def test_batch_size_is_checked_across_leaves(plant):
     sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1])
     with pytest.raises(ValueError, match="disagree on the batch size"):
-        batch.batch_size(sc, axes)
+        trees.batch_size(sc, axes)
 
 
 def test_host_floats_casts_float64_only():
     tree = {"a": np.zeros(2), "b": np.zeros(2, np.int32), "c": np.zeros(2, bool)}
-    out = batch.host_floats(tree)
+    out = trees.host_floats(tree)
     assert out["a"].dtype == np.float32 and out["b"].dtype == np.int32 and out["c"].dtype == bool
 
 
@@ -99,5 +99,5 @@ def test_programs_reduce_the_same_rollout(plant, engine):
 
 def test_like_repeats_a_tree_where_the_batch_varies():
     axes = {"a": 0, "b": None}
-    out = batch.like({"a": np.asarray([1.0, 2.0]), "b": np.asarray(3.0)}, axes, 3)
+    out = trees.like({"a": np.asarray([1.0, 2.0]), "b": np.asarray(3.0)}, axes, 3)
     assert out["a"].shape == (3, 2) and np.shape(out["b"]) == ()

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.sim import batch, learning, protocol, rollout, subject
+from absynth.sim import learning, protocol, rollout, subject, trees
 from absynth.sim import plant as plant_lib
 
 CFG = rollout.SimConfig(duration=1.2)
@@ -130,15 +130,15 @@ def test_use_dependent_learning_moves_the_preference_toward_what_was_performed_n
 def run_trials(plant):
     """``run(rows, subject)``: one lane's protocol of TRIALS trials from naive."""
     sc = rollout.make_scenario(plant, subject=_subject(), k=0.0, C=MODIFIED_C)
-    axes = batch.in_axes(sc)
+    axes = trees.in_axes(sc)
     f = jax.jit(protocol.trials(plant, CFG, axes, lambda out: out.sums))
 
     def run(rows, subj=None):
         subj = _subject() if subj is None else subj
-        s = sc._replace(subject=batch.host_floats(subj))
-        s = jax.tree_util.tree_map(jnp.asarray, batch.host_floats(s))
+        s = sc._replace(subject=trees.host_floats(subj))
+        s = jax.tree_util.tree_map(jnp.asarray, trees.host_floats(s))
         state = learning.naive_host(1)
-        final, outs = f(s, batch.host_floats(state), jnp.zeros(1, bool), batch.host_floats(rows))
+        final, outs = f(s, trees.host_floats(state), jnp.zeros(1, bool), trees.host_floats(rows))
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[0], (final, outs))
 
     return sc, run
@@ -272,8 +272,8 @@ def test_gradients_through_a_learning_block_equal_central_differences():
             C=[[0.0, 1.0, 0.0, 3.0]],
             plant_params=plant.defaults._replace(encoder_resolution=1e-12),
         )
-        run = protocol.trials(plant, cfg, batch.in_axes(sc), lambda out: out.sums.effort)
-        rows = jax.tree_util.tree_map(jnp.asarray, batch.host_floats(protocol.block(3)))
+        run = protocol.trials(plant, cfg, trees.in_axes(sc), lambda out: out.sums.effort)
+        rows = jax.tree_util.tree_map(jnp.asarray, trees.host_floats(protocol.block(3)))
         state0 = jax.tree_util.tree_map(jnp.asarray, learning.naive_host(1))
 
         def outputs(k):

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from conftest import PAPER_POINTINGS
 
-from absynth.sim import batch, controller, metrics
+from absynth.sim import batch, controller, metrics, trees
 from absynth.study.analysis import identify
 from absynth.study.commands import experiment
 from absynth.study.config import experiment_spec, grid
@@ -55,7 +55,7 @@ def transparent_reaches(plant):
     outs = []
     for c in SYNERGIES:
         one = sc._replace(subject=sc.subject._replace(synergy=np.asarray(c)))
-        one, one_axes = batch.with_field(one, axes, off)
+        one, one_axes = trees.with_field(one, axes, off)
         outs.append(engine.run("outcome", *engine.complete_device_model("outcome", one, one_axes)))
     return engine, (sc, axes), outs
 
@@ -112,7 +112,7 @@ def test_the_more_of_the_exo_its_model_holds_the_more_linear_its_own_coupling(
     uncompensated dynamics push along the arm's redundant direction and spread the
     coupling), and the naive subject's pair is not the most linear."""
     engine, (sc, axes), complete = transparent_reaches
-    one, one_axes = batch.with_field(sc, axes, controller.transparent(experiment.HEALTHY_C))
+    one, one_axes = trees.with_field(sc, axes, controller.transparent(experiment.HEALTHY_C))
     naive = engine.run("outcome", one, one_axes)
     practised = engine.run("outcome", *engine.familiarise("outcome", one, one_axes))
 

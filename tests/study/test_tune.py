@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.sim import batch
-from absynth.study.commands import optim, tune
+from absynth.sim import trees
+from absynth.study.commands import optim, tune, tune_problem
 from absynth.study.config import sweep_file
 
 TINY = """
@@ -126,14 +126,14 @@ def gradient_problem():
         "plant.encoder_resolution=1e-12",
     ]
     with jax.enable_x64(True):
-        problem = tune.Problem(sweep_file.loads(GRAD, overrides), check=no_check)
+        problem = tune_problem.Problem(sweep_file.loads(GRAD, overrides), check=no_check)
         sc, axes = problem.batch()
         refs = problem.references(sc, axes)
         theta = {n: jnp.asarray(v) for n, v in problem.theta0.items()}
         weights = {
             name: problem.loss_weights()
             if w is None
-            else batch.host_floats({k: np.asarray(v, float) for k, v in w.items()})
+            else trees.host_floats({k: np.asarray(v, float) for k, v in w.items()})
             for name, w in WEIGHTINGS.items()
         }
         problem.mode = "reverse"  # its loss value serves the differences: no third program
@@ -194,7 +194,7 @@ def _log(path):
 
 def test_tuning_from_a_poor_start_beats_the_best_grid_point(tuned_twice):
     spec, (run, _) = tuned_twice
-    problem = tune.Problem(spec, check=no_check)
+    problem = tune_problem.Problem(spec, check=no_check)
     sc, axes = problem.batch()
     refs = problem.references(sc, axes)
     grid = [(k, e) for k in np.linspace(0.0, 1.5, 7) for e in np.linspace(0.0, 1.0, 5)]

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.study.commands import tune
+from absynth.study.commands import tune, tune_problem
 from absynth.study.config import sweep_file
 from absynth.study.config.schema import ConfigError
 
@@ -48,14 +48,14 @@ seed = 4
 
 def test_cvar_is_the_mean_of_the_worst_share():
     losses = jnp.asarray([1.0, 5.0, 3.0, 2.0])
-    assert float(tune.cvar(losses, 0.25)) == 5.0
-    assert float(tune.cvar(losses, 0.5)) == 4.0
-    assert float(tune.cvar(losses, 1.0)) == pytest.approx(2.75)
+    assert float(tune_problem.cvar(losses, 0.25)) == 5.0
+    assert float(tune_problem.cvar(losses, 0.5)) == 4.0
+    assert float(tune_problem.cvar(losses, 1.0)) == pytest.approx(2.75)
 
 
 def test_a_risk_over_subjects_needs_a_population():
     with pytest.raises(ConfigError, match="needs a subject.population"):
-        tune.Problem(sweep_file.loads(TOY.replace(POPULATION, "")))
+        tune_problem.Problem(sweep_file.loads(TOY.replace(POPULATION, "")))
 
 
 def test_population_tuning_lowers_the_held_out_risk(tmp_path):
@@ -65,7 +65,7 @@ def test_population_tuning_lowers_the_held_out_risk(tmp_path):
     assert holdout["subjects"] == 4 and holdout["subjects_seed"] == 4
     start, tuned = holdout["start"], holdout["tuned"]
     assert len(start["per_subject_loss"]) == 4
-    problem = tune.Problem(spec)
+    problem = tune_problem.Problem(spec)
     assert tuned["params"]["controller.k"] > 0.1  # the constraint asks for more field
     assert tuned["cvar_0.5"] < start["cvar_0.5"]
     assert tuned["cvar_0.5"] >= tuned["subject_mean_loss"] - 1e-9  # the tail is the worse half

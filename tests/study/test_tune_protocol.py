@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.study.commands.tune import Problem
+from absynth.study.commands.tune_problem import Problem
 from absynth.study.config import sweep_file
 
 BASE = """

@@ -22,7 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from absynth.sim import batch, controller, learning, metrics
+from absynth.sim import batch, controller, learning, metrics, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim import protocol as trials_lib
 from absynth.store import datasets, rundir
@@ -262,8 +262,8 @@ def _only(out):
 def _one_lane(engine, plan, plant, exp) -> "Blocks":
     """One subject, one lane: its pointings are ordered trials, the learnt state carried."""
     sc, axes = plan.scenarios(np.arange(plan.n_points), plant)
-    lane_sc, lane_axes = batch.with_field(
-        batch.rows(sc, axes, [0]), axes, controller.transparent(PLACEHOLDER_C)
+    lane_sc, lane_axes = trees.with_field(
+        trees.rows(sc, axes, [0]), axes, controller.transparent(PLACEHOLDER_C)
     )
     lane_sc = lane_sc._replace(seed=np.zeros_like(lane_sc.seed))
     return Blocks(

@@ -23,7 +23,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from absynth.sim import batch, controller, metrics
+from absynth.sim import batch, controller, metrics, trees
 from absynth.sim import plant as plant_lib
 from absynth.store import datasets, rundir
 from absynth.study.analysis import (
@@ -229,7 +229,7 @@ def _lanes(plan, plant, n_subjects):
         field=controller.transparent(C0),
         seed=np.arange(n_subjects, dtype=np.uint32) * NOISE_SEED_STRIDE,
     )
-    return sc, axes._replace(field=batch.UNBATCHED_FIELD._replace(C=0), seed=0)
+    return sc, axes._replace(field=trees.UNBATCHED_FIELD._replace(C=0), seed=0)
 
 
 def _run_blocks(exp, lanes, sc, stream):

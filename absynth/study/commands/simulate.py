@@ -2,7 +2,7 @@
 
 import time
 
-from absynth.sim import batch, controller, metrics, rollout
+from absynth.sim import batch, controller, metrics, rollout, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 
@@ -24,7 +24,7 @@ def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
     cfg.steps(plant.dt)  # a ValueError names a duration that is not whole samples
     sc = rollout.make_scenario(plant, subject=subj.PRESETS[subject](), target=target, seed=seed)
     sc = sc._replace(field=controller.field([0.0, k], [0.0, eps], [C, C]))
-    axes = batch.in_axes(sc, ("field.k", "field.eps", "field.C"))
+    axes = trees.in_axes(sc, ("field.k", "field.eps", "field.C"))
     engine = batch.Engine(plant, cfg, log=None)
     t0 = time.perf_counter()
     sc, axes = engine.familiarise("sweep", sc, axes)  # a subject who has practised in the exo

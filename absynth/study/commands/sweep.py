@@ -28,7 +28,7 @@ import jax
 import numpy as np
 from jax.experimental import multihost_utils
 
-from absynth.sim import batch, learning, metrics
+from absynth.sim import batch, learning, metrics, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim.types import Trace
 from absynth.store import datasets, rundir, tomlfile
@@ -336,7 +336,7 @@ def _familiarise(engine, plan, program, size, run_dir, writer):
         flat = plan.ref_representative(refs)
         sc, axes = plan.scenarios(flat, engine.plant, np.ones(len(refs), bool))
         fits.append(engine.run(program, sc, axes, size=size)["device_fit"])
-    subjects = batch.per_row(*_subjects(plan, engine.plant), n)
+    subjects = trees.per_row(*_subjects(plan, engine.plant), n)
     state = batch.familiarised(np.concatenate(fits), subjects, plan.spec.run["familiarisation"])
     if writer:
         rundir.atomic_write_npz(path, state._asdict())

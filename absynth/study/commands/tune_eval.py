@@ -12,11 +12,11 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from absynth.sim import batch, controller
+from absynth.sim import controller, trees
 from absynth.sim import subject as subj
 from absynth.store import datasets, rundir
 from absynth.study.analysis import identify
-from absynth.study.commands.tune import TERMS, param_columns
+from absynth.study.commands.tune_problem import TERMS, param_columns
 from absynth.study.config import grid, sweep_file, tune_config
 from absynth.study.config.schema import ConfigError
 
@@ -74,13 +74,13 @@ def coordination_report(problem, sc, axes, theta) -> dict:
     field = problem._field({n: jnp.asarray(v, jnp.float32) for n, v in theta.items()})
     tuned = controller.field(*(np.asarray(v, float) for v in field))
     ref_name = problem.weights["coordination_reference"]
-    off_sc, off_axes = batch.transparent(sc, axes)
-    n = batch.batch_size(sc, axes)
+    off_sc, off_axes = trees.transparent(sc, axes)
+    n = trees.batch_size(sc, axes)
     runs = {  # one compiled program: the same in_axes for all three
         "subject_transparent": (off_sc, off_axes),
-        "subject_tuned_field": batch.with_field(sc, axes, tuned),
+        "subject_tuned_field": trees.with_field(sc, axes, tuned),
         f"{ref_name}_transparent": (
-            off_sc._replace(subject=batch.like(subj.PRESETS[ref_name](), off_axes.subject, n)),
+            off_sc._replace(subject=trees.like(subj.PRESETS[ref_name](), off_axes.subject, n)),
             off_axes,
         ),
     }

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from absynth.sim import batch, controller, learning
+from absynth.sim import controller, learning, trees
 from absynth.sim import subject as subj
 from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.subject import SubjectParams
@@ -139,7 +139,7 @@ class Plan:
             seed=seed,
             learnt=learnt,
         )
-        return scenario, batch.in_axes(scenario, batched)
+        return scenario, trees.in_axes(scenario, batched)
 
     def _subject(self, idx):
         kind, where = self._source("subject.preset")
