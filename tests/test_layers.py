@@ -37,9 +37,7 @@ def _room(path):
 def _forbidden(room, name):
     """Whether module ``name`` (absynth.X.Y...) is in a room that ``room`` may not import."""
     target = name.split(".")[1:]
-    return any(
-        target[: len(bad.split("."))] == bad.split(".") for bad in FORBIDDEN.get(room, ())
-    )
+    return any(target[: len(bad.split("."))] == bad.split(".") for bad in FORBIDDEN.get(room, ()))
 
 
 def _absynth_imports(path):

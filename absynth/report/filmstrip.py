@@ -110,6 +110,3 @@ def project(glcam, point, width, height):
     u = (x_near - (glcam.frustum_center - half)) / (2 * half)
     v = (y_near - glcam.frustum_bottom) / (glcam.frustum_top - glcam.frustum_bottom)
     return u * width, (1.0 - v) * height
-
-
-# --- the page ---------------------------------------------------------------

@@ -15,7 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from absynth.report import figures, filmstrip
+from absynth.report import (
+    filmstrip,
+    paper_figures,
+    sensitivity_figures,
+    style,
+    sweep_figures,
+    tune_figures,
+)
 from absynth.sim.metrics import METRICS
 
 KEY_METRICS = (
@@ -86,7 +93,7 @@ def write(run_dir, render=True) -> Path:
         rep.add(
             "seed figures",
             "ucm_variance",
-            figures.ucm_variance(ident["ucm_by_mode"], ident["ucm_phases"]),
+            paper_figures.ucm_variance(ident["ucm_by_mode"], ident["ucm_phases"]),
             "Across the pointings of each mode, the joint variance that leaves the pointer's "
             "position unchanged (V_UCM, along the arm's null direction at the mean posture) "
             "and the variance that moves it (V_ORT), per degree of freedom, at each tenth of "
@@ -99,7 +106,7 @@ def write(run_dir, render=True) -> Path:
         rep.add(
             "learning",
             "learning_curves",
-            figures.learning_curves(opened["learning.nc"]),
+            paper_figures.learning_curves(opened["learning.nc"]),
             "Learning curves over the protocol's trials: what the subject learnt to expect "
             "along its redundant direction, the residual of the imposed coupling, the cuff "
             "force, its effort, its hand's deviation and its movement time, per block.",
@@ -108,7 +115,7 @@ def write(run_dir, render=True) -> Path:
         rep.add(
             "sensitivity",
             "tornado",
-            figures.tornado(_open(rep.run_dir / "sensitivity.nc")),
+            sensitivity_figures.tornado(_open(rep.run_dir / "sensitivity.nc")),
             "Local sensitivity at the nominal point: for each outcome, the parameters with "
             "the largest relative effect dy/dp * scale / y (the elasticity; for a parameter "
             "that is 0 there, per one unit of it), from gradients through the rollout.",
@@ -118,7 +125,7 @@ def write(run_dir, render=True) -> Path:
             rep.add(
                 "sensitivity",
                 f"global_{method}",
-                figures.global_indices(_open(rep.run_dir / f"{method}.nc")),
+                sensitivity_figures.global_indices(_open(rep.run_dir / f"{method}.nc")),
                 "Global sensitivity over the population's ranges (SALib): "
                 + (
                     "first-order (S1) and total (ST) Sobol' indices"
@@ -168,14 +175,14 @@ def _read_text(path):
 
 
 def _sweep_figures(rep, ds):
-    numeric, _ = figures.grid_dims(ds)
+    numeric, _ = style.grid_dims(ds)
     floats = [m for m in METRICS if m in ds and ds[m].dtype.kind == "f"]
     for metric in floats:
         if len(numeric) >= 2:
             rep.add(
                 "maps",
                 f"map_{metric}",
-                figures.heatmap(ds, metric),
+                sweep_figures.heatmap(ds, metric),
                 f"{metric} [{METRICS[metric].unit}] over {numeric[0]} x {numeric[1]}, mean "
                 f"over the other dimensions. {METRICS[metric].description}.",
             )
@@ -183,7 +190,7 @@ def _sweep_figures(rep, ds):
             rep.add(
                 "maps",
                 f"line_{metric}",
-                figures.line(ds, metric),
+                sweep_figures.line(ds, metric),
                 f"{metric} [{METRICS[metric].unit}] along {numeric[0]}. "
                 f"{METRICS[metric].description}.",
                 kind="line",
@@ -192,14 +199,14 @@ def _sweep_figures(rep, ds):
         rep.add(
             "workspace",
             f"workspace_{metric}",
-            figures.workspace(ds, metric),
+            sweep_figures.workspace(ds, metric),
             f"{metric} per target in the subject's frame (offsets from the start point), "
             "mean over the other dimensions: top and front views.",
         )
     rep.add(
         "trade-off",
         "tradeoff",
-        figures.tradeoff(ds),
+        sweep_figures.tradeoff(ds),
         "Each point a setting of the swept parameters (mean over targets and seeds): hand-path "
         "deviation against dissipated power, colour the constraint residual; circled, the "
         "Pareto front of the three (all minimised).",
@@ -209,14 +216,14 @@ def _sweep_figures(rep, ds):
         rep.add(
             "distributions",
             f"spread_{metric}",
-            figures.distributions(ds, metric),
+            sweep_figures.distributions(ds, metric),
             f"Spread of {metric} over targets and noise seeds, one box per setting.",
         )
     if "subject" in ds.dims:
         rep.add(
             "population",
             "subject_distributions",
-            figures.subject_distributions(ds),
+            sweep_figures.subject_distributions(ds),
             "Across-subject distributions of the outcomes: the residual of the C each "
             "setting imposes, the cuff force, the field's power, the hand's deviation from "
             "its transparent path and the movement time, one dot per simulated subject.",
@@ -225,7 +232,7 @@ def _sweep_figures(rep, ds):
         rep.add(
             "learning",
             "sweep_learning",
-            figures.sweep_learning(ds),
+            sweep_figures.sweep_learning(ds),
             "Each setting's recorded trials of its [protocol] in order (dashed: a new "
             "block), mean over targets and noise seeds; the subject's learnt state carries "
             f"across blocks. {ds.attrs.get('protocol', '')}.",
@@ -233,7 +240,7 @@ def _sweep_figures(rep, ds):
     rep.add(
         "diverged",
         "diverged",
-        figures.diverged(ds),
+        sweep_figures.diverged(ds),
         "Diverged rollouts per value of the first axis; their metrics are NaN.",
     )
     table = {}
@@ -257,7 +264,7 @@ def _trace_figures(rep, tr):
         rep.add(
             "seed figures",
             f"coordination_{i}",
-            figures.coordination_maps(tr, c),
+            paper_figures.coordination_maps(tr, c),
             f"Joint-speed coordination, {c}: every pair of joint velocities over the reaching "
             "phase of every pointing, with the regression line (the seed's Figs. 4-7).",
         )
@@ -266,7 +273,7 @@ def _trace_figures(rep, tr):
     rep.add(
         "seed figures",
         "forces_and_power",
-        figures.forces_and_power(tr),
+        paper_figures.forces_and_power(tr),
         "Mean interaction force at each cuff and mean controller power per condition "
         "(the seed's Fig. 8).",
         kind="forces_and_power",
@@ -274,13 +281,13 @@ def _trace_figures(rep, tr):
     rep.add(
         "seed figures",
         "wrist_speed",
-        figures.wrist_speed(tr),
+        paper_figures.wrist_speed(tr),
         "Norm of the wrist's speed over time, every pointing (the seed's Fig. 9).",
     )
     rep.add(
         "seed figures",
         "wrist_paths",
-        figures.wrist_paths(tr),
+        paper_figures.wrist_paths(tr),
         "Wrist paths in X-Y and X-Z, every pointing (the seed's Fig. 10).",
         kind="wrist_paths",
     )
@@ -292,7 +299,7 @@ def _tune_figures(rep):
     rep.add(
         "tuning",
         "tune_curves",
-        figures.tune_curves(log),
+        tune_figures.tune_curves(log),
         "Tuning: the loss and each weighted term per step (log scale).",
         kind="tune_curves",
     )
@@ -309,7 +316,7 @@ def _tune_figures(rep):
             if landscape is not None
             else " (absynth report DIR --landscape SWEEP_DIR draws it over a sweep's loss)."
         )
-        rep.add("tuning", "tune_trajectory", figures.tune_trajectory(log, landscape), caption)
+        rep.add("tuning", "tune_trajectory", tune_figures.tune_trajectory(log, landscape), caption)
 
 
 # --- the page ---------------------------------------------------------------

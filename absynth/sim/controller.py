@@ -82,6 +82,7 @@ def field(k=None, eps=None, C=None, alpha_max=None) -> FieldParams:
     arrays) become float64 numpy arrays, JAX arrays and tracers are kept as they
     are (so a gradient flows through). Any leaf may carry a batch axis.
     """
+
     def leaf(value, default):
         value = default if value is None else value
         return value if isinstance(value, jax.Array) else np.asarray(value, float)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from absynth.report import figures, filmstrip, page
+from absynth.report import filmstrip, page, sweep_figures
 from absynth.sim.metrics import METRIC_NAMES, METRICS
 from absynth.study.commands import tune_eval
 
@@ -149,7 +149,7 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
 
 def test_pareto_front_is_the_set_of_non_dominated_points():
     pts = np.array([[1, 1, 1], [2, 2, 2], [0, 3, 1], [1, 1, 0.5], [np.nan, 0, 0]])
-    np.testing.assert_array_equal(figures.pareto_mask(pts), [False, False, True, True, False])
+    np.testing.assert_array_equal(sweep_figures.pareto_mask(pts), [False, False, True, True, False])
 
 
 def test_real_sweep_report(reference_run):

@@ -407,5 +407,3 @@ CHECKS = {
         {"trials": "window", "targets": "target set", "at_least": "share"},
     ),
 }
-
-

@@ -124,5 +124,3 @@ def summary_line(table) -> str:
         + ("s" if len(cal) != 1 else "")
         + f" ({sum(c['verdict'] == CALIBRATED for c in cal)} met), {built} by construction"
     )
-
-

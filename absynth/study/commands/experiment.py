@@ -390,5 +390,3 @@ def score_blocks(blocks, engine, reference_hand, reference_qdot_outer, reference
         for lane in range(lanes):
             per_lane[lane].append({k: v.reshape(lanes, T)[lane] for k, v in m.items()})
     return per_lane
-
-

@@ -377,5 +377,3 @@ def _residual_per_subject(C, sums):
         one = type(sums)(*(np.asarray(x)[s] for x in sums))
         out.append(metrics.constraint_residual_of(C[s] if C.ndim == 3 else C, one))
     return np.stack(out)
-
-

@@ -97,6 +97,4 @@ def population_spec(exp, n_subjects, seed=POPULATION_SEED):
     """The experiment's population as a spec: one ``subject`` axis, one target."""
     raw = experiment_file.spec_raw(exp, n_subjects, seed)
     raw["subject"]["population"].setdefault("vary", dict(DEFAULT_VARY))
-    return resolve_protocol(
-        raw, (), "one target on the population", allowed_axes=("subject",)
-    )
+    return resolve_protocol(raw, (), "one target on the population", allowed_axes=("subject",))

@@ -1,0 +1,191 @@
+"""The seed's figures from traces.nc (joint-speed coordination maps, Figs. 4-7; cuff
+forces and power, Fig. 8; wrist speed, Fig. 9; wrist paths, Fig. 10), the variance
+structure (UCM) per block and the learning curves of learning.nc."""
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from absynth.report import style
+
+PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+
+
+def _reach(tr, p):
+    """Samples of point p inside its reaching phase."""
+    t = tr["time"].values
+    window = float(tr["reach_window"].values[p]) if "reach_window" in tr else t[-1]
+    return t <= window
+
+
+def coordination_maps(tr, condition):
+    """Joint-speed coordination maps of one condition (seed Figs. 4-7)."""
+    points = np.flatnonzero(tr["condition"].values == condition)
+    fig, axes = plt.subplots(2, 3, figsize=(8.4, 5.2), constrained_layout=True)
+    colour = style.condition_colours(tr["condition"].values)[condition]
+    for ax, (i, j) in zip(axes.ravel(), PAIRS, strict=True):
+        xs, ys = [], []
+        for p in points:
+            w = _reach(tr, p)
+            x, y = tr["qdot"].values[p, w, i], tr["qdot"].values[p, w, j]
+            ax.plot(x, y, ".", ms=2, color=colour, alpha=0.6)
+            xs.append(x)
+            ys.append(y)
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        if np.ptp(x) > 0:
+            slope, icpt = np.polyfit(x, y, 1)
+            r2 = np.corrcoef(x, y)[0, 1] ** 2
+            grid = np.linspace(x.min(), x.max(), 10)
+            ax.plot(grid, slope * grid + icpt, "k-", lw=1)
+            ax.set_title(f"slope {slope:.2f}, r2 {r2:.2f}")
+        ax.set_xlabel(f"qdot{i + 1} [rad/s]")
+        ax.set_ylabel(f"qdot{j + 1} [rad/s]")
+    fig.suptitle(f"joint-speed coordination, {condition} ({len(points)} pointings, reaching phase)")
+    return fig
+
+
+def forces_and_power(tr):
+    """Mean cuff force norms and mean controller power per condition (seed Fig. 8)."""
+    conditions = list(dict.fromkeys(tr["condition"].values))
+    colours = style.condition_colours(conditions)
+    stats = {c: {"upper": [], "wrist": [], "power": []} for c in conditions}
+    for p, c in enumerate(tr["condition"].values):
+        w = _reach(tr, p)
+        stats[c]["upper"].append(np.linalg.norm(tr["cuff_force_upper"].values[p, w], axis=1).mean())
+        stats[c]["wrist"].append(np.linalg.norm(tr["cuff_force_wrist"].values[p, w], axis=1).mean())
+        stats[c]["power"].append(tr["power"].values[p, w].mean())
+    height = max(2.6, 0.32 * len(conditions) + 1.2)
+    fig, axes = plt.subplots(1, 3, figsize=(11.0, height), sharey=True, constrained_layout=True)
+    where = np.arange(len(conditions))
+    for ax, key, xlabel in zip(
+        axes,
+        ("upper", "wrist", "power"),
+        ("upper-arm cuff force [N]", "wrist cuff force [N]", "mean power tau_c . qdot [W]"),
+        strict=True,
+    ):
+        means = [np.mean(stats[c][key]) for c in conditions]
+        sds = [np.std(stats[c][key]) for c in conditions]
+        ax.barh(where, means, xerr=sds, capsize=3, color=[colours[c] for c in conditions])
+        ax.set_xlabel(xlabel)
+        ax.axvline(0, color="k", lw=0.6)
+    axes[0].set_yticks(where, conditions)
+    axes[0].invert_yaxis()
+    fig.suptitle(
+        "interaction forces and controller power per condition (mean +- sd over "
+        "pointings, reaching phase)"
+    )
+    return fig
+
+
+def wrist_speed(tr):
+    """Norm of the wrist's speed over time, per condition (seed Fig. 9)."""
+    colours = style.condition_colours(tr["condition"].values)
+    fig, ax = plt.subplots(figsize=(5.6, 3.4), constrained_layout=True)
+    t = tr["time"].values
+    seen = set()
+    dt = t[1] - t[0]
+    for p, c in enumerate(tr["condition"].values):
+        wrist = tr["wrist"].values[p]
+        speed = np.linalg.norm(np.gradient(wrist, dt, axis=0), axis=1)
+        ax.plot(t, speed, color=colours[c], lw=1, alpha=0.8, label=None if c in seen else c)
+        seen.add(c)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("wrist speed [m/s]")
+    ax.set_title("wrist speed norm, every pointing")
+    ax.legend()
+    return fig
+
+
+def wrist_paths(tr):
+    """Wrist paths, X-Y and X-Z projections, per condition (seed Fig. 10)."""
+    colours = style.condition_colours(tr["condition"].values)
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.6), constrained_layout=True)
+    seen = set()
+    for p, c in enumerate(tr["condition"].values):
+        w = tr["wrist"].values[p]
+        for ax, (a, b) in zip(axes, ((0, 1), (0, 2)), strict=True):
+            ax.plot(
+                w[:, a], w[:, b], color=colours[c], lw=1, alpha=0.8, label=None if c in seen else c
+            )
+        seen.add(c)
+    for ax, ylab in zip(axes, ("Y, to the left [m]", "Z, up [m]"), strict=True):
+        ax.set_xlabel("X, forward [m]")
+        ax.set_ylabel(ylab)
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].set_title("X-Y")
+    axes[1].set_title("X-Z")
+    axes[0].legend()
+    return fig
+
+
+def ucm_variance(ucm_by_mode, phases):
+    """V_UCM and V_ORT over the reach, per mode (``identification.json``'s ``ucm_by_mode``;
+    ``variability.ucm``): the structure of the joint variance across the pointings."""
+    modes = list(ucm_by_mode)
+    colours = style.condition_colours(modes)
+    share = 100 * np.asarray(phases, float)
+    fig, axes = plt.subplots(1, 3, figsize=(11.0, 3.4), constrained_layout=True)
+    for m in modes:
+        u = ucm_by_mode[m]["phases"]
+        r_v = [np.nan if r is None else r for r in u["r_v"]]
+        axes[0].plot(share, u["v_ucm"], "o-", ms=3, color=colours[m], label=m)
+        axes[1].plot(share, u["v_ort"], "o-", ms=3, color=colours[m], label=m)
+        axes[2].plot(share, r_v, "o-", ms=3, color=colours[m], label=m)
+    axes[0].set_ylabel("V_UCM, along the null direction [rad^2 / DOF]")
+    axes[1].set_ylabel("V_ORT, across it [rad^2 / DOF]")
+    axes[2].set_ylabel("R_V = V_UCM / V_ORT [-]")
+    axes[2].axhline(1.0, color="0.5", lw=0.8)
+    for ax in axes:
+        ax.set_xlabel("share of the planned duration [%]")
+    axes[0].legend(loc="best")
+    fig.suptitle(
+        "structure of the joint variance across the pointings (uncontrolled manifold of the "
+        "pointer's position; Scholz & Schoener 1999)"
+    )
+    return fig
+
+
+def learning_curves(ds):
+    """Per trial, every block in order: what was learnt and what it did (``learning.nc``)."""
+    panels = (
+        ("shift_toward_C", "shift toward the block's C [-]"),
+        ("residual_imposed", "residual of mode 3's C [-]"),
+        ("learnt", "expected along n [N m]"),
+        ("cuff_force", "cuff force, upper + wrist [N]"),
+        ("hand_path_dev_rms", "hand dev. from mean mode-1 reach [m]"),
+        ("movement_time", "movement time [s]"),
+    )
+    blocks = list(dict.fromkeys(ds["block"].values))
+    colours = style.condition_colours(blocks)
+    fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.2), sharex=True, constrained_layout=True)
+    trial = ds["trial"].values
+    recorded = ds["recorded"].values.astype(bool)
+    population = "subject" in ds.dims
+    for ax, (key, ylabel) in zip(axes.flat, panels, strict=True):
+        y = ds[key]
+        if population:  # the median subject, with the middle half of the subjects shaded
+            lo, y, hi = y.quantile([0.25, 0.5, 0.75], dim="subject").transpose("quantile", ...)
+            lo, hi = lo.values, hi.values
+        y = y.values
+        for b in blocks:
+            inb = ds["block"].values == b
+            if population:
+                ax.fill_between(trial[inb], lo[inb], hi[inb], color=colours[b], alpha=0.25, lw=0)
+            ax.plot(trial[inb], y[inb], "-", color=colours[b], lw=1.0)
+            ax.plot(trial[inb & recorded], y[inb & recorded], "o", ms=3, color=colours[b], label=b)
+            ax.plot(
+                trial[inb & ~recorded], y[inb & ~recorded], "o", ms=3, mfc="none", color=colours[b]
+            )
+        ax.set_ylabel(ylabel)
+    for ax in axes[1]:
+        ax.set_xlabel("trial")
+    axes[0, 0].legend(loc="best", ncols=2)
+    fig.suptitle(
+        "learning across the protocol's trials (open: practice, filled: recorded pointings "
+        "and wash-out)"
+        + (
+            f"\nthe median of {ds.sizes['subject']} subjects; shaded: their middle half"
+            if population
+            else ""
+        )
+    )
+    return fig
