@@ -17,7 +17,7 @@ import sys
 import numpy as np
 
 from absynth import jaxenv
-from absynth.sim import batch, metrics, rollout, subject, trees
+from absynth.sim import batch, dynamics, metrics, rollout, subject, trees
 from absynth.sim import plant as plant_lib
 from absynth.study.analysis import identify, reachability
 
@@ -272,10 +272,10 @@ def held_exactly(subj):
 
 def start_null_direction(plant):
     s = subject.healthy()
-    d = plant_lib.evaluate(
-        plant.model, plant_lib.initial_data(plant, s.start_posture, s.start_posture)
+    d = dynamics.evaluate(
+        plant.model, dynamics.initial_data(plant, s.start_posture, s.start_posture)
     )
-    return np.asarray(subject.null_direction(plant_lib.site_jacobian(plant, d, "arm_pointer")))
+    return np.asarray(subject.null_direction(dynamics.site_jacobian(plant, d, "arm_pointer")))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Shared test set-up: strict JAX, a persistent compile cache, one plant per session.
 
 Strict: implicit rank promotion raises in all of absynth's code (MJX's own
-stages, which rely on it, run under ``plant._mjx_shapes``); tests that compare
+stages, which rely on it, run under ``dynamics._mjx_shapes``); tests that compare
 with finite differences or MuJoCo C switch float64 on themselves.
 """
 

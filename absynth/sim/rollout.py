@@ -34,12 +34,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from absynth.sim import anthropometry, controller, exo_loop, learning, motor
+from absynth.sim import anthropometry, controller, dynamics, exo_loop, learning, motor, reach_sums
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.controller import FIELD_DEFAULTS
+from absynth.sim.dynamics import soft_limit_torque
 from absynth.sim.numerics import safe_norm
-from absynth.sim.plant import Plant, PlantParams, soft_limit_torque
+from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.subject import SubjectParams
 from absynth.sim.types import (  # noqa: F401 - the rollout's types are its API
     SIM_INFO,
@@ -105,7 +106,7 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
         sp.joint_damping * jnp.ones(4),
     )
     q0 = sp.start_posture
-    d0 = plant_lib.evaluate(m, plant_lib.initial_data(plant, q0, q0))
+    d0 = dynamics.evaluate(m, dynamics.initial_data(plant, q0, q0))
     # Cuffs are strapped at the start posture, so a misaligned shoulder pre-loads nothing.
     rest = tuple(
         d0.site_xmat[lay.site[e]].T @ (d0.site_xpos[lay.site[a]] - d0.site_xpos[lay.site[e]])
@@ -141,14 +142,14 @@ def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
     )
     tau_c, capped = controller.projected_field_torque(est.qdot, r.P, fp.k, fp.eps, fp.alpha_max)
     tau_g, tau_f = exo_loop.compensation(
-        plant_lib.exo_gravity_torque(r.model, d, lay),
+        dynamics.exo_gravity_torque(r.model, d, lay),
         est.qdot,
         pp.exo_damping,
         pp.gravity_id_error,
         pp.friction_id_error,
     )
     tau_m = exo_loop.motor_torque(tau_g, tau_f, tau_c, pp.torque_limit)
-    tau_dry = plant_lib.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
+    tau_dry = dynamics.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
     tau_exo = (
         tau_m
         + tau_dry
@@ -167,10 +168,10 @@ def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
     forces = []
     for (exo_site, arm_site), r0 in zip(CUFFS, r.cuff_rest):
         p_exo = d.site_xpos[lay.site[exo_site]] + d.site_xmat[lay.site[exo_site]] @ r0
-        J_exo = plant_lib.site_jacobian(plant, d, exo_site, p_exo)
+        J_exo = dynamics.site_jacobian(plant, d, exo_site, p_exo)
         p_arm = d.site_xpos[lay.site[arm_site]]
-        J_arm = plant_lib.site_jacobian(plant, d, arm_site)
-        f = plant_lib.cuff_force(
+        J_arm = dynamics.site_jacobian(plant, d, arm_site)
+        f = dynamics.cuff_force(
             p_arm, J_arm @ v_a, p_exo, J_exo @ v_e, pp.cuff_stiffness, pp.cuff_damping
         )
         tau_arm = tau_arm + J_arm.T @ f
@@ -182,12 +183,12 @@ def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
 def _arm_state(plant: Plant, r: _Reach, d) -> motor.ArmState:
     """What the subject's controller acts on: its arm's state, Jacobian and inertia."""
     lay = plant.layout
-    M = plant_lib.mass_matrix(r.model, d)
+    M = dynamics.mass_matrix(r.model, d)
     return motor.ArmState(
         q=d.qpos[lay.arm_qpos],
         qdot=d.qvel[lay.arm_dof],
         hand=d.site_xpos[lay.site["arm_pointer"]],
-        jacobian=plant_lib.site_jacobian(plant, d, "arm_pointer"),
+        jacobian=dynamics.site_jacobian(plant, d, "arm_pointer"),
         inertia=M[lay.arm_dof][:, lay.arm_dof],
         bias=d.qfrc_bias[lay.arm_dof],
         shoulder=d.xpos[lay.body[plant_lib.ARM_PREFIX + "upper_arm"]],
@@ -202,138 +203,13 @@ def _integrate(plant: Plant, r: _Reach, d, c: "_Carry", tau_exo, tau_arm, cfg: S
     """
     lay = plant.layout
     qfrc = jnp.zeros(lay.nv, d.qpos.dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
-    d_next = plant_lib.advance(r.model, d, qfrc)
+    d_next = dynamics.advance(r.model, d, qfrc)
     qpos, qvel = d_next.qpos, d_next.qvel
     bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
         jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
     )
     frozen = c.sums.diverged | bad
     return jnp.where(frozen, c.qpos, qpos), jnp.where(frozen, c.qvel, qvel), bad
-
-
-def _accumulate(
-    s: ReachSums,
-    *,
-    w,
-    t,
-    step,
-    dt,
-    v_e,
-    est_qdot,
-    tau_c,
-    tau_h,
-    forces,
-    hand,
-    speed,
-    arm_qdot,
-    intent,
-    felt,
-    capped,
-    bad,
-    P,
-    fp,
-    cfg,
-    tau_c_before,
-) -> ReachSums:
-    """The reaching phase's reductions after one step (``w``: 1 inside it, else 0)."""
-    power = controller.field_power(tau_c, v_e)
-    moving = (speed > cfg.speed_threshold) & ~s.diverged
-    # The seed's subject "marks a clear stop": the reach ends when the speed, having
-    # risen above twice the threshold, first falls below it; later corrections in the
-    # hold are not part of the movement.
-    reaching = (s.stop_time < 0) & ~s.diverged
-    stops = reaching & (s.peak_speed > 2.0 * cfg.speed_threshold) & ~moving
-    # Each crossing's time, linear between this step's speed and the last one's: a
-    # movement time exact to well under a step, and differentiable in the parameters.
-    thr = cfg.speed_threshold
-    rise = jnp.clip((speed - thr) / jnp.maximum(speed - s.last_speed, 1e-9), 0.0, 1.0)
-    fall = jnp.clip((thr - speed) / jnp.maximum(s.last_speed - speed, 1e-9), 0.0, 1.0)
-    psi = subj.speed_profile(intent.phase)
-    phi = intent.features
-    surprise = felt - intent.expected
-    done = (intent.phase >= 1.0) & (s.phase_end < 0)
-    return ReachSums(
-        steps=s.steps + w,
-        energy=s.energy + w * power * dt,
-        energy_measured=s.energy_measured + w * controller.field_power(tau_c, est_qdot) * dt,
-        violation_sq=s.violation_sq + w * jnp.sum((P @ v_e) ** 2),
-        speed_sq=s.speed_sq + w * jnp.sum(v_e**2),
-        qdot_sum=s.qdot_sum + w * v_e,
-        qdot_outer=s.qdot_outer + w * jnp.outer(v_e, v_e),
-        cuff_upper=s.cuff_upper + w * safe_norm(forces[0]),
-        cuff_wrist=s.cuff_wrist + w * safe_norm(forces[1]),
-        effort=s.effort + w * jnp.sum(tau_h**2) * dt,
-        plan_dev_sq=s.plan_dev_sq + w * jnp.sum((hand - intent.reference) ** 2),
-        capped_steps=s.capped_steps + w * (capped & (fp.k > 0)),
-        peak_speed=jnp.where(s.diverged, s.peak_speed, jnp.maximum(s.peak_speed, speed)),
-        onset_time=jnp.where(moving & (s.onset_time < 0), t - rise * dt, s.onset_time),
-        stop_time=jnp.where(stops, t - fall * dt, s.stop_time),
-        end_position=jnp.where(reaching, hand, s.end_position),
-        diverged=s.diverged | bad,
-        diverged_step=jnp.where(bad & ~s.diverged, step, s.diverged_step),
-        felt=s.felt + w * psi * jnp.dot(intent.null, felt) * dt,
-        expected=s.expected + w * psi * jnp.dot(intent.null, intent.expected) * dt,
-        felt_basis=s.felt_basis + w * psi**2 * dt,
-        device_gram=s.device_gram + w * jnp.outer(phi, phi) * dt,
-        device_cross=s.device_cross + w * jnp.outer(phi, felt) * dt,
-        device_error_sq=s.device_error_sq + w * jnp.sum(surprise**2) * dt,
-        arm_second_moment=s.arm_second_moment + w * jnp.outer(arm_qdot, arm_qdot) * dt,
-        phase_end=jnp.where(done, t, s.phase_end),
-        last_speed=jnp.where(s.diverged, s.last_speed, speed),
-        # The field's step-to-step change against its size: a smooth field at the control
-        # rate changes by ~(2 pi f dt) of itself per step, a discrete instability by ~2.
-        field_sq=s.field_sq + w * jnp.sum(tau_c**2),
-        field_jitter_sq=s.field_jitter_sq + w * (step > 0) * jnp.sum((tau_c - tau_c_before) ** 2),
-    )
-
-
-def _initial_sums(dtype, start) -> ReachSums:
-    zero, never = jnp.zeros((), dtype), -jnp.ones((), dtype)  # never: "not yet" for times
-    return ReachSums(
-        **dict.fromkeys(ReachSums._fields, zero)
-        | {
-            "qdot_sum": jnp.zeros(4, dtype),
-            "qdot_outer": jnp.zeros((4, 4), dtype),
-            "device_gram": jnp.zeros((learning.N_FEATURES,) * 2, dtype),
-            "device_cross": jnp.zeros((learning.N_FEATURES, 4), dtype),
-            "arm_second_moment": jnp.zeros((4, 4), dtype),
-            "onset_time": never,
-            "stop_time": never,
-            "phase_end": never,
-            "end_position": start,
-            "diverged": jnp.zeros((), bool),
-            "diverged_step": -jnp.ones((), jnp.int32),
-        }
-    )
-
-
-def _trace(plant: Plant, d, arm, est, tau_c, tau_m, tau_h, forces, intent) -> Trace:
-    lay = plant.layout
-    v_e = d.qvel[lay.exo_dof]
-    return Trace(
-        q=d.qpos[lay.exo_qpos],
-        qdot=v_e,
-        qdot_est=est.qdot,
-        tau_c=tau_c,
-        tau_m=tau_m,
-        tau_h=tau_h,
-        arm_q=arm.q,
-        arm_qdot=arm.qdot,
-        hand_vel=arm.jacobian @ arm.qdot,
-        wrist=d.site_xpos[lay.site["arm_wrist"]],
-        plan=intent.reference,
-        phase=intent.phase,
-        tau_expected=intent.expected,
-        cuff_force_upper=forces[0],
-        cuff_force_wrist=forces[1],
-        power=controller.field_power(tau_c, v_e),
-    )
-
-
-def reach_window(sums: ReachSums, duration, margin):
-    """The reaching phase's length [s]: until the reference reached the aim, plus the
-    margin (the whole simulated time where it never did)."""
-    return jnp.where(sums.phase_end >= 0, sums.phase_end + margin, duration)
 
 
 def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
@@ -344,7 +220,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
     r = _reach(plant, cfg, sc)
 
     def control_step(c: _Carry, _):
-        d = plant_lib.evaluate(r.model, plant.data.replace(qpos=c.qpos, qvel=c.qvel))
+        d = dynamics.evaluate(r.model, plant.data.replace(qpos=c.qpos, qvel=c.qvel))
         t = c.step * dt
         ended = (c.sums.phase_end >= 0) & (t >= c.sums.phase_end + cfg.reach_margin)
         in_reach = ~ended & ~c.sums.diverged
@@ -370,7 +246,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         qpos, qvel, bad = _integrate(plant, r, d, c, tau_exo, tau_arm, cfg)
 
         v_e = d.qvel[lay.exo_dof]
-        sums = _accumulate(
+        sums = reach_sums.accumulate(
             c.sums,
             w=in_reach.astype(d.qpos.dtype),
             t=t,
@@ -395,7 +271,10 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         )
         out = arm.hand
         if cfg.record:
-            out = (arm.hand, _trace(plant, d, arm, est, tau_c, tau_m, tau_h, forces, intent))
+            out = (
+                arm.hand,
+                reach_sums.trace_sample(plant, d, arm, est, tau_c, tau_m, tau_h, forces, intent),
+            )
         carry = _Carry(
             qpos=qpos,
             qvel=qvel,
@@ -415,13 +294,13 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         sample = jax.checkpoint(sample)
 
     q0 = sp.start_posture
-    J0 = plant_lib.site_jacobian(plant, r.d0, "arm_pointer")
+    J0 = dynamics.site_jacobian(plant, r.d0, "arm_pointer")
     carry = _Carry(
         qpos=r.d0.qpos,
         qvel=r.d0.qvel,
         estimator=exo_loop.initial_estimator(q0, pp.encoder_resolution),
         subject=motor.initial_state(J0, cfg.delay_buffer(dt), r.plan),
-        sums=_initial_sums(r.d0.qpos.dtype, r.start),
+        sums=reach_sums.initial_sums(r.d0.qpos.dtype, r.start),
         step=jnp.zeros((), jnp.int32),
         field_last=jnp.zeros(4, r.d0.qpos.dtype),
     )
@@ -432,7 +311,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         hand=hand,
         start=r.start,
         target=r.target,
-        reach_window=reach_window(carry.sums, n_steps * dt, cfg.reach_margin),
+        reach_window=reach_sums.reach_window(carry.sums, n_steps * dt, cfg.reach_margin),
         projector=r.P,
         trace=trace,
     )

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from absynth.sim import anthropometry
+from absynth.sim import anthropometry, dynamics
 from absynth.sim import plant as plant_lib
 
 # MJX (float64) against MuJoCo C after a few hundred steps from the same state.
@@ -113,13 +113,13 @@ def test_mjx_steps_like_mujoco_c(plant64, composed):
 
     with jax.enable_x64(True):
         m = _subject_model(plant64)
-        dx = plant_lib.initial_data(plant64, np.zeros(4), np.zeros(4)).replace(
+        dx = dynamics.initial_data(plant64, np.zeros(4), np.zeros(4)).replace(
             qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel)
         )
 
         def step(dx, _):
-            dx = plant_lib.evaluate(m, dx)
-            return plant_lib.advance(m, dx, jnp.asarray(qfrc)), None
+            dx = dynamics.evaluate(m, dx)
+            return dynamics.advance(m, dx, jnp.asarray(qfrc)), None
 
         dx, _ = jax.jit(lambda dx: jax.lax.scan(step, dx, None, length=steps))(dx)
     np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=MJX_VS_C_ATOL, err_msg="qpos")
@@ -142,11 +142,11 @@ def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
 
     @jax.jit  # one program, not MJX op by op
     def kinematics(m, qpos, point):
-        d0 = plant_lib.initial_data(plant64, np.zeros(4), np.zeros(4))
-        dx = plant_lib.evaluate(m, d0.replace(qpos=qpos))
-        jacobians = {site: plant_lib.site_jacobian(plant64, dx, site) for site in sites}
-        off_site = plant_lib.site_jacobian(plant64, dx, "exo_cuff_wrist", point)
-        return plant_lib.exo_gravity_torque(m, dx, lay), jacobians, off_site
+        d0 = dynamics.initial_data(plant64, np.zeros(4), np.zeros(4))
+        dx = dynamics.evaluate(m, d0.replace(qpos=qpos))
+        jacobians = {site: dynamics.site_jacobian(plant64, dx, site) for site in sites}
+        off_site = dynamics.site_jacobian(plant64, dx, "exo_cuff_wrist", point)
+        return dynamics.exo_gravity_torque(m, dx, lay), jacobians, off_site
 
     with jax.enable_x64(True):
         gravity, jacobians, off_site = kinematics(
@@ -164,7 +164,7 @@ def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
 
 
 def test_cuff_force_is_a_spring_damper():
-    f = plant_lib.cuff_force(
+    f = dynamics.cuff_force(
         jnp.array([0.01, 0.0, 0.0]),
         jnp.zeros(3),
         jnp.zeros(3),

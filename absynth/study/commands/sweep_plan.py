@@ -9,8 +9,7 @@ import jax
 import numpy as np
 
 import absynth
-from absynth.sim import batch, metrics
-from absynth.sim import plant as plant_lib
+from absynth.sim import batch, dynamics, metrics
 from absynth.study.config import grid, protocol_config
 from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import sim_config
@@ -194,7 +193,7 @@ def _short(v):
 
 def estimate_bytes_per_rollout(plant, cfg, traced=False) -> int:
     """Rough device memory of one rollout in a batch (carry, paths, traces, temporaries)."""
-    d = plant_lib.initial_data(plant, np.zeros(4), np.zeros(4))
+    d = dynamics.initial_data(plant, np.zeros(4), np.zeros(4))
     carry = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(d))
     samples = cfg.steps(plant.dt) // cfg.decimation
     per_sample = 3 + (TRACE_FLOATS if traced else 0)
