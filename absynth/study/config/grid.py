@@ -30,7 +30,7 @@ from absynth.study.analysis.reachability import (
     stable_gain,
     synergy_posedness,
 )
-from absynth.study.config import sweep_file
+from absynth.study.config import sweep_axes
 from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import SweepSpec
 
@@ -40,7 +40,7 @@ class Plan:
     spec: SweepSpec
     dims: tuple  # dimension names, rep last
     shape: tuple
-    axes: list  # the sweep's own axes (sweep_file.Axis), in dims order
+    axes: list  # the sweep's own axes (sweep_axes.Axis), in dims order
     targets: np.ndarray  # (T, 3) reachable target offsets [m]
     dropped: list  # (offset, reason) of unreachable targets
     seeds: np.ndarray  # (reps,) noise seed per rep
@@ -206,7 +206,7 @@ def coordinates(plan):
             continue
         coords[a.dim] = (a.dim, np.arange(a.n))
         for key in a.keys:
-            name = sweep_file.coordinate_name(key)
+            name = sweep_axes.coordinate_name(key)
             name = f"{name}_value" if name == a.dim else name
             vals = np.asarray(a.values[key])
             extra = tuple(f"{name}_{i}" for i in range(vals.ndim - 1))

@@ -22,7 +22,6 @@ l x 4 matrix and an axis as a list of matrices. Axes combine as a full grid;
 ``[[zip]] keys = [...]`` makes axes of equal length vary together.
 """
 
-import dataclasses
 import hashlib
 import json
 import re
@@ -31,10 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from absynth.sim import metrics
 from absynth.sim import subject as subj
 from absynth.sim.types import SimConfig
-from absynth.study.config import population, protocol_config, tune_config
+from absynth.study.config import population, protocol_config, sweep_axes, tune_config
 from absynth.study.config import targets as targets_lib
 from absynth.study.config import values as values_lib
 from absynth.study.config.schema import (
@@ -47,24 +45,6 @@ from absynth.study.config.schema import (
     is_int,
     unknown,
 )
-
-
-@dataclass(frozen=True)
-class Axis:
-    """One dimension of the sweep grid; several keys when they are zipped."""
-
-    dim: str
-    keys: tuple
-    values: dict  # key -> list of n values (numbers, vectors, matrices or strings)
-    labels: tuple | None = None  # a zip group's name for each of its settings
-
-    @property
-    def n(self) -> int:
-        return len(next(iter(self.values.values())))
-
-    @property
-    def controller_only(self) -> bool:
-        return all(k.startswith("controller.") for k in self.keys)
 
 
 @dataclass(frozen=True)
@@ -216,7 +196,7 @@ def resolve(raw: dict) -> SweepSpec:
                 fixed[full] = values_lib.check_value(full, spec, value)
             else:
                 axes.append(
-                    Axis(
+                    sweep_axes.Axis(
                         dim=key,
                         keys=(full,),
                         values={full: [values_lib.check_value(full, spec, v) for v in values]},
@@ -230,8 +210,8 @@ def resolve(raw: dict) -> SweepSpec:
             f"controller.C axis: matrices have {sorted(C_rows)} rows; one axis must keep l fixed"
         )
 
-    axes = _zip(axes, raw.get("zip", []))
-    axes = _unique_dims(axes) + ([pop_axis] if pop_axis else [])
+    axes = sweep_axes.zip_axes(axes, raw.get("zip", []))
+    axes = sweep_axes.unique_dims(axes) + ([pop_axis] if pop_axis else [])
     targets_cfg = _table(raw, "targets")
     targets, check = targets_lib.parse(targets_cfg, rng_seed)
     traces = _table(raw, "traces")
@@ -318,7 +298,7 @@ def _population(subject_table, fixed, axes):
     for key, vals in values.items():
         spec = SCHEMA["subject"][key.split(".")[1]]
         checked[key] = [values_lib.check_value(key, spec, v) for v in vals]
-    return Axis(dim="subject", keys=tuple(checked), values=checked)
+    return sweep_axes.Axis(dim="subject", keys=tuple(checked), values=checked)
 
 
 def _check_delays(fixed, axes, sim):
@@ -353,102 +333,6 @@ def _check_static(section, key, value):
             f"{section}.{key} = {value!r}: cannot be an axis; must be {spec.allowed()}"
         )
     values_lib.check_value(f"{section}.{key}", spec, value)
-
-
-def _zip(axes, groups):
-    if not isinstance(groups, list):
-        raise ConfigError('[[zip]] must be an array of tables: [[zip]] keys = ["a.b", "c.d"]')
-    by_key = {a.keys[0]: a for a in axes}
-    used = set()
-    zipped = []
-    for g, group in enumerate(groups):
-        keys = group.get("keys") if isinstance(group, dict) else None
-        well_formed = (
-            isinstance(keys, list) and len(keys) >= 2 and all(isinstance(k, str) for k in keys)
-        )
-        if not isinstance(group, dict) or not {"keys"} <= set(group) <= {"keys", "name", "labels"}:
-            well_formed = False
-        if not well_formed:
-            raise ConfigError(
-                f'zip[{g}] = {group!r}: needs keys = ["section.name", ...] (two or more axes) '
-                'and optionally name = "its dimension" and labels = ["one per setting", ...]'
-            )
-        name = group.get("name", "_".join(k.split(".")[1] for k in keys))
-        if not (isinstance(name, str) and name.isidentifier()) or name in RESERVED_NAMES:
-            raise ConfigError(
-                f"zip[{g}].name = {name!r}: a name for the dimension (letters, digits, _), "
-                "not one the dataset already uses (a metric, target, rep, trial, ...)"
-            )
-        for key in keys:
-            if key not in by_key:
-                raise ConfigError(
-                    f"zip[{g}]: {key} is not an axis of this sweep (axes: "
-                    f"{', '.join(by_key) or 'none'})"
-                )
-            if key in used:
-                raise ConfigError(f"zip[{g}]: {key} is already in another zip group")
-            used.add(key)
-        lengths = {k: by_key[k].n for k in keys}
-        if len(set(lengths.values())) != 1:
-            detail = ", ".join(f"{k} ({n} values)" for k, n in lengths.items())
-            raise ConfigError(f"zip[{g}]: keys must have equal lengths: {detail}")
-        labels = group.get("labels")
-        n = next(iter(lengths.values()))
-        if labels is not None and not (
-            isinstance(labels, list)
-            and len(labels) == n
-            and all(isinstance(x, str) and x for x in labels)
-            and len(set(labels)) == n
-        ):
-            raise ConfigError(
-                f"zip[{g}].labels = {labels!r}: {n} different names, one per setting, in order"
-            )
-        zipped.append(
-            Axis(
-                dim=name,
-                keys=tuple(keys),
-                values={k: by_key[k].values[k] for k in keys},
-                labels=tuple(labels) if labels is not None else None,
-            )
-        )
-    out = []
-    for a in axes:  # a zip group takes the place of its first key
-        if a.keys[0] in used:
-            for z in zipped:
-                if z.keys[0] == a.keys[0]:
-                    out.append(z)
-        else:
-            out.append(a)
-    return out
-
-
-# Names an axis's dimension or coordinate cannot take: the dataset's variables (every
-# metric, the learning keys) and its other coordinates. A clash takes the full key:
-# a sweep over subject.movement_time has the dimension subject_movement_time beside
-# the movement_time metric.
-RESERVED_NAMES = frozenset(
-    metrics.METRIC_NAMES
-    + protocol_config.LEARNING_KEYS
-    + ("target", "target_x", "target_y", "target_z", "rep", "seed")
-    + ("trial", "block", "trial_in_block", "trial_of_protocol", "C_row", "joint")
-)
-
-
-def coordinate_name(key: str) -> str:
-    """The dataset name of a swept key: its last part, or the full key where reserved."""
-    name = key.split(".")[1]
-    return key.replace(".", "_") if name in RESERVED_NAMES else name
-
-
-def _unique_dims(axes):
-    """The axes with unique dimension names: a clash of last parts takes the full keys."""
-    out, seen = [], set()
-    for a in axes:
-        if a.dim in seen or a.dim in RESERVED_NAMES:
-            a = dataclasses.replace(a, dim="_".join(k.replace(".", "_") for k in a.keys))
-        seen.add(a.dim)
-        out.append(a)
-    return out
 
 
 def sim_config(spec: "SweepSpec"):
