@@ -26,9 +26,9 @@ def plan():
     """A 0.37 m min-jerk reach in 0.8 s from the origin (the subject's tests)."""
     import jax.numpy as jnp
 
-    from absynth.sim import subject as subj
+    from absynth.sim import reach_plan
 
-    return subj.ReachPlan(
+    return reach_plan.ReachPlan(
         start=jnp.array([0.0, 0.0, 0.0]), aim=jnp.array([0.1, 0.3, -0.2]), duration=jnp.array(0.8)
     )
 

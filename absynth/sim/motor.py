@@ -45,9 +45,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from absynth.sim import learning
+from absynth.sim import learning, reach_plan
 from absynth.sim import subject as subj
-from absynth.sim.subject import ReachPlan, SubjectParams
+from absynth.sim.reach_plan import ReachPlan
+from absynth.sim.subject import SubjectParams
 
 
 class ArmState(NamedTuple):
@@ -135,7 +136,7 @@ def phase_rate(plan: ReachPlan, seen_phase, seen_hand, tolerance):
     delta = plan.aim - plan.start
     length_sq = jnp.maximum(jnp.dot(delta, delta), 1e-12)
     progress = jnp.dot(seen_hand - plan.start, delta) / length_sq
-    shape, _, _ = subj.min_jerk_shape(seen_phase)
+    shape, _, _ = reach_plan.min_jerk_shape(seen_phase)
     lag = jnp.maximum(shape - progress, 0.0) * jnp.sqrt(length_sq)
     return 1.0 / (plan.duration * (1.0 + (lag / tolerance) ** 2))
 
@@ -169,7 +170,7 @@ def muscle_torque(
     J = arm.jacobian
     c = learning.preferred(subject.synergy, learnt.synergy_shift)
     n = subj.null_direction(J)
-    x_ref, v_ref, a_ref = subj.reference(plan, state.phase, state.phase_rate)
+    x_ref, v_ref, a_ref = reach_plan.reference(plan, state.phase, state.phase_rate)
     hand_vel = J @ arm.qdot
     err, err_rate = subj.synergy_error(c, subject.start_posture, arm.q, arm.qdot)
 
@@ -227,7 +228,7 @@ def muscle_torque(
     tau_intrinsic = K @ (dq + subject.intrinsic_damping_time * dqdot)
 
     # Reflexes, feedback_delay late, against the reference of that moment.
-    x_then, v_then, _ = subj.reference(plan, seen["phase"], seen["phase_rate"])
+    x_then, v_then, _ = reach_plan.reference(plan, seen["phase"], seen["phase_rate"])
     shape = subj.hand_shape(seen["hand"], arm.shoulder, subject.hand_stiffness_ratio)
     f_hand = shape @ (
         subject.hand_stiffness * (x_then - seen["hand"])

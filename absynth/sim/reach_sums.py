@@ -6,8 +6,7 @@ window they are taken over.
 
 import jax.numpy as jnp
 
-from absynth.sim import controller, learning
-from absynth.sim import subject as subj
+from absynth.sim import controller, learning, reach_plan
 from absynth.sim.numerics import safe_norm
 from absynth.sim.plant import Plant
 from absynth.sim.types import (  # noqa: F401 - the rollout's types are its API
@@ -58,7 +57,7 @@ def accumulate(
     thr = cfg.speed_threshold
     rise = jnp.clip((speed - thr) / jnp.maximum(speed - s.last_speed, 1e-9), 0.0, 1.0)
     fall = jnp.clip((thr - speed) / jnp.maximum(s.last_speed - speed, 1e-9), 0.0, 1.0)
-    psi = subj.speed_profile(intent.phase)
+    psi = reach_plan.speed_profile(intent.phase)
     phi = intent.features
     surprise = felt - intent.expected
     done = (intent.phase >= 1.0) & (s.phase_end < 0)

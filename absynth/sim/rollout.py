@@ -34,7 +34,16 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from absynth.sim import anthropometry, controller, dynamics, exo_loop, learning, motor, reach_sums
+from absynth.sim import (
+    anthropometry,
+    controller,
+    dynamics,
+    exo_loop,
+    learning,
+    motor,
+    reach_plan,
+    reach_sums,
+)
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.controller import FIELD_DEFAULTS
@@ -88,7 +97,7 @@ class _Reach(NamedTuple):
     cuff_rest: tuple  # per cuff: (3,) arm site offset in the exo site's frame at the start [m]
     start: jax.Array  # (3,) start point [m]
     target: jax.Array  # (3,) target point [m]
-    plan: subj.ReachPlan
+    plan: reach_plan.ReachPlan
     noise_key: jax.Array
 
 
@@ -115,7 +124,7 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
     start = d0.site_xpos[lay.site["arm_pointer"]]
     target = start + sc.target
     plan_key, noise_key = jax.random.split(jax.random.PRNGKey(sc.seed))
-    plan = subj.draw_plan(sp, start, target, plan_key)
+    plan = reach_plan.draw_plan(sp, start, target, plan_key)
     return _Reach(
         model=m,
         d0=d0,
@@ -230,7 +239,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         tau_h, subject_state, intent = motor.muscle_torque(
             sp, sc.learnt, r.plan, c.subject, arm, c.step, r.noise_key, dt
         )
-        tau_probe = probe * subj.speed_profile(intent.phase) * intent.null
+        tau_probe = probe * reach_plan.speed_profile(intent.phase) * intent.null
         tau_arm = (
             tau_h
             + tau_arm_cuffs

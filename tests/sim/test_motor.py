@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth.sim import learning, motor
+from absynth.sim import learning, motor, reach_plan
 from absynth.sim import subject as subj
 
 DT = 1e-3
@@ -60,7 +60,7 @@ def _follow(step, sp, learnt, plan, J, n_steps):
     q = jnp.asarray(sp.start_posture)
     taus, intents = [], []
     for k in range(n_steps):
-        x, v, _ = subj.reference(plan, state.phase, state.phase_rate)
+        x, v, _ = reach_plan.reference(plan, state.phase, state.phase_rate)
         qdot = _on_synergy(J, c, v)
         arm = _arm(q, qdot, x, J)
         tau, state, intent = step(sp, learnt, plan, state, arm, jnp.int32(k))
@@ -103,7 +103,7 @@ def test_the_phase_slows_to_half_its_pace_at_the_lag_tolerance(plan):
     T, tol = float(plan.duration), 0.02
     s = 0.4
     delta = np.asarray(plan.aim - plan.start)
-    on = plan.start + subj.min_jerk_shape(s)[0] * delta
+    on = plan.start + reach_plan.min_jerk_shape(s)[0] * delta
     behind = on - tol * delta / np.linalg.norm(delta)
     ahead = on + tol * delta / np.linalg.norm(delta)
     rate = lambda hand: float(motor.phase_rate(plan, s, hand, tol))  # noqa: E731
@@ -122,7 +122,7 @@ def test_muscles_resist_a_fast_push_along_the_redundant_direction_by_their_stiff
     _, state, _ = _follow(step, sp, learnt, plan, J, 100)
     c = subj.unit(subj.healthy().synergy)
     n = subj.null_direction(J)
-    x, v, _ = subj.reference(plan, state.phase, state.phase_rate)
+    x, v, _ = reach_plan.reference(plan, state.phase, state.phase_rate)
     q = jnp.asarray(sp.start_posture) + state.planned_posture
     qdot = _on_synergy(J, c, v)
     base, _, _ = step(sp, learnt, plan, state, _arm(q, qdot, x, J), jnp.int32(100))
@@ -146,7 +146,7 @@ def test_the_device_model_never_sees_the_arms_state_of_now(step, plan):
     W = jnp.asarray(rng.normal(0.0, 0.3, (4, learning.N_FEATURES)), jnp.float32)
     learnt = learning.naive()._replace(device_fast=W)
     _, state, _ = _follow(step, sp, learnt, plan, J, 100)
-    x, v, _ = subj.reference(plan, state.phase, state.phase_rate)
+    x, v, _ = reach_plan.reference(plan, state.phase, state.phase_rate)
     q = jnp.asarray(sp.start_posture) + state.planned_posture
     c = subj.unit(subj.healthy().synergy)
     arm = _arm(q, _on_synergy(J, c, v), x, J)
@@ -170,7 +170,7 @@ def test_what_the_device_model_expects_the_feedforward_counters(step, plan):
     W = jnp.asarray(np.random.default_rng(6).normal(0.0, 0.3, (4, 13)), jnp.float32)
     learnt = naive._replace(device_slow=W)
     _, state, _ = _follow(step, sp, naive, plan, J, 200)
-    x, v, _ = subj.reference(plan, state.phase, state.phase_rate)
+    x, v, _ = reach_plan.reference(plan, state.phase, state.phase_rate)
     q = jnp.asarray(sp.start_posture) + state.planned_posture
     arm = _arm(q, _on_synergy(J, subj.unit(subj.healthy().synergy), v), x, J)
     tau0, _, intent0 = step(sp, naive, plan, state, arm, jnp.int32(200))
@@ -190,7 +190,7 @@ def test_the_internal_model_carries_the_arms_own_viscosity_along_the_plan(step, 
     learnt = learning.naive()
     sp0 = _sp(feedback_delay=0.0, joint_damping=0.0)
     _, state, _ = _follow(step, sp0, learnt, plan, J, 300)
-    x, v, _ = subj.reference(plan, state.phase, state.phase_rate)
+    x, v, _ = reach_plan.reference(plan, state.phase, state.phase_rate)
     c = subj.unit(subj.healthy().synergy)
     on_plan = _on_synergy(J, c, v)
     q = jnp.asarray(sp0.start_posture) + state.planned_posture
@@ -223,7 +223,7 @@ def test_the_synergy_reflex_moves_the_arm_along_its_redundant_direction_only(ste
     state = motor.initial_state(J, BUFFER, plan)._replace(
         phase=jnp.float32(0.4), phase_rate=1.0 / plan.duration
     )
-    x, v, _ = subj.reference(plan, state.phase, state.phase_rate)
+    x, v, _ = reach_plan.reference(plan, state.phase, state.phase_rate)
     q0 = jnp.asarray(sp.start_posture)
 
     def torque(q):
@@ -253,7 +253,7 @@ def test_in_the_hold_the_feedforward_does_not_feed_the_arms_own_motion_back(step
     sp = _sp(synergy_stiffness=0.0, synergy_damping=0.0, feedback_delay=0.0)
     learnt = learning.naive()
     state = motor.initial_state(J, BUFFER, plan)._replace(phase=jnp.float32(1.0))
-    x, _, _ = subj.reference(plan, 1.0, 0.0)
+    x, _, _ = reach_plan.reference(plan, 1.0, 0.0)
     arm = _arm(jnp.asarray(sp.start_posture), 2.0 * subj.null_direction(J), x, J)
     bent = J + DT * jnp.asarray(np.random.default_rng(1).normal(0.0, 1.0, (3, 4)), jnp.float32)
 

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from absynth.sim import reach_plan
 from absynth.sim import subject as subj
 
 DT = 1e-3
@@ -13,7 +14,7 @@ def test_min_jerk_is_flash_and_hogans_profile(plan):
     D = np.linalg.norm(np.asarray(plan.aim - plan.start))
     T = float(plan.duration)
     ts = np.arange(0, 1.2, DT)
-    x, v, a = jax.vmap(lambda t: subj.min_jerk(plan, t))(jnp.asarray(ts))
+    x, v, a = jax.vmap(lambda t: reach_plan.min_jerk(plan, t))(jnp.asarray(ts))
     speed = np.linalg.norm(v, axis=1)
     # Straight path, rest to rest, peak speed 1.875 D / T at T / 2 (Flash & Hogan 1985).
     np.testing.assert_allclose(speed.max(), 1.875 * D / T, rtol=1e-4)
@@ -29,13 +30,13 @@ def test_min_jerk_is_flash_and_hogans_profile(plan):
 def test_trial_to_trial_variability_is_drawn_from_the_seed():
     s = subj.healthy()
     start, target = jnp.zeros(3), jnp.array([0.1, 0.3, -0.2])
-    one = subj.draw_plan(s, start, target, jax.random.PRNGKey(3))
-    again = subj.draw_plan(s, start, target, jax.random.PRNGKey(3))
-    other = subj.draw_plan(s, start, target, jax.random.PRNGKey(4))
+    one = reach_plan.draw_plan(s, start, target, jax.random.PRNGKey(3))
+    again = reach_plan.draw_plan(s, start, target, jax.random.PRNGKey(3))
+    other = reach_plan.draw_plan(s, start, target, jax.random.PRNGKey(4))
     assert float(one.duration) == float(again.duration)
     assert float(one.duration) != float(other.duration)
     durations = jnp.stack(
-        [subj.draw_plan(s, start, target, jax.random.PRNGKey(i)).duration for i in range(400)]
+        [reach_plan.draw_plan(s, start, target, jax.random.PRNGKey(i)).duration for i in range(400)]
     )
     # Log-normal duration: the log's SD is duration_cv.
     np.testing.assert_allclose(np.std(np.log(durations)), s.duration_cv, rtol=0.15)
@@ -89,10 +90,10 @@ def test_the_reference_at_the_intended_pace_is_the_time_indexed_min_jerk(plan):
     same path, slower: velocity in proportion, acceleration as its square."""
     T = float(plan.duration)
     for t in (0.1, 0.35, 0.6):
-        x, v, a = subj.min_jerk(plan, t)
-        xr, vr, ar = subj.reference(plan, t / T, 1.0 / T)
+        x, v, a = reach_plan.min_jerk(plan, t)
+        xr, vr, ar = reach_plan.reference(plan, t / T, 1.0 / T)
         np.testing.assert_allclose(np.stack([xr, vr, ar]), np.stack([x, v, a]), rtol=1e-5)
-        xs, vs, as_ = subj.reference(plan, t / T, 0.5 / T)
+        xs, vs, as_ = reach_plan.reference(plan, t / T, 0.5 / T)
         np.testing.assert_allclose(xs, x, rtol=1e-6)
         np.testing.assert_allclose(vs, 0.5 * np.asarray(v), rtol=1e-5)
         np.testing.assert_allclose(as_, 0.25 * np.asarray(a), rtol=1e-5)
@@ -102,9 +103,9 @@ def test_the_speed_profile_is_the_min_jerk_speed_normalised(plan):
     T = float(plan.duration)
     D = np.linalg.norm(np.asarray(plan.aim - plan.start))
     for t in (0.05, 0.4, 0.7):
-        _, v, _ = subj.min_jerk(plan, t)
+        _, v, _ = reach_plan.min_jerk(plan, t)
         speed = np.linalg.norm(v) / (1.875 * D / T)
-        np.testing.assert_allclose(subj.speed_profile(t / T), speed, rtol=1e-5)
+        np.testing.assert_allclose(reach_plan.speed_profile(t / T), speed, rtol=1e-5)
 
 
 def test_intrinsic_stiffness_is_the_literature_matrix_and_not_low_along_any_direction():
