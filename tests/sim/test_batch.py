@@ -92,7 +92,9 @@ def test_programs_reduce_the_same_rollout(plant, engine):
     assert rms.dtype == np.float32 and rms.min() > 1e-4
     np.testing.assert_allclose(rms, scored["hand_path_dev_rms"], rtol=1e-5)
     np.testing.assert_allclose(peak, scored["hand_path_dev_max"], rtol=1e-5)
-    host = batch.scored(swept, {k: swept[k][::-1] for k in ("hand", "qdot_outer")}, CFG, plant.dt)
+    # The engine's finished rows (host scoring), against the same reversed references
+    reference = {k: swept[k][::-1] for k in ("hand", "qdot_outer")}
+    host = engine.run("sweep", sc, axes, size=4, reference=reference)
     assert np.abs(host["shift_toward_C"]).max() > 1e-3
     np.testing.assert_allclose(host["shift_toward_C"], scored["shift_toward_C"], rtol=1e-4)
 
