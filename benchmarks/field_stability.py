@@ -19,6 +19,7 @@ import numpy as np
 from absynth.sim import metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
+from absynth.sim.types import SimConfig
 from absynth.study.analysis import reachability
 
 C = [[0.0, 1.0, 0.0, 3.0]]
@@ -33,7 +34,7 @@ NAMES = ("constraint_residual", "mean_power", "unstable", "field_jitter", "diver
 def measure(dt: float, subject) -> dict:
     """Every gain at one control period, one compiled program."""
     plant = plant_lib.build_plant(dt=dt)
-    cfg = rollout.SimConfig(duration=1.5)
+    cfg = SimConfig(duration=1.5)
 
     def one(k):
         sc = rollout.make_scenario(plant, k=k, C=C, subject=subject)

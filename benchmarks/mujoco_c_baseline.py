@@ -332,11 +332,12 @@ def agreement(duration=0.3):
     import jax.numpy as jnp
 
     from absynth.sim import rollout
+    from absynth.sim.types import SimConfig
 
     quiet = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0, aim_sd=0.0, duration_cv=0.0)
     with jax.enable_x64(True):
         p = plant_lib.build_plant(sparse_inertia=False)
-        cfg = rollout.SimConfig(duration=duration)
+        cfg = SimConfig(duration=duration)
         C = np.array([[0.0, 1.0, 0.0, 3.0]])
         # A device model that expects something, so that the port's is checked too.
         W = np.random.default_rng(0).normal(0.0, 0.05, (4, learning.N_FEATURES))
@@ -344,7 +345,7 @@ def agreement(duration=0.3):
         sc = rollout.make_scenario(
             p, k=1.0, eps=0.5, C=jnp.asarray(C), subject=quiet, learnt=learnt
         )
-        cfg_rec = rollout.SimConfig(duration=duration, record=True)
+        cfg_rec = SimConfig(duration=duration, record=True)
         out = jax.jit(lambda s: rollout.rollout(p, cfg_rec, s))(sc)
         loop = NumpyLoop(p, cfg, 1.0, 0.5, C, nthread=1, subject=quiet, noise=False, device=W)
         hands = np.stack([loop.step() for _ in range(cfg.steps(p.dt))])

@@ -162,11 +162,11 @@ def time_baseline(nsim, steps, duration):
     import mujoco_c_baseline as base
 
     from absynth.sim import plant as plant_lib
-    from absynth.sim import rollout
+    from absynth.sim.types import SimConfig
 
     agree = base.agreement(0.5)
     plant = plant_lib.build_plant(sparse_inertia=False)
-    cfg = rollout.SimConfig(duration=duration)
+    cfg = SimConfig(duration=duration)
     k = np.linspace(0.0, 2.0, nsim)
     loop = base.NumpyLoop(plant, cfg, k, 0.5, [[0, 1, 0, 3]], nthread=0)
     loop.step()

@@ -27,8 +27,9 @@ from subject_ablation import identify_row, mode_1
 from synergy_map import SLOPES, in_ables_stop, synergy, tightest_joint
 
 from absynth import jaxenv
-from absynth.sim import batch, rollout, subject
+from absynth.sim import batch, subject
 from absynth.sim import plant as plant_lib
+from absynth.sim.types import SimConfig
 from absynth.study.analysis import identify, reachability
 
 HALF_SIDE = 0.05  # m: fixed before the first run (docs/multi_target.md)
@@ -67,7 +68,7 @@ def main():
     targets = subject.PAPER_TARGET + parser.parse_args().half_side * CORNERS
     jaxenv.enable_compilation_cache()
     plant = plant_lib.build_plant()
-    engine = batch.Engine(plant, rollout.SimConfig(duration=2.0), log=None)
+    engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
     t0, rows = time.perf_counter(), []
     cases = [("patient", subject.patient())] + [
         (f"q{i + 1}-q{j + 1} {s:+g}", subject.healthy()._replace(synergy=synergy(i, j, s)))

@@ -19,6 +19,7 @@ import numpy as np
 from absynth import jaxenv
 from absynth.sim import batch, dynamics, metrics, rollout, subject, trees
 from absynth.sim import plant as plant_lib
+from absynth.sim.types import SimConfig
 from absynth.study.analysis import identify, reachability
 
 POINTINGS = 8
@@ -142,7 +143,7 @@ def arm_identification(out, c, sample_dt):
 def main():
     jaxenv.enable_compilation_cache()
     plant = plant_lib.build_plant()
-    engine = batch.Engine(plant, rollout.SimConfig(duration=2.0), log=None)
+    engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
     w = sys.stdout.write
     w(
         "| ablation (healthy subject, mode 1) | most linear pair (r2) | q2-q4 r2 pooled | "

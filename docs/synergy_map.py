@@ -50,8 +50,9 @@ from subject_ablation import (  # noqa: E402
 )
 
 from absynth import jaxenv  # noqa: E402
-from absynth.sim import batch, metrics, rollout, subject  # noqa: E402
+from absynth.sim import batch, metrics, subject  # noqa: E402
 from absynth.sim import plant as plant_lib  # noqa: E402
+from absynth.sim.types import SimConfig
 from absynth.study.analysis import (
     identify,  # noqa: E402
     reachability,
@@ -320,7 +321,7 @@ def main():
     overrides = QUIET if args.quiet else {}
     jaxenv.enable_compilation_cache()
     plant = plant_lib.build_plant()
-    engine = batch.Engine(plant, rollout.SimConfig(duration=2.0), log=None)
+    engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
     t0, rows = time.perf_counter(), []
     for i, j in identify.PAIRS:
         for s in SLOPES:

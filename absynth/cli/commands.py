@@ -117,7 +117,7 @@ def cmd_simulate(args) -> int:
     from absynth import jaxenv
     from absynth.sim import metrics
     from absynth.sim.plant import DEFAULT_DT
-    from absynth.sim.rollout import SimConfig
+    from absynth.sim.types import SimConfig
     from absynth.study.commands import simulate
 
     try:

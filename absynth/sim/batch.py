@@ -34,7 +34,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from absynth.sim import learning, metrics, protocol, rollout, trees
 from absynth.sim.plant import Plant
-from absynth.sim.rollout import Scenario, SimConfig
+from absynth.sim.types import Scenario, SimConfig
 
 
 class Program(NamedTuple):

@@ -18,7 +18,7 @@ import numpy as np
 
 from absynth.sim import controller
 from absynth.sim.numerics import safe_div, safe_norm, safe_sqrt
-from absynth.sim.rollout import Outcome, SimConfig
+from absynth.sim.types import Outcome, SimConfig
 
 
 class Metric(NamedTuple):

@@ -51,15 +51,7 @@ from absynth.sim.dynamics import soft_limit_torque
 from absynth.sim.numerics import safe_norm
 from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.subject import SubjectParams
-from absynth.sim.types import (  # noqa: F401 - the rollout's types are its API
-    SIM_INFO,
-    TRACE_UNITS,
-    Outcome,
-    ReachSums,
-    Scenario,
-    SimConfig,
-    Trace,
-)
+from absynth.sim.types import Outcome, ReachSums, Scenario, SimConfig
 
 
 class _Carry(NamedTuple):

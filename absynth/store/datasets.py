@@ -3,12 +3,13 @@
 One builder for each file, used by every command that writes one (sweep and
 paper): the caller gives dimensions, coordinates and the numbers; units and
 descriptions come from the simulation's own tables (``metrics.METRICS``,
-``rollout.TRACE_UNITS``), so a name means the same thing in every file.
+``TRACE_UNITS``), so a name means the same thing in every file.
 """
 
 import numpy as np
 
-from absynth.sim import metrics, rollout
+from absynth.sim import metrics
+from absynth.sim.types import TRACE_UNITS
 
 NETCDF_ENGINE = "scipy"  # netCDF3 through scipy: no HDF5 library needed
 # Metrics that are floats: NaN where a rollout is excluded (diverged).
@@ -48,7 +49,7 @@ def traces_dataset(coords, trace, hand, window, attrs, time, rate_hz):
 
     Args:
       coords: coordinates of the ``point`` dimension (a label per point at least).
-      trace: a ``rollout.Trace`` of (points, samples, ...) arrays.
+      trace: a ``Trace`` of (points, samples, ...) arrays.
       hand: (points, samples, 3) pointer-tip path [m].
       window: (points,) length of each reaching phase [s].
       attrs: the dataset's attributes.
@@ -67,7 +68,7 @@ def traces_dataset(coords, trace, hand, window, attrs, time, rate_hz):
     for name, values in trace._asdict().items():
         values = np.asarray(values, np.float32)
         extra = {4: ("joint",), 3: ("xyz",)}.get(values.shape[-1], ()) if values.ndim == 3 else ()
-        ds[name] = (("point", "time") + extra, values, {"units": rollout.TRACE_UNITS[name]})
+        ds[name] = (("point", "time") + extra, values, {"units": TRACE_UNITS[name]})
     ds["hand"] = (("point", "time", "xyz"), np.asarray(hand, np.float32), {"units": "m"})
     ds["reach_window"] = (
         "point",

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from absynth.sim import batch, metrics, rollout, trees
+from absynth.sim.types import SimConfig
 
-CFG = rollout.SimConfig(duration=0.2)
+CFG = SimConfig(duration=0.2)
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,9 @@ import pytest
 
 from absynth.sim import learning, protocol, rollout, subject, trees
 from absynth.sim import plant as plant_lib
+from absynth.sim.types import SimConfig
 
-CFG = rollout.SimConfig(duration=1.2)
+CFG = SimConfig(duration=1.2)
 PROBE = 0.3  # [N m]: a small push along the arm's redundant direction
 EXPOSURE, WASHOUT = 16, 8
 TRIALS = EXPOSURE + WASHOUT
@@ -262,7 +263,7 @@ def test_the_after_effect_opposes_the_first_exposure_and_decays(run_trials, prob
 def test_gradients_through_a_learning_block_equal_central_differences():
     """d/dk of what a three-trial block leaves learnt and of its last reach's effort,
     in float64 with the encoder quantum made negligible (as tune's gradient test)."""
-    cfg = rollout.SimConfig(duration=0.3)
+    cfg = SimConfig(duration=0.3)
     with jax.enable_x64(True):
         plant = plant_lib.build_plant()
         sc = rollout.make_scenario(

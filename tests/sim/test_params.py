@@ -4,8 +4,9 @@ import dataclasses
 
 import numpy as np
 
-from absynth.sim import controller, rollout, subject
+from absynth.sim import controller, subject
 from absynth.sim import plant as plant_lib
+from absynth.sim.types import SIM_INFO, SimConfig
 
 
 def _check(values, table, owner):
@@ -30,5 +31,5 @@ def test_plant_and_controller_defaults_lie_in_their_ranges(plant):
 
 
 def test_sim_defaults_lie_in_their_ranges():
-    defaults = {f.name: f.default for f in dataclasses.fields(rollout.SimConfig)}
-    _check(defaults, rollout.SIM_INFO, "sim")
+    defaults = {f.name: f.default for f in dataclasses.fields(SimConfig)}
+    _check(defaults, SIM_INFO, "sim")

@@ -14,6 +14,7 @@ import pytest
 
 from absynth.sim import metrics, rollout
 from absynth.sim import subject as subj
+from absynth.sim.types import ReachSums, SimConfig
 
 MODIFIED_C = jnp.array([[0.0, 1.0, 0.0, 3.0]])  # the seed's non-natural coupling
 # float32 rollouts, batched against unbatched: the same arithmetic, regrouped by XLA;
@@ -30,7 +31,7 @@ ATOL = {}
 
 @pytest.fixture(scope="module")
 def cfg():
-    return rollout.SimConfig(record=True)
+    return SimConfig(record=True)
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +87,7 @@ def _take(tree, i):
 def test_vmap_equals_a_python_loop(run_one, scenarios, batch):
     for i, sc in enumerate(scenarios):
         single = run_one(sc)
-        for name, a, b in zip(rollout.ReachSums._fields, single.sums, _take(batch.sums, i)):
+        for name, a, b in zip(ReachSums._fields, single.sums, _take(batch.sums, i)):
             rtol, atol = RTOL.get(name, VMAP_RTOL), ATOL.get(name, VMAP_ATOL)
             np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=f"scenario {i}: {name}")
         np.testing.assert_allclose(single.hand, batch.hand[i], rtol=VMAP_RTOL, atol=VMAP_ATOL)
@@ -104,7 +105,7 @@ def test_unrolling_the_inner_scan_changes_nothing_but_speed(plant, cfg, run_one,
     unrolled = dataclasses.replace(cfg, unroll=3)  # 3 does not divide 10
     one = run_one(scenarios[4])
     three = jax.jit(lambda sc: rollout.rollout(plant, unrolled, sc))(scenarios[4])
-    for name, a, b in zip(rollout.ReachSums._fields, one.sums, three.sums):
+    for name, a, b in zip(ReachSums._fields, one.sums, three.sums):
         rtol, atol = RTOL.get(name, VMAP_RTOL), ATOL.get(name, VMAP_ATOL)
         np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=name)
     np.testing.assert_allclose(one.hand, three.hand, rtol=VMAP_RTOL, atol=VMAP_ATOL)

@@ -9,11 +9,12 @@ import pytest
 from absynth.sim import metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
+from absynth.sim.types import SimConfig
 from absynth.study.analysis import reachability
 
 C = [[0.0, 1.0, 0.0, 3.0]]
 DT = plant_lib.DEFAULT_DT
-CFG = rollout.SimConfig(duration=1.5)
+CFG = SimConfig(duration=1.5)
 # A noiseless subject: halving dt must not also redraw its noise.
 QUIET = subj.healthy()._replace(noise_sd=0.0, noise_floor=0.0, duration_cv=0.0, aim_sd=0.0)
 

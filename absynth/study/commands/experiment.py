@@ -24,7 +24,7 @@ import numpy as np
 
 from absynth.sim import batch, controller, learning, metrics, trees
 from absynth.sim import plant as plant_lib
-from absynth.sim import protocol as trials_lib
+from absynth.sim import protocol as protocol_lib
 from absynth.store import datasets, rundir
 from absynth.study.analysis import (
     after_effects,
@@ -110,7 +110,7 @@ class Blocks:
             where = cycle(self.pointing_targets if targets is None else targets, T)
         # One target, the lane's own: the rows leave it (the programs of one target).
         one = len(self.pointing_targets) == 1 and targets is None
-        rows = trials_lib.block(
+        rows = protocol_lib.block(
             T,
             k=block.k,
             eps=block.eps,

@@ -5,6 +5,7 @@ import time
 from absynth.sim import batch, controller, metrics, rollout, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
+from absynth.sim.types import SimConfig
 
 
 def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
@@ -20,7 +21,7 @@ def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
       the wall time of the batch (compiling included on a cold cache).
     """
     plant = plant_lib.build_plant()
-    cfg = rollout.SimConfig(duration=duration)
+    cfg = SimConfig(duration=duration)
     cfg.steps(plant.dt)  # a ValueError names a duration that is not whole samples
     sc = rollout.make_scenario(plant, subject=subj.PRESETS[subject](), target=target, seed=seed)
     sc = sc._replace(field=controller.field([0.0, k], [0.0, eps], [C, C]))

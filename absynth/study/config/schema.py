@@ -15,9 +15,10 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from absynth.sim import controller, learning, plant, rollout
+from absynth.sim import controller, learning, plant
 from absynth.sim import subject as subj
 from absynth.sim.params import Info
+from absynth.sim.types import SIM_INFO, SimConfig
 
 
 class ConfigError(ValueError):
@@ -72,7 +73,7 @@ def _section(table, fields, rename=None):
     return {rename.get(name, name): _from_info(table[name]) for name in fields}
 
 
-_SIM_DEFAULTS = {f.name: f.default for f in dataclasses.fields(rollout.SimConfig)}
+_SIM_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SimConfig)}
 
 SCHEMA = {
     "run": {
@@ -98,7 +99,7 @@ SCHEMA = {
             "learner's closed form (0: naive; a [protocol] simulates its own instead)",
         ),
     },
-    "sim": {name: _from_info(info) for name, info in rollout.SIM_INFO.items()}
+    "sim": {name: _from_info(info) for name, info in SIM_INFO.items()}
     | {"dt": _p((), 1e-4, 5e-3, "s", "control and integration period")},
     "controller": _section(controller.FIELD_INFO, controller.FieldParams._fields),
     "subject": {
@@ -136,7 +137,7 @@ DEFAULT_RUN = {
     "repetitions": 1,
     "familiarisation": learning.FAMILIARISATION_TRIALS,
 }
-DEFAULT_SIM = {name: _SIM_DEFAULTS[name] for name in rollout.SIM_INFO} | {
+DEFAULT_SIM = {name: _SIM_DEFAULTS[name] for name in SIM_INFO} | {
     "coupling_pair": list(_SIM_DEFAULTS["coupling_pair"]),
     "dt": plant.DEFAULT_DT,
 }
