@@ -32,6 +32,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from absynth import jaxenv
 from absynth.sim import learning, metrics, protocol, rollout, trees
 from absynth.sim.plant import Plant
 from absynth.sim.types import Scenario, SimConfig
@@ -279,11 +280,15 @@ class Engine:
         return jax.tree_util.tree_map(fetch, final), outs
 
     def _prepare_trials(self, program, sc, axes, rows, state, transparent, size):
+        args, n = self._trial_args(sc, axes, rows, state, transparent, size)
+        return self._program(program, axes, args, trials=True), args, n
+
+    def _trial_args(self, sc, axes, rows, state, transparent, size):
+        """``_args`` of a protocol's lanes: (lanes, learner, transparent, rows)."""
         n = trees.batch_size(sc, axes)
         off = np.zeros(n, bool) if transparent is None else np.asarray(transparent, bool)
         args, n = self._args(sc, axes, (state, off), size)
-        args = args + (self._put(rows, None),)
-        return self._program(program, axes, args, trials=True), args, n
+        return args + (self._put(rows, None),), n
 
     def compile(self, program: str, sc: Scenario, axes: Scenario, *extras, size=None, trials=None):
         """Compile what ``run`` (or, with ``trials=(rows, state, transparent)``,
@@ -353,37 +358,13 @@ class Engine:
         cache for it without compiling; None where that cannot be told (the cache
         is off, or this JAX keeps its cache differently).
         """
-        from jax._src import compilation_cache, compiler
-
-        if not compilation_cache.is_persistent_cache_enabled() or jax.process_count() > 1:
-            return None  # (several processes would wait on process 0's compile)
+        if not jaxenv.cache_can_tell():  # (before lowering: seconds)
+            return None
         if trials is None:
             args, _ = self._args(sc, axes, extras, size)
         else:
-            rows, state, transparent = trials
-            n = trees.batch_size(sc, axes)
-            off = np.zeros(n, bool) if transparent is None else np.asarray(transparent, bool)
-            args, _ = self._args(sc, axes, (state, off), size)
-            args = args + (self._put(rows, None),)
-        lowered = self._lower(program, axes, args, trials is not None)
-
-        class Missing(Exception):
-            pass
-
-        def refuse(*_args, **_kwargs):
-            raise Missing
-
-        original = getattr(compiler, "backend_compile_and_load", None)
-        if original is None:
-            return None
-        compiler.backend_compile_and_load = refuse  # a miss would compile: stop it there
-        try:
-            lowered.compile()
-        except Missing:
-            return False
-        finally:
-            compiler.backend_compile_and_load = original
-        return True
+            args, _ = self._trial_args(sc, axes, *trials, size)
+        return jaxenv.in_persistent_cache(self._lower(program, axes, args, trials is not None))
 
     def _put(self, tree, axes):
         def put(ax, x):
