@@ -162,9 +162,7 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
     manifest = rundir.start(
         run_dir,
         "experiment",
-        name=spec.name,
-        seed=spec.run["seed"],
-        config_hash=spec.config_hash(),
+        **spec.identity(),
         config=exp.effective,
         subject=subject_name,
         pointings_per_mode=n,

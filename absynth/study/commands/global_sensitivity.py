@@ -138,9 +138,7 @@ def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
     manifest = rundir.start(
         run_dir,
         "sensitivity",
-        name=spec.name,
-        seed=spec.run["seed"],
-        config_hash=spec.config_hash(),
+        **spec.identity(),
         config=raw,
         resumable=True,
         resume=resume,

@@ -290,9 +290,7 @@ def run(
     manifest = rundir.start(
         run_dir,
         "sensitivity",
-        name=spec.name,
-        seed=spec.run["seed"],
-        config_hash=spec.config_hash(),
+        **spec.identity(),
         config=raw,
     )
     plan = grid.make_plan(spec)

@@ -132,9 +132,7 @@ def _start(spec, plan, run_dir, resume, writer, devices, layout, held):
         manifest = rundir.start(
             run_dir,
             "sweep",
-            name=spec.name,
-            seed=spec.run["seed"],
-            config_hash=config_hash,
+            **spec.identity(),
             config=spec.effective,
             devices=devices,
             resumable=True,

@@ -63,9 +63,7 @@ def run(spec, run_dir: Path, stream=None, check=None) -> Path:
     manifest = rundir.start(
         run_dir,
         "tune",
-        name=spec.name,
-        seed=spec.run["seed"],
-        config_hash=spec.config_hash(),
+        **spec.identity(),
         config=spec.effective,
         gradient=problem.mode,
         free=t["free"],

@@ -69,6 +69,11 @@ class SweepSpec:
     def config_hash(self) -> str:
         return hash_config(self.effective)
 
+    def identity(self) -> dict:
+        """What a run directory records of its config: ``rundir.start``'s name, seed
+        and config hash."""
+        return {"name": self.name, "seed": self.run["seed"], "config_hash": self.config_hash()}
+
 
 def hash_config(effective: dict) -> str:
     canonical = json.dumps(effective, sort_keys=True, separators=(",", ":"))
