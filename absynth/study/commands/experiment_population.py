@@ -130,57 +130,11 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     rundir.atomic_write_bytes(run_dir / "learning.nc", datasets.to_netcdf(curves))
     covs = {m: _subject_covs(outs[m]) for m, *_ in protocol}
     ucm, limits = _variability(plan, outs, protocol, first.name, cfg, p.dt)
-    # Each subject's own synergy (a population may vary it); the means have one only if
-    # every subject shares it.
-    synergies = np.stack([np.asarray(s.synergy, float) for s in plan.subjects()])
-    synergies = np.broadcast_to(synergies, (n_subjects, 4)) if len(synergies) == 1 else synergies
-    shared = synergies[0] if np.allclose(synergies, synergies[0]) else None
+    means, subjects = _protocols(exp, protocol, outs, values, covs, residual_of, ucm, curves, plan)
+    table = claims.claims(means, exp.claims)
     cov1 = covs[first.name]  # (subjects, 4, 4), each pooled over its pointings
     own = [identify.most_linear_pair(c) for c in cov1]
     pooled_best = identify.most_linear_pair(cov1.mean(0))
-
-    def mean_C(C):
-        return np.asarray(C, float).mean(0) if np.ndim(C) == 3 else C
-
-    # On subject means, paired across subjects.
-    means = claims.Protocol(
-        modes=[(n, d, k, e, mean_C(C)) for n, d, k, e, C in protocol],
-        values={m: {k: np.nanmean(v, axis=1) for k, v in values[m].items()} for m in values},
-        covs={m: c.mean(0) for m, c in covs.items()},
-        per_pointing=covs,
-        identified=pooled_best,
-        built_in=shared,
-        residual_of={k: np.nanmean(r, axis=1) for k, r in residual_of.items()},
-        subject=subject_name,
-        imposed=exp.imposed,
-        unit="subject",
-        ucm=_ucm_means(ucm, protocol),
-        curves=curves,
-        target_sets=exp.target_sets,
-    )
-    table = claims.claims(means, exp.claims)
-    # Per subject, on its own pointings.
-    per_pointing = {m: metrics.velocity_covariance(outs[m].sums) for m, *_ in protocol}
-    subjects = [
-        claims.Protocol(
-            modes=[
-                (n, d, k, e, np.asarray(C, float)[s] if np.ndim(C) == 3 else C)
-                for n, d, k, e, C in protocol
-            ],
-            values={m: {k: v[s] for k, v in values[m].items()} for m in values},
-            covs={m: c[s] for m, c in covs.items()},
-            per_pointing={m: c[s] for m, c in per_pointing.items()},
-            identified=own[s],
-            built_in=synergies[s],
-            residual_of={k: r[s] for k, r in residual_of.items()},
-            subject=subject_name,
-            imposed=exp.imposed,
-            ucm=ucm[s],
-            curves=curves.isel(subject=s),
-            target_sets=exp.target_sets,
-        )
-        for s in range(n_subjects)
-    ]
     per_subject = _shares(table, subjects, exp.claims)
     pooled_pca, pooled_unexplained = identify.pca_constraint(cov1.mean(0), rows=1)
     ident = {
@@ -213,6 +167,65 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     rundir.write_manifest(run_dir, manifest)
     print(text, file=stream)
     return run_dir
+
+
+def _protocols(exp, protocol, outs, values, covs, residual_of, ucm, curves, plan):
+    """What the claims are computed from: ``(on subject means, paired across subjects;
+    one per subject, on its own pointings)``."""
+    n_subjects = len(ucm)
+    subject_name = experiment_spec.preset_of(exp)
+    first = exp.blocks[0].name
+    # Each subject's own synergy (a population may vary it); the means have one only if
+    # every subject shares it.
+    synergies = np.stack([np.asarray(s.synergy, float) for s in plan.subjects()])
+    synergies = np.broadcast_to(synergies, (n_subjects, 4)) if len(synergies) == 1 else synergies
+    shared = synergies[0] if np.allclose(synergies, synergies[0]) else None
+    cov1 = covs[first]  # (subjects, 4, 4), each pooled over its pointings
+    own = [identify.most_linear_pair(c) for c in cov1]
+    pooled_best = identify.most_linear_pair(cov1.mean(0))
+
+    def mean_C(C):
+        return np.asarray(C, float).mean(0) if np.ndim(C) == 3 else C
+
+    # On subject means, paired across subjects.
+    means = claims.Protocol(
+        modes=[(n, d, k, e, mean_C(C)) for n, d, k, e, C in protocol],
+        values={m: {k: np.nanmean(v, axis=1) for k, v in values[m].items()} for m in values},
+        covs={m: c.mean(0) for m, c in covs.items()},
+        per_pointing=covs,
+        identified=pooled_best,
+        built_in=shared,
+        residual_of={k: np.nanmean(r, axis=1) for k, r in residual_of.items()},
+        subject=subject_name,
+        imposed=exp.imposed,
+        unit="subject",
+        ucm=_ucm_means(ucm, protocol),
+        curves=curves,
+        target_sets=exp.target_sets,
+    )
+    # Per subject, on its own pointings.
+    per_pointing = {m: metrics.velocity_covariance(outs[m].sums) for m, *_ in protocol}
+    subjects = [
+        claims.Protocol(
+            modes=[
+                (n, d, k, e, np.asarray(C, float)[s] if np.ndim(C) == 3 else C)
+                for n, d, k, e, C in protocol
+            ],
+            values={m: {k: v[s] for k, v in values[m].items()} for m in values},
+            covs={m: c[s] for m, c in covs.items()},
+            per_pointing={m: c[s] for m, c in per_pointing.items()},
+            identified=own[s],
+            built_in=synergies[s],
+            residual_of={k: r[s] for k, r in residual_of.items()},
+            subject=subject_name,
+            imposed=exp.imposed,
+            ucm=ucm[s],
+            curves=curves.isel(subject=s),
+            target_sets=exp.target_sets,
+        )
+        for s in range(n_subjects)
+    ]
+    return means, subjects
 
 
 def _lanes(plan, plant, n_subjects):
