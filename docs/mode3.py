@@ -19,8 +19,10 @@ power and the hand-path cost.
 
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+import docpage
 import numpy as np
 import xarray as xr
 
@@ -65,10 +67,8 @@ def along_null(c):
     return float((c @ n) ** 2)
 
 
-OUT = Path(__file__).with_suffix(".md")
-
-
-def main(out=OUT):
+def main():
+    t0 = time.perf_counter()
     couplings = [[c] for c in COUPLINGS.values()]
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "ladder.toml"
@@ -81,11 +81,8 @@ def main(out=OUT):
             ds = ds.load()
     c_dim = next(d for d in ds.dims if d.startswith("C"))
     lines = [
-        "# Mode 3, quantified",
-        "",
-        "Written by `python docs/mode3.py` on the current model (healthy subject, the "
-        "seed's target, 8 familiarised reaches per point against the same subject's "
-        "transparent reaches; mean over the reaches).",
+        "The healthy subject, the seed's target, 8 familiarised reaches per point against "
+        "the same subject's transparent reaches; means over the reaches.",
         "",
         "At the start posture only a share |C_hat . n|^2 of the field's gain acts along "
         "the arm's redundant direction n, the one direction the field can move without "
@@ -145,8 +142,7 @@ def main(out=OUT):
         "size); this table says which gain would meet it and at what cost to the hand.",
         "",
     ]
-    out.write_text("\n".join(lines))
-    print(out)
+    docpage.write("mode3.py", "Mode 3, quantified", lines, t0)
 
 
 if __name__ == "__main__":

@@ -13,15 +13,17 @@ mode 1 (k = 0), the default exo, noise and variability on, the same 8 noise
 seeds; recovered when the built-in pair is the most linear of the pooled
 covariance and its slope is within 10 %.
 
-    python docs/multi_target.py > /tmp/multi_target.md
-    python docs/multi_target.py --half-side 0.03 > /tmp/multi_target_3cm.md
+    python docs/multi_target.py                    # writes docs/multi_target.md: +-5, +-3 cm
+    python docs/multi_target.py --half-side 0.04   # one cube, its table to stdout
 """
 
 import argparse
+import io
 import itertools
 import sys
 import time
 
+import docpage
 import numpy as np
 from subject_ablation import identify_row, mode_1
 from synergy_map import SLOPES, in_ables_stop, synergy, tightest_joint
@@ -62,14 +64,26 @@ def evaluate(engine, plant, name, subj, one, targets):
     }
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--half-side", type=float, default=HALF_SIDE, help="cube half-side [m]")
-    targets = subject.PAPER_TARGET + parser.parse_args().half_side * CORNERS
-    jaxenv.enable_compilation_cache()
-    plant = plant_lib.build_plant()
-    engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
-    t0, rows = time.perf_counter(), []
+HALF_SIDES = (HALF_SIDE, 0.03)  # the page's two cubes [m]
+INTRO = """\
+At the seed's one target, some of the feasible two-joint synergies and the
+patient preset cannot be told from q3-q4 by the pair ranking
+(`docs/synergy_map.md`): a straight reach moves every joint with nearly the same
+profile. This runs the same identification on 8 pointings spread over 8 targets,
+one pointing each, the corners of a cube around the seed's target (Proietti et
+al. 2017 pointed to 8 targets with a 4-DOF exoskeleton). A synergy counts when a
+reach that holds it exactly is feasible at all 8 (`reachability.identifiability`
+over the 8). Everything else is `docs/synergy_map.py`'s: mode 1 (k = 0), the
+default exo, noise and variability on, the subject practised 10 trials, the same
+8 noise seeds; recovered when the built-in pair is the most linear of the pooled
+covariance and its slope is within 10 %.
+"""
+
+
+def table(engine, plant, targets, w):
+    """The identification at the 8 ``targets`` of the patient and every synergy of the
+    family feasible at the seed's target, as a Markdown table and its counts."""
+    rows = []
     cases = [("patient", subject.patient())] + [
         (f"q{i + 1}-q{j + 1} {s:+g}", subject.healthy()._replace(synergy=synergy(i, j, s)))
         for i, j in identify.PAIRS
@@ -81,7 +95,6 @@ def main():
             continue
         rows.append(evaluate(engine, plant, name, subj, one, targets))
         print(f"{name} done", file=sys.stderr, flush=True)
-    w = sys.stdout.write
     w("| synergy | held exactly: margin, seed's target | pooled over the 8 | ")
     w("most linear pair (r2) | built pair r2 | slope (error) | recovered | ")
     w("aim scatter: tightest joint, room in SD | pointings in ABLE's stops |\n")
@@ -101,7 +114,27 @@ def main():
     w(f"\n{len(family)} synergies feasible at the seed's target; {len(counted)} at all 8 ")
     w(f"targets, of which {sum(r['recovered'] for r in counted)} recovered. ")
     w(f"Diverged pointings: {sum(r.get('diverged', 0) for r in rows)}.\n")
-    w(f"\n({time.perf_counter() - t0:.0f} s on this machine)\n")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--half-side", type=float, default=None, help="one cube's half-side [m], to stdout"
+    )
+    half = parser.parse_args().half_side
+    t0 = time.perf_counter()
+    jaxenv.enable_compilation_cache()
+    plant = plant_lib.build_plant()
+    engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
+    if half is not None:
+        table(engine, plant, subject.PAPER_TARGET + half * CORNERS, sys.stdout.write)
+        return
+    page = io.StringIO()
+    for half in HALF_SIDES:
+        page.write(f"\n## The corners of a cube of +-{half * 100:g} cm\n\n")
+        table(engine, plant, subject.PAPER_TARGET + half * CORNERS, page.write)
+    title = "Eight targets instead of one: what the pair ranking then recovers"
+    docpage.write("multi_target.py", title, [INTRO, page.getvalue()], t0)
 
 
 if __name__ == "__main__":

@@ -1,18 +1,29 @@
-"""The numbers docs/predictions.md tests, from a run of sweeps/exposure_washout.toml.
+"""docs/predictions.md: the predictions for 60 + 30 trials of mode 3's field, tested on
+the current model.
 
-    absynth sweep sweeps/exposure_washout.toml --out results/exposure_washout
-    python docs/predictions.py results/exposure_washout/metrics.nc
+    python docs/predictions.py              # runs sweeps/exposure_washout.toml, writes the page
+    python docs/predictions.py RUN_DIR      # from a run of it
 
-Per learner setting, the mean over the seeds of ``shift_toward_C`` over the trials
-the predictions name: exposure trials 1-3 and 51-60, wash-out trials 1-3, 4-8 and
-5-30, and wash-out trials 5 and 30 themselves (1-based within their block).
+The predictions and their thresholds were written down before the sweep first ran
+(commit 13524bd, ``git show 13524bd:docs/predictions.md``: the reasoning, what had
+been seen before writing) and are fixed here as they were registered: each is a
+check below that could fail. Per learner setting, the mean over the seeds of
+``shift_toward_C`` over the trials the predictions name: exposure trials 1-3 and
+51-60, wash-out trials 1-3, 4-8 and 5-30, and wash-out trials 5 and 30 themselves
+(1-based within their block).
 """
 
 import sys
+import time
+from pathlib import Path
 
+import docpage
 import numpy as np
 import xarray as xr
 
+import absynth
+
+REGISTERED = "13524bd"  # the commit that wrote the predictions down, before any run
 WINDOWS = (
     ("E1-3", "exposure", 1, 3),
     ("E51-60", "exposure", 51, 60),
@@ -22,6 +33,7 @@ WINDOWS = (
     ("W5", "washout", 5, 5),
     ("W30", "washout", 30, 30),
 )
+BOTH, ERROR, USE, OFF = "both on", "error-based only", "use-dependent only", "both off"
 
 
 def windows(ds) -> dict:
@@ -38,17 +50,118 @@ def windows(ds) -> dict:
     return out
 
 
-def main(path):
-    with xr.open_dataset(path, engine="scipy") as ds:
-        table = windows(ds.load())
-    names = [w[0] for w in WINDOWS]
-    print("| learner | " + " | ".join(names) + " | W30 / W5 |")
-    print("| --- | " + " | ".join("---:" for _ in names) + " | ---: |")
-    for label, row in table.items():
+def _in(x, low, high):
+    return low <= x <= high
+
+
+def predictions(w) -> list:
+    """The registered predictions: ``(learner, what, the threshold as registered, holds)``."""
+    b, e, u, o = w[BOTH], w[ERROR], w[USE], w[OFF]
+    rows = [(name, "E1-3", "0.05-0.25", _in(w[name]["E1-3"], 0.05, 0.25)) for name in w]
+    rows += [
+        (
+            BOTH,
+            "E51-60",
+            "> E1-3, 0.15-0.45",
+            b["E51-60"] > b["E1-3"] and _in(b["E51-60"], 0.15, 0.45),
+        ),
+        (
+            BOTH,
+            "W1-3",
+            "-0.10-0.20, below W4-8",
+            _in(b["W1-3"], -0.10, 0.20) and b["W1-3"] < b["W4-8"],
+        ),
+        (BOTH, "W5-30", "> 0", b["W5-30"] > 0),
+        (BOTH, "W30", "< W5", b["W30"] < b["W5"]),
+        (ERROR, "E51-60", "< E1-3", e["E51-60"] < e["E1-3"]),
+        (ERROR, "W1-3", "< 0 (away from C)", e["W1-3"] < 0),
+        (ERROR, "W5-30", "|mean| < 0.05", abs(e["W5-30"]) < 0.05),
+        (ERROR, "W1-3", "< both-on's W1-3", e["W1-3"] < b["W1-3"]),
+        (
+            USE,
+            "E51-60",
+            "> E1-3 + 0.05, 0.2-0.55",
+            u["E51-60"] > u["E1-3"] + 0.05 and _in(u["E51-60"], 0.2, 0.55),
+        ),
+        (USE, "W1-3", "> 0.1", u["W1-3"] > 0.1),
+        (USE, "W5-30", "> 0", u["W5-30"] > 0),
+        (USE, "W30 / W5", "0.35-0.75", abs(u["W5"]) > 1e-9 and _in(u["W30"] / u["W5"], 0.35, 0.75)),
+        (OFF, "E51-60", "within +-0.03 of E1-3", abs(o["E51-60"] - o["E1-3"]) <= 0.03),
+        (OFF, "W1-3", "exactly 0 (a transparent block)", o["W1-3"] == 0.0),
+        (OFF, "W5-30", "exactly 0", o["W5-30"] == 0.0),
+        (
+            "orderings",
+            "E51-60",
+            "use-dependent only > both on > error-based only",
+            u["E51-60"] > b["E51-60"] > e["E51-60"],
+        ),
+        (
+            "every learner",
+            "E51-60",
+            "< 0.5 (well under half of the way: differs from the seed)",
+            all(w[n]["E51-60"] < 0.5 for n in w),
+        ),
+    ]
+    return rows
+
+
+INTRO = f"""\\
+What the simulated person predicts for the seed's mode 3 field (C = [0 1 0 3],
+k = 1 N m s/rad, eps = 0) applied for 60 trials and then removed for 30, at the
+seed's target (`sweeps/exposure_washout.toml`: 10 practice and 10 baseline
+trials first, 8 noise seeds), for four subjects, one learner setting each: both
+learners on; error-based only (use-dependent rate 0); use-dependent only
+(error-based rates 0); both off. The predictions and their thresholds were
+written down before the sweep first ran, at commit {REGISTERED}, with their
+reasoning and what had been seen before writing (`git show
+{REGISTERED}:docs/predictions.md`); they are checked below exactly as
+registered, on the current model.
+
+`shift_toward_C` per trial (`absynth/sim/metrics.py`): 1 - r / r_ref, r the RMS
+residual of C over the reaching phase of the trial and r_ref that of the same
+trial of the same subject with the field off throughout (the sweep's reference
+lane: same seeds, its own learning). 0: the coordination is the subject's own;
+1: C qdot = 0 held; negative: away from C. Means over the 8 seeds. E1-3:
+exposure trials 1-3; E51-60: 51-60; W1-3: wash-out trials 1-3; W4-8, W5-30; W5
+and W30 themselves.
+
+Against the literature: Diedrichsen, White, Newman & Lally 2010 (J Neurosci
+30:5159, experiment 2) found, after a constraint on a redundant dimension, a
+brief error-based after-effect *against* the constraint, then a longer-lasting
+use-dependent one *toward* it. The seed says the field imposes "an arbitrary
+chosen joint constraint"; the registered prediction is that 60 trials of k = 1
+move the coordination well under half of the way to C = [0 1 0 3].
+"""
+
+
+def main(run=None):
+    t0 = time.perf_counter()
+    with docpage.scratch() as tmp:
+        if run is None:
+            config = absynth.CHECKOUT / "sweeps" / "exposure_washout.toml"
+            run = docpage.sweep(config, Path(tmp) / "run")
+        with xr.open_dataset(Path(run) / "metrics.nc", engine="scipy") as ds:
+            w = windows(ds.load())
+    names = [n for n, *_ in WINDOWS]
+    body = [INTRO, "## The run", "", "| learner | " + " | ".join(names) + " | W30 / W5 |"]
+    body.append("| --- | " + " | ".join("---:" for _ in names) + " | ---: |")
+    for label, row in w.items():
         ratio = row["W30"] / row["W5"] if abs(row["W5"]) > 1e-3 else float("nan")
-        cells = " | ".join(f"{row[n]:.3f}" for n in names)
-        print(f"| {label} | {cells} | {ratio:.2f} |")
+        body.append(
+            f"| {label} | " + " | ".join(f"{row[n]:+.3f}" for n in names) + f" | {ratio:.2f} |"
+        )
+    rows = predictions(w)
+    held = sum(ok for *_, ok in rows)
+    body += [
+        "",
+        f"## The predictions: {held} of {len(rows)} hold",
+        "",
+        "| learner | window | registered threshold | verdict |",
+        "| --- | --- | --- | --- |",
+    ]
+    body += [f"| {a} | {b} | {c} | {'holds' if ok else '**fails**'} |" for a, b, c, ok in rows]
+    docpage.write("predictions.py", "Predictions for 60 + 30 trials of mode 3's field", body, t0)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:2])

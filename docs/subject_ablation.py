@@ -7,13 +7,15 @@ kept); then the same for other built-in two-joint synergies. The subject has
 practised in the exo as a single reach's subject has (``run.familiarisation``:
 10 trials in the learner's closed form) unless a row says otherwise: naive, or
 with a complete model of the device (``Engine.complete_device_model``). Writes
-the tables as Markdown to stdout:
+the page:
 
-    python docs/subject_ablation.py > docs/subject_ablation.md
+    python docs/subject_ablation.py     # writes docs/subject_ablation.md
 """
 
-import sys
+import io
+import time
 
+import docpage
 import numpy as np
 
 from absynth import jaxenv
@@ -140,11 +142,55 @@ def arm_identification(out, c, sample_dt):
     }
 
 
+INTRO = """\
+The test of the subject model (DESIGN section 5): in transparent mode (k = 0),
+with the default exo (dry friction, compensation errors, noise all on), the
+seed's identification (pairwise regressions of the pooled joint velocities of
+8 pointings, the most linear pair kept) should recover the built-in coupling:
+that pair first, its slope within 10 %. This subject has no oracle of the exo:
+what it expects of the device is a model it learnt (`absynth/sim/learning.py`),
+on its plan, never the exo's state of the moment. So how well it shows its
+synergy depends on how much of the exo its model holds.
+
+8 pointings, noise seeds 1, 7920, ...; 2 s reaches at 1 kHz; the seed's target;
+float32. The subject is "practised" (10 trials of the two-rate learner's closed
+form, a single reach's default: `run.familiarisation`) unless a row says
+otherwise; "complete" is a model check, a device model refitted on the
+subject's own reach until it holds all the exo's interaction the features can
+represent (`Engine.complete_device_model`); "device model error" is the RMS over
+the reach of what the cuffs exerted minus what the model expected.
+
+## What bends the healthy subject's coupling
+
+"""
+OTHER = """
+## Other built-in synergies
+
+Each preset or synergy practised and with a complete device model. "Held
+exactly" is the ideal reach of `reachability.identifiability`: the runner-up
+pairs of a reach that holds the synergy exactly, or why none does.
+"""
+MISSED_TEXT = """
+## The synergies a practised subject misses, with one source of dispersion off at a time
+
+The subject's own joints (the arm's 100 Hz traces over the reaching phase, no
+encoder) in the last column.
+"""
+PATIENT_TEXT = """
+## The patient
+
+Each of the patient preset's differences from the healthy one undone alone.
+"""
+
+
 def main():
+    t0 = time.perf_counter()
     jaxenv.enable_compilation_cache()
     plant = plant_lib.build_plant()
     engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
-    w = sys.stdout.write
+    page = io.StringIO()
+    w = page.write
+    w(INTRO)
     w(
         "| ablation (healthy subject, mode 1) | most linear pair (r2) | q2-q4 r2 pooled | "
         "per pointing | q2-q4 slope (built -0.75) | residual of [0 0.75 0 1] | "
@@ -160,6 +206,7 @@ def main():
             f"{r['slope']:.3f} | {r['residual']:.3f} | {r['cuff_force']:.2f} | "
             f"{r['device_error']:.3f} |\n"
         )
+    w(OTHER)
     w(
         "\n| preset | built-in synergy c | c . n at the start | device model | "
         "most linear pair (r2) | built pair r2 | slope (built) | slope error | diverged | "
@@ -182,8 +229,12 @@ def main():
                 f"({r['built_slope']:.3f}) | {r['slope_err']:.1%} | {r['diverged']}/{POINTINGS} | "
                 f"{held_exactly(subj)} |\n"
             )
+    w(MISSED_TEXT)
     missed_table(engine, plant, w)
+    w(PATIENT_TEXT)
     patient_table(engine, plant, w)
+    title = "Does the simulated person show the coordination it is given?"
+    docpage.write("subject_ablation.py", title, [page.getvalue()], t0)
 
 
 # The synergies the pair ranking misses, with one source of dispersion off at a time.

@@ -20,15 +20,14 @@ mode 1 (k = 0, 8 pointings, 2 s, the seed's target, the default exo), as
 * the hold sway: the largest, over the pointings, RMS joint speed of the arm
   in the hold after the reach.
 
-Writes the tables as Markdown to stdout (``docs/synergy_map.md`` holds them
-under its discussion) and the figure to the path given:
+Writes the page and its figure (practised and complete, both):
 
-    python docs/synergy_map.py docs/synergy_map.png > /tmp/map.md
-    python docs/synergy_map.py /tmp/quiet.png --quiet > /tmp/quiet.md  # noise, variability off
-    python docs/synergy_map.py /tmp/complete.png --complete > /tmp/complete.md  # the exo known
+    python docs/synergy_map.py           # docs/synergy_map.md, docs/synergy_map.png
+    python docs/synergy_map.py --quiet   # noise, variability off: tables to stdout
 """
 
 import argparse
+import io
 import sys
 import time
 from collections import Counter
@@ -36,6 +35,7 @@ from collections import Counter
 import matplotlib
 
 matplotlib.use("Agg")
+import docpage  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from subject_ablation import (  # noqa: E402
@@ -303,34 +303,67 @@ def figure(rows, path):
     fig.savefig(path, dpi=110)
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("figure", help="where to write the figure (PNG)")
-    parser.add_argument(
-        "--quiet",
-        action="store_true",
-        help="motor noise and trial-to-trial variability off (the mechanism check)",
-    )
-    parser.add_argument(
-        "--complete",
-        action="store_true",
-        help="a complete device model instead of the practised one (the model check)",
-    )
-    args = parser.parse_args()
-    device = COMPLETE if args.complete else PRACTISED
-    overrides = QUIET if args.quiet else {}
-    jaxenv.enable_compilation_cache()
-    plant = plant_lib.build_plant()
-    engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
-    t0, rows = time.perf_counter(), []
+INTRO = """\
+`docs/subject_ablation.md` tests a handful of built-in synergies; this page
+tests the whole family, and how the answer depends on how much of the exo the
+subject's learnt device model holds.
+
+**What is run.** For each of the six joint pairs (i, j) and sixteen slopes s of
+`qdot_j = s qdot_i` (+-0.25 to +-3), the healthy subject gets the synergy
+`c = e_j - s e_i` and runs the seed's mode 1: k = 0, 8 pointings to the seed's
+target, 2 s, default exo (dry friction, compensation errors, motor noise on).
+The identification is `absynth paper`'s. A synergy is **recovered** when its
+pair is the most linear and its slope is within 10 %. Twice: by a *practised*
+subject (10 trials of the two-rate learner's closed form, a single reach's
+default), and with a *complete* device model (the model check:
+`Engine.complete_device_model`). **Feasible** means a minimum-jerk reach that
+holds the synergy exactly exists at the target (`reachability.held_reach`,
+MuJoCo C), 0.02 rad inside the arm's and ABLE's ranges, with `|c . n| >= 0.05`
+along it. The column "the arm's own" identifies from the person's own joint
+velocities (the arm's 100 Hz traces), which no encoder sees.
+
+![the built-in pair's lead over the next pair against the held reach's margin](synergy_map.png)
+"""
+
+
+def run(engine, plant, overrides, device):
+    rows = []
     for i, j in identify.PAIRS:
         for s in SLOPES:
             rows.append(evaluate(engine, plant, i, j, s, overrides, device))
             print(f"{rows[-1]['pair']} {s:+g} done", file=sys.stderr, flush=True)
     predict(rows, overrides)
-    report(rows, sys.stdout.write)
-    sys.stdout.write(f"\n({time.perf_counter() - t0:.0f} s on this machine)\n")
-    figure(rows, args.figure)
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="motor noise and trial-to-trial variability off (the mechanism check): "
+        "its tables to stdout, the page left as it is",
+    )
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    jaxenv.enable_compilation_cache()
+    plant = plant_lib.build_plant()
+    engine = batch.Engine(plant, SimConfig(duration=2.0), log=None)
+    if args.quiet:
+        report(run(engine, plant, QUIET, PRACTISED), sys.stdout.write)
+        return
+    page = io.StringIO()
+    for title, device in (
+        ("Practised (10 trials)", PRACTISED),
+        ("A complete device model", COMPLETE),
+    ):
+        rows = run(engine, plant, {}, device)
+        if device == PRACTISED:
+            figure(rows, docpage.DOCS / "synergy_map.png")
+        page.write(f"\n## {title}\n\n")
+        report(rows, page.write)
+    title = "Which two-joint synergies does the simulated person show?"
+    docpage.write("synergy_map.py", title, [INTRO, page.getvalue()], t0)
 
 
 if __name__ == "__main__":
