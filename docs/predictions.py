@@ -105,7 +105,7 @@ def predictions(w) -> list:
     return rows
 
 
-INTRO = f"""\\
+INTRO = f"""\
 What the simulated person predicts for the seed's mode 3 field (C = [0 1 0 3],
 k = 1 N m s/rad, eps = 0) applied for 60 trials and then removed for 30, at the
 seed's target (`sweeps/exposure_washout.toml`: 10 practice and 10 baseline

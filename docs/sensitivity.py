@@ -23,7 +23,7 @@ import absynth
 CONFIG = absynth.CHECKOUT / "sweeps" / "sensitivity_mode3.toml"
 TOP = 5
 
-INTRO = """\\
+INTRO = """\
 `sweeps/sensitivity_mode3.toml`: the seed's mode 3 (C = [0 1 0 3], k = 1,
 eps = 0) on the healthy subject at the seed's target, two noise seeds, the
 subject practised 10 trials in the exo (`run.familiarisation`, the learner's
@@ -41,7 +41,7 @@ in equal and opposite pairs (`tests/study/test_sensitivity.py` checks this
 identity for C to 1e-6).
 """
 
-GLOBAL = """\\
+GLOBAL = """\
 ## Global: Sobol' indices over the healthy population's ranges
 
     absynth sensitivity sweeps/sensitivity_mode3.toml --method sobol
