@@ -55,53 +55,40 @@ def _in(x, low, high):
 
 
 def predictions(w) -> list:
-    """The registered predictions: ``(learner, what, the threshold as registered, holds)``."""
+    """The registered predictions: ``(learner, window, threshold as registered, measured,
+    holds)``. "Exactly 0" is taken as written: bit for bit."""
     b, e, u, o = w[BOTH], w[ERROR], w[USE], w[OFF]
-    rows = [(name, "E1-3", "0.05-0.25", _in(w[name]["E1-3"], 0.05, 0.25)) for name in w]
+
+    def v(*xs):
+        return ", ".join(f"{x:+.3g}" for x in xs)
+
+    ratio = u["W30"] / u["W5"] if abs(u["W5"]) > 1e-9 else float("nan")
+    rows = [(n, "E1-3", "0.05-0.25", v(w[n]["E1-3"]), _in(w[n]["E1-3"], 0.05, 0.25)) for n in w]
     rows += [
-        (
-            BOTH,
-            "E51-60",
-            "> E1-3, 0.15-0.45",
-            b["E51-60"] > b["E1-3"] and _in(b["E51-60"], 0.15, 0.45),
-        ),
-        (
-            BOTH,
-            "W1-3",
-            "-0.10-0.20, below W4-8",
-            _in(b["W1-3"], -0.10, 0.20) and b["W1-3"] < b["W4-8"],
-        ),
-        (BOTH, "W5-30", "> 0", b["W5-30"] > 0),
-        (BOTH, "W30", "< W5", b["W30"] < b["W5"]),
-        (ERROR, "E51-60", "< E1-3", e["E51-60"] < e["E1-3"]),
-        (ERROR, "W1-3", "< 0 (away from C)", e["W1-3"] < 0),
-        (ERROR, "W5-30", "|mean| < 0.05", abs(e["W5-30"]) < 0.05),
-        (ERROR, "W1-3", "< both-on's W1-3", e["W1-3"] < b["W1-3"]),
-        (
-            USE,
-            "E51-60",
-            "> E1-3 + 0.05, 0.2-0.55",
-            u["E51-60"] > u["E1-3"] + 0.05 and _in(u["E51-60"], 0.2, 0.55),
-        ),
-        (USE, "W1-3", "> 0.1", u["W1-3"] > 0.1),
-        (USE, "W5-30", "> 0", u["W5-30"] > 0),
-        (USE, "W30 / W5", "0.35-0.75", abs(u["W5"]) > 1e-9 and _in(u["W30"] / u["W5"], 0.35, 0.75)),
-        (OFF, "E51-60", "within +-0.03 of E1-3", abs(o["E51-60"] - o["E1-3"]) <= 0.03),
-        (OFF, "W1-3", "exactly 0 (a transparent block)", o["W1-3"] == 0.0),
-        (OFF, "W5-30", "exactly 0", o["W5-30"] == 0.0),
-        (
-            "orderings",
-            "E51-60",
-            "use-dependent only > both on > error-based only",
-            u["E51-60"] > b["E51-60"] > e["E51-60"],
-        ),
-        (
-            "every learner",
-            "E51-60",
-            "< 0.5 (well under half of the way: differs from the seed)",
-            all(w[n]["E51-60"] < 0.5 for n in w),
-        ),
-    ]
+        (BOTH, "E51-60", "> E1-3, 0.15-0.45", v(b["E51-60"], b["E1-3"]),
+         b["E51-60"] > b["E1-3"] and _in(b["E51-60"], 0.15, 0.45)),
+        (BOTH, "W1-3", "-0.10-0.20, below W4-8", v(b["W1-3"], b["W4-8"]),
+         _in(b["W1-3"], -0.10, 0.20) and b["W1-3"] < b["W4-8"]),
+        (BOTH, "W5-30", "> 0", v(b["W5-30"]), b["W5-30"] > 0),
+        (BOTH, "W30", "< W5", v(b["W30"], b["W5"]), b["W30"] < b["W5"]),
+        (ERROR, "E51-60", "< E1-3", v(e["E51-60"], e["E1-3"]), e["E51-60"] < e["E1-3"]),
+        (ERROR, "W1-3", "< 0 (away from C)", v(e["W1-3"]), e["W1-3"] < 0),
+        (ERROR, "W5-30", "abs(mean) < 0.05", v(e["W5-30"]), abs(e["W5-30"]) < 0.05),
+        (ERROR, "W1-3", "< both-on's W1-3", v(e["W1-3"], b["W1-3"]), e["W1-3"] < b["W1-3"]),
+        (USE, "E51-60", "> E1-3 + 0.05, 0.2-0.55", v(u["E51-60"], u["E1-3"]),
+         u["E51-60"] > u["E1-3"] + 0.05 and _in(u["E51-60"], 0.2, 0.55)),
+        (USE, "W1-3", "> 0.1", v(u["W1-3"]), u["W1-3"] > 0.1),
+        (USE, "W5-30", "> 0", v(u["W5-30"]), u["W5-30"] > 0),
+        (USE, "W30 / W5", "0.35-0.75", f"{ratio:.3g}", _in(ratio, 0.35, 0.75)),
+        (OFF, "E51-60", "within +-0.03 of E1-3", v(o["E51-60"], o["E1-3"]),
+         abs(o["E51-60"] - o["E1-3"]) <= 0.03),
+        (OFF, "W1-3", "exactly 0 (a transparent block)", v(o["W1-3"]), o["W1-3"] == 0.0),
+        (OFF, "W5-30", "exactly 0", v(o["W5-30"]), o["W5-30"] == 0.0),
+        ("orderings", "E51-60", "use-dependent only > both on > error-based only",
+         v(u["E51-60"], b["E51-60"], e["E51-60"]), u["E51-60"] > b["E51-60"] > e["E51-60"]),
+        ("every learner", "E51-60", "< 0.5 (well under half of the way to C)",
+         v(*(w[n]["E51-60"] for n in w)), all(w[n]["E51-60"] < 0.5 for n in w)),
+    ]  # fmt: skip
     return rows
 
 
@@ -154,12 +141,19 @@ def main(run=None):
     held = sum(ok for *_, ok in rows)
     body += [
         "",
+        "A transparent block's shift is exactly 0 only where its reach is bit for bit the "
+        "reference's; float32 rounding in the learner's state can leave ~1e-6.",
+    ]
+    body += [
+        "",
         f"## The predictions: {held} of {len(rows)} hold",
         "",
-        "| learner | window | registered threshold | verdict |",
-        "| --- | --- | --- | --- |",
+        "| learner | window | registered threshold | measured | verdict |",
+        "| --- | --- | --- | --- | --- |",
     ]
-    body += [f"| {a} | {b} | {c} | {'holds' if ok else '**fails**'} |" for a, b, c, ok in rows]
+    body += [
+        f"| {a} | {b} | {c} | {m} | {'holds' if ok else '**fails**'} |" for a, b, c, m, ok in rows
+    ]
     docpage.write("predictions.py", "Predictions for 60 + 30 trials of mode 3's field", body, t0)
 
 
