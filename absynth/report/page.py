@@ -33,7 +33,7 @@ KEY_METRICS = (
     "coupling_r2",
     "subject_effort",
 )
-VECTOR = {"tradeoff", "forces_and_power", "wrist_paths", "tune_curves", "line"}
+VECTOR = {"tradeoff", "forces_and_power", "hand_paths", "tune_curves", "line"}
 
 
 class Report:
@@ -174,7 +174,27 @@ def _read_text(path):
     return path.read_text() if path.exists() else None
 
 
+def field_block(ds):
+    """A protocol sweep's maps are of one block, never pooled over blocks: the one where
+    the field does most (the largest mean |power|). ``(its trials, its name)``; the
+    dataset itself and None without blocks."""
+    if "trial" not in ds.dims or "block" not in ds.coords:
+        return ds, None
+    names = list(dict.fromkeys(ds["block"].values))
+    power = {b: float(np.abs(ds["mean_power"].where(ds["block"] == b)).mean()) for b in names}
+    best = max(names, key=lambda b: (np.nan_to_num(power[b]), -names.index(b)))
+    return ds.isel(trial=np.flatnonzero(ds["block"].values == best)), best
+
+
 def _sweep_figures(rep, ds):
+    full = ds
+    ds, block = field_block(full)
+    if block is not None:
+        rep.notes.append(
+            f"The maps, workspace, trade-off and spreads are of the {block} block's trials "
+            "(the block where the field does most); every block is in the summary table and "
+            "the learning figure, each on its own."
+        )
     numeric, _ = style.grid_dims(ds)
     floats = [m for m in METRICS if m in ds and ds[m].dtype.kind == "f"]
     for metric in floats:
@@ -228,14 +248,14 @@ def _sweep_figures(rep, ds):
             "setting imposes, the cuff force, the field's power, the hand's deviation from "
             "its transparent path and the movement time, one dot per simulated subject.",
         )
-    if "trial" in ds.dims:
+    if "trial" in full.dims:
         rep.add(
             "learning",
             "sweep_learning",
-            sweep_figures.sweep_learning(ds),
+            sweep_figures.sweep_learning(full),
             "Each setting's recorded trials of its [protocol] in order (dashed: a new "
             "block), mean over targets and noise seeds; the subject's learnt state carries "
-            f"across blocks. {ds.attrs.get('protocol', '')}.",
+            f"across blocks. {full.attrs.get('protocol', '')}.",
         )
     rep.add(
         "diverged",
@@ -243,19 +263,53 @@ def _sweep_figures(rep, ds):
         sweep_figures.diverged(ds),
         "Diverged rollouts per value of the first axis; their metrics are NaN.",
     )
+    ds = full  # the summary keeps every block, each on its own
     table = {}
     for metric in floats:
         v = ds[metric].values
         if np.isfinite(v).any():
             table[metric] = (np.nanmean(v), np.nanstd(v), np.nanmin(v), np.nanmax(v))
-    if "mode" in ds.dims:  # the seed's protocol: each mode on its own, never pooled
-        table["_by_mode"] = {
-            str(m): {k: float(ds[k].sel(mode=m).mean(skipna=True)) for k in floats}
-            for m in ds["mode"].values
+    by, groups = summary_groups(ds)
+    if groups:  # modes, couplings, learners, blocks: each on its own, never pooled
+        table["_group_by"] = by
+        table["_groups"] = {
+            label: {k: float(ds[k].where(mask).mean(skipna=True)) for k in floats}
+            for label, mask in groups.items()
         }
-    table["_diverged"] = int(ds["diverged"].values.sum())
+    table["_dims"] = {d: ds.sizes[d] for d in ds["diverged"].dims}
     table["_rollouts"] = int(ds["diverged"].size)
+    for flag in ("diverged", "unstable", "unfinished"):
+        if flag in ds:
+            table[f"_{flag}"] = int(np.nansum(ds[flag].values))
     return table
+
+
+def summary_groups(ds):
+    """What the summary keeps apart: ``(what, {label: mask})`` over the paired modes, the
+    couplings or a zip group's settings (the first such dimension), and a protocol's
+    blocks; ``(None, {})`` for a sweep with none of them."""
+    _, facets = style.grid_dims(ds)
+    dims = (["mode"] if "mode" in ds.dims else []) + [f for f in facets if f != "mode"][:1]
+    blocks = "block" in ds.coords and "trial" in ds.dims
+    if not dims and not blocks:
+        return None, {}
+    like = ds["diverged"]
+    def name(d, i):
+        value = ds[d].values[i]
+        return value if isinstance(value, str) else style.dim_label(ds, d, i)
+
+    options = [[(name(d, i), like[d] == ds[d].values[i]) for i in range(ds.sizes[d])] for d in dims]
+    if blocks:
+        names = list(dict.fromkeys(ds["block"].values))
+        options.append([(f"{b} block", ds["block"] == b) for b in names])
+    groups = {"": True}
+    for opts in options:
+        groups = {
+            (f"{g}, {label}" if g else label): mask & m
+            for g, mask in groups.items()
+            for label, m in opts
+        }
+    return " x ".join(dims + (["block"] if blocks else [])), groups
 
 
 def _trace_figures(rep, tr):
@@ -278,19 +332,32 @@ def _trace_figures(rep, tr):
         "(the seed's Fig. 8).",
         kind="forces_and_power",
     )
+    peaks = _peak_hand_speeds(tr)
     rep.add(
         "seed figures",
-        "wrist_speed",
-        paper_figures.wrist_speed(tr),
-        "Norm of the wrist's speed over time, every pointing (the seed's Fig. 9).",
+        "hand_speed",
+        paper_figures.hand_speed(tr),
+        "The hand's (pointer tip's) speed over time, every pointing (the seed's Fig. 9, which "
+        "plots the wrist; the claims measure the pointer tip). Mean peak per condition: "
+        + ", ".join(f"{c} {v:.3f} m/s" for c, v in peaks.items())
+        + ".",
     )
     rep.add(
         "seed figures",
-        "wrist_paths",
-        paper_figures.wrist_paths(tr),
-        "Wrist paths in X-Y and X-Z, every pointing (the seed's Fig. 10).",
-        kind="wrist_paths",
+        "hand_paths",
+        paper_figures.hand_paths(tr),
+        "The hand's (pointer tip's) paths from the start point in X-Y (from above) and X-Z "
+        "(from the side), every pointing (the seed's Fig. 10).",
+        kind="hand_paths",
     )
+
+
+def _peak_hand_speeds(tr) -> dict:
+    """Each condition's mean over its pointings of the peak pointer-tip speed [m/s], from
+    the traces the figure draws (100 Hz: at most the 1 kHz metric's peak)."""
+    speed = np.linalg.norm(tr["hand_vel"].values, axis=-1).max(axis=-1)
+    conditions = tr["condition"].values
+    return {c: float(speed[conditions == c].mean()) for c in dict.fromkeys(conditions)}
 
 
 def _tune_figures(rep):

@@ -76,32 +76,35 @@ def forces_and_power(tr):
     return fig
 
 
-def wrist_speed(tr):
-    """Norm of the wrist's speed over time, per condition (seed Fig. 9)."""
+def hand_speed(tr):
+    """The hand's (the pointer tip's) speed over time, per condition (seed Fig. 9): the
+    point ``peak_hand_speed`` and the claims measure, from its velocity ``J qdot``."""
     colours = style.condition_colours(tr["condition"].values)
     fig, ax = plt.subplots(figsize=(5.6, 3.4), constrained_layout=True)
     t = tr["time"].values
     seen = set()
-    dt = t[1] - t[0]
     for p, c in enumerate(tr["condition"].values):
-        wrist = tr["wrist"].values[p]
-        speed = np.linalg.norm(np.gradient(wrist, dt, axis=0), axis=1)
+        if "hand_vel" in tr:
+            speed = np.linalg.norm(tr["hand_vel"].values[p], axis=-1)
+        else:  # older traces: the path's derivative
+            speed = np.linalg.norm(np.gradient(tr["hand"].values[p], t[1] - t[0], axis=0), axis=1)
         ax.plot(t, speed, color=colours[c], lw=1, alpha=0.8, label=None if c in seen else c)
         seen.add(c)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("wrist speed [m/s]")
-    ax.set_title("wrist speed norm, every pointing")
-    ax.legend()
+    ax.set_ylabel("hand (pointer tip) speed [m/s]")
+    ax.set_title("hand speed, every pointing")
+    fig.legend(loc="outside lower center", ncol=min(len(seen), 3), fontsize=7, frameon=False)
     return fig
 
 
-def wrist_paths(tr):
-    """Wrist paths, X-Y and X-Z projections, per condition (seed Fig. 10)."""
+def hand_paths(tr):
+    """The hand's (the pointer tip's) paths, X-Y and X-Z projections, per condition (seed
+    Fig. 10), relative to the start point."""
     colours = style.condition_colours(tr["condition"].values)
-    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.6), constrained_layout=True)
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.9), layout="constrained")
     seen = set()
     for p, c in enumerate(tr["condition"].values):
-        w = tr["wrist"].values[p]
+        w = tr["hand"].values[p] - tr["hand"].values[p][:1]
         for ax, (a, b) in zip(axes, ((0, 1), (0, 2)), strict=True):
             ax.plot(
                 w[:, a], w[:, b], color=colours[c], lw=1, alpha=0.8, label=None if c in seen else c
@@ -111,9 +114,9 @@ def wrist_paths(tr):
         ax.set_xlabel("X, forward [m]")
         ax.set_ylabel(ylab)
         ax.set_aspect("equal", adjustable="datalim")
-    axes[0].set_title("X-Y")
-    axes[1].set_title("X-Z")
-    axes[0].legend()
+    axes[0].set_title("X-Y (from above)")
+    axes[1].set_title("X-Z (from the side)")
+    fig.legend(loc="outside lower center", ncol=min(len(seen), 3), fontsize=7, frameon=False)
     return fig
 
 

@@ -6,6 +6,7 @@ see ``absynth.report``). Every axis carries its unit, every colour bar its name;
 condition keeps its colour in every figure.
 """
 
+import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -29,9 +30,32 @@ def label(metric: str) -> str:
     return f"{metric} [{METRICS[metric].unit}]" if metric in METRICS else metric
 
 
+# One colour per condition in every figure: the seed's modes and the common blocks by
+# name (a trace's condition "mode 3: ..." is mode 3's), the rest in order after them.
+FIXED_COLOURS = {
+    "mode 1": "tab:blue",
+    "baseline": "tab:blue",
+    "mode 2": "tab:orange",
+    "mode 2b": "tab:green",
+    "mode 3": "tab:red",
+    "exposure": "tab:red",
+    "mode 4": "tab:purple",
+    "wash-out": "tab:brown",
+    "washout": "tab:brown",
+}
+
+
 def condition_colours(conditions):
+    """``{condition: colour}``, the same colour for a condition in every figure."""
     cmap = plt.get_cmap("tab10")
-    return {c: cmap(i % 10) for i, c in enumerate(dict.fromkeys(conditions))}
+    taken = {matplotlib.colors.to_hex(x) for x in FIXED_COLOURS.values()}
+    free = [c for c in (cmap(i) for i in range(10)) if matplotlib.colors.to_hex(c) not in taken]
+    spare = iter(free * 8)
+    out = {}
+    for c in dict.fromkeys(conditions):
+        name = str(c).split(":", 1)[0].strip()
+        out[c] = FIXED_COLOURS.get(name) or next(spare)
+    return out
 
 
 def grid_dims(ds):
@@ -44,7 +68,8 @@ def grid_dims(ds):
 
 
 def is_index_dim(ds, dim):
-    return f"{dim}_value" in ds.coords or dim == "C"
+    """A dimension whose values are settings, not numbers: C, a zip group, a labelled axis."""
+    return f"{dim}_value" in ds.coords or f"{dim}_label" in ds.coords or dim == "C"
 
 
 def dim_label(ds, dim, i):

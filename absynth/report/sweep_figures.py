@@ -92,6 +92,7 @@ def workspace(ds, metric):
         ax.set_xlabel(hl)
         ax.set_ylabel(vl)
         ax.set_aspect("equal", adjustable="datalim")
+        ax.invert_xaxis()  # from above (x forward, up the page) and from behind: left is left
     axes[0].set_title("top view (targets from the start point)")
     axes[1].set_title("seen from behind the subject")
     axes[0].legend(loc="best")
@@ -114,34 +115,47 @@ def pareto_mask(points):
 
 
 def tradeoff(ds):
-    """Hand-path deviation against dissipated power, coloured by residual; Pareto front."""
-    grid = [d for d in ds["hand_path_dev_rms"].dims if d not in style.NON_GRID]
-    if not grid:
+    """Hand-path deviation against dissipated power, coloured by the residual, one panel
+    per coupling (a residual is of its own C: couplings are never pooled), each with its
+    Pareto front of the three (all minimised), the front's settings labelled."""
+    numeric, facets = style.grid_dims(ds)
+    if not numeric and not facets:
         return None
-    pooled = ds[["hand_path_dev_rms", "mean_power", "constraint_residual"]].mean(
-        [d for d in style.NON_GRID if d in ds.dims], skipna=True
+    facet = facets[0] if facets else None
+    values = list(ds[facet].values) if facet else [None]
+    fig, axes = plt.subplots(
+        1, len(values), figsize=(4.6 * len(values), 3.9), layout="constrained", squeeze=False
     )
-    stacked = pooled.stack(point=grid)
-    dev = stacked["hand_path_dev_rms"].values
-    power = -stacked["mean_power"].values
-    resid = stacked["constraint_residual"].values
-    front = pareto_mask(np.stack([dev, power, resid], axis=1))
-    fig, ax = plt.subplots(figsize=(5.2, 3.8), constrained_layout=True)
-    sc = ax.scatter(power, dev * 1000, c=resid, cmap="viridis_r", s=28)
-    ax.scatter(
-        power[front],
-        dev[front] * 1000,
-        facecolors="none",
-        edgecolors="crimson",
-        s=90,
-        linewidths=1.2,
-        label="Pareto front (dev, power, residual)",
-    )
-    ax.set_xlabel("dissipated power, -mean_power [W]")
-    ax.set_ylabel("hand_path_dev_rms [mm]")
-    ax.set_title("what the coordination costs: each point a gain setting")
-    ax.legend(loc="upper left")
-    fig.colorbar(sc, ax=ax, label="constraint_residual [-] (lower: more imposed)")
+    resid_all = ds["constraint_residual"]
+    norm = plt.Normalize(float(resid_all.min()), float(resid_all.max()))
+    for j, ax in enumerate(axes[0]):
+        part = ds if facet is None else ds.isel({facet: j})
+        keep = ["hand_path_dev_rms", "mean_power", "constraint_residual"]
+        pooled = part[keep].mean([d for d in part[keep[0]].dims if d not in numeric], skipna=True)
+        stacked = pooled.stack(point=numeric) if numeric else pooled.expand_dims(point=[0])
+        dev = stacked["hand_path_dev_rms"].values * 1000
+        power = -stacked["mean_power"].values
+        resid = stacked["constraint_residual"].values
+        front = pareto_mask(np.stack([dev, power, resid], axis=1))
+        sc = ax.scatter(power, dev, c=resid, cmap="viridis_r", norm=norm, s=28)
+        ax.scatter(power[front], dev[front], facecolors="none", edgecolors="crimson", s=90,
+                   linewidths=1.2, label="Pareto front")  # fmt: skip
+        labels = {}  # settings that land on the same spot share one label
+        for i in np.flatnonzero(front):
+            point = stacked["point"].values[i]
+            point = point if isinstance(point, tuple) else (point,)
+            text = ", ".join(f"{d} {x:g}" for d, x in zip(numeric, point, strict=False))
+            labels.setdefault((round(power[i], 9), round(dev[i], 6)), []).append(text)
+        for (x, y), texts in labels.items():
+            ax.annotate(" | ".join(texts), (x, y), fontsize=6, xytext=(4, 3),
+                        textcoords="offset points")  # fmt: skip
+        ax.set_xlabel("dissipated power, -mean_power [W]")
+        ax.set_title("every setting" if facet is None else style.dim_label(ds, facet, j))
+        ax.margins(0.15)
+    axes[0][0].set_ylabel("hand_path_dev_rms [mm]")
+    axes[0][0].legend(loc="upper left", fontsize=7)
+    fig.colorbar(sc, ax=axes[0].tolist(), label="constraint_residual of its C [-]")
+    fig.suptitle("what the coordination costs: each point a setting (mean over targets, seeds)")
     return fig
 
 
@@ -212,14 +226,17 @@ def sweep_learning(ds):
     shown = settings[:MAX_CURVES]
     colours = style.condition_colours(range(len(shown)))
     fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.2), sharex=True, constrained_layout=True)
-    trial = ds["trial"].values
+    trial = ds["trial"].values  # integers: whole-trial ticks
     blocks = ds["block"].values
     starts = [i for i in range(len(blocks)) if i == 0 or blocks[i] != blocks[i - 1]]
     for ax, key in zip(axes.flat, SWEEP_LEARNING_PANELS, strict=True):
         for c, idx in enumerate(shown):
             y = mean[key].isel(dict(zip(grid, idx, strict=True))).values
             name = " ".join(style.dim_label(ds, d, i) for d, i in zip(grid, idx, strict=True))
-            ax.plot(trial, y, "o-", ms=3, lw=1.0, color=colours[c], label=name or "all")
+            ends = starts[1:] + [len(blocks)]
+            for k, (i, end) in enumerate(zip(starts, ends, strict=True)):  # no line across blocks
+                ax.plot(trial[i:end], y[i:end], "o-", ms=3, lw=1.0, color=colours[c],
+                        label=(name or "all") if k == 0 else None)  # fmt: skip
         for i in starts[1:]:
             ax.axvline(trial[i] - 0.5, color="0.6", lw=0.8, ls="--")
         unit = ds[key].attrs.get("units", "-")
@@ -236,6 +253,7 @@ def sweep_learning(ds):
             )
     for ax in axes[1]:
         ax.set_xlabel("recorded trial")
+        ax.xaxis.get_major_locator().set_params(integer=True)
     axes[0, 1].legend(loc="best", fontsize=7)
     more = (
         f" (the first {MAX_CURVES} of {len(settings)} settings)"

@@ -206,6 +206,7 @@ def new_manifest(kind: str, name: str, seed: int, config_hash: str, devices=None
     return {
         "kind": kind,
         "name": name,
+        "command": command_line(),
         "status": "running",
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "versions": versions(),
@@ -215,6 +216,15 @@ def new_manifest(kind: str, name: str, seed: int, config_hash: str, devices=None
         "config_hash": config_hash,
         "timings": {},
     }
+
+
+def command_line() -> str:
+    """The command this process runs, as typed (``absynth ...`` for the CLI)."""
+    import shlex
+
+    program = Path(sys.argv[0]).name
+    head = ["absynth"] if program in ("absynth", "__main__.py") else [sys.argv[0]]
+    return shlex.join(head + sys.argv[1:])
 
 
 def start(

@@ -1,4 +1,5 @@
-"""The paper's report as a person sees it: opened in headless Chromium (where installed)."""
+"""The paper's report as a person sees it: opened in headless Chromium (where installed),
+on a laptop's window and a phone's."""
 
 import html
 import json
@@ -6,11 +7,12 @@ import shutil
 import subprocess
 
 import pytest
+import xarray as xr
 
 from absynth.report import page
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-WIDTH = 1280  # px, a laptop's browser window
+WINDOWS = {"laptop": (1280, 800), "phone": (390, 844)}  # px
 CHECK = """
 <script>
 window.addEventListener('load', () => {
@@ -22,7 +24,12 @@ window.addEventListener('load', () => {
     scroll_width: document.documentElement.scrollWidth,
     inner_width: window.innerWidth,
     overflowing: [...document.querySelectorAll('body *')]
-      .filter(e => right(e) > window.innerWidth + 1).map(e => e.tagName).slice(0, 5),
+      .filter(e => !e.closest('.scroll') && right(e) > window.innerWidth + 1)
+      .map(e => e.tagName).slice(0, 5),
+    viewport: !!document.querySelector('meta[name=viewport]'),
+    headline_bottom: document.querySelector('.headline').getBoundingClientRect().bottom,
+    summary: [...document.querySelectorAll('#summary ~ .scroll table')].slice(0, 1)
+      .flatMap(t => [...t.rows].map(r => [...r.cells].map(c => c.textContent))),
     tables: document.querySelectorAll('section.claims table').length,
     verdicts: [...document.querySelectorAll('strong[class^=verdict-]')].map(e => e.className),
   }));
@@ -32,9 +39,11 @@ window.addEventListener('load', () => {
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium here (Debian: apt install chromium)")
-def test_the_paper_report_renders_its_claims_and_fits_the_page(paper_run):
+@pytest.mark.parametrize("window", WINDOWS)
+def test_the_paper_report_renders_its_claims_and_fits_the_page(paper_run, window):
+    width, height = WINDOWS[window]
     index = page.write(paper_run, render=False)
-    probe = index.with_name("_browser_check.html")  # beside the page: the images resolve
+    probe = index.with_name(f"_browser_check_{window}.html")  # beside the page: images resolve
     probe.write_text(index.read_text().replace("</body>", CHECK + "</body>"))
     r = subprocess.run(
         [
@@ -42,7 +51,7 @@ def test_the_paper_report_renders_its_claims_and_fits_the_page(paper_run):
             "--headless",
             "--no-sandbox",
             "--disable-gpu",
-            f"--window-size={WIDTH},1000",
+            f"--window-size={width},{height}",
             "--virtual-time-budget=20000",
             "--dump-dom",
             probe.as_uri(),
@@ -55,11 +64,26 @@ def test_the_paper_report_renders_its_claims_and_fits_the_page(paper_run):
     marker = 'data-check="'
     assert marker in r.stdout, r.stderr[-2000:]
     check = json.loads(html.unescape(r.stdout.split(marker, 1)[1].split('"', 1)[0]))
+    assert check["viewport"], "no viewport meta tag: phones would zoom the page out"
     assert check["images"] > 5 and check["broken"] == [], check
     assert check["scroll_width"] <= check["inner_width"], check  # nothing runs off the right
-    assert check["overflowing"] == [], check
+    assert check["overflowing"] == [], check  # (wide tables scroll in their own box)
     assert check["tables"] >= 4  # identification, modes, per mode, claims: HTML tables
+    if window == "laptop":  # the verdict count is the first thing seen, without scrolling
+        assert check["headline_bottom"] <= height, check["headline_bottom"]
     from absynth.study.config import experiment_file
 
     claims = experiment_file.load(experiment_file.seed("healthy")).claims  # the paper's, every kind
     assert len(check["verdicts"]) == len(claims) and "verdict-ok" in check["verdicts"]
+    # Three numbers the page shows are metrics.nc's own (each mode's mean, 4 digits)
+    head, *rows = check["summary"]
+    by_metric = {row[0]: row for row in rows}
+    with xr.open_dataset(paper_run / "metrics.nc", engine="scipy") as ds:
+        for metric, mode in (
+            ("peak_hand_speed", "mode 1"),
+            ("constraint_residual", "mode 3"),
+            ("cuff_force_wrist", "mode 4"),
+        ):
+            shown = float(by_metric[metric][head.index(mode)])
+            want = float(ds[metric].sel(mode=mode).mean(skipna=True))
+            assert shown == pytest.approx(want, rel=5e-4), (metric, mode, shown, want)

@@ -136,8 +136,8 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
         "coordination_0.png",
         "coordination_2.png",
         "forces_and_power.png",
-        "wrist_speed.png",
-        "wrist_paths.png",
+        "hand_speed.png",
+        "hand_paths.png",
         "tune_curves.png",
         "tune_trajectory.png",
     ):
@@ -202,3 +202,39 @@ def test_projection_puts_the_look_at_point_in_the_middle():
     assert (u, v) == pytest.approx((160.0, 120.0))
     u, v = filmstrip.project(Cam, [0.1, 0.0, 0.1], 320, 240)
     assert u > 160 and v < 120  # right is forward x up = +x; rows count downwards
+
+
+def test_no_summary_or_trade_off_pools_couplings_or_blocks(tmp_path):
+    """A residual is of its own C and a block's trials are not another's: the summary
+    keeps each C (and each block) apart, the trade-off draws one panel per C with its own
+    Pareto front, and a protocol sweep's maps are of one block."""
+    ds = synthetic_sweep(tmp_path / "s")
+    by, groups = page.summary_groups(ds)
+    assert by == "C" and list(groups) == ["C=0 0.75 0 1", "C=0 1 0 3"]
+    fig = sweep_figures.tradeoff(ds)
+    panels = [ax for ax in fig.axes if ax.get_title().startswith("C=")]
+    assert [ax.get_title() for ax in panels] == list(groups)
+    # per C, the panel's points are that C's settings only (k x eps = 6 of them)
+    assert all(len(ax.collections[0].get_offsets()) == 6 for ax in panels)
+    blocks = np.array(["baseline"] * 2 + ["exposure"] * 3 + ["washout"] * 2)
+    trials = ds.expand_dims(trial=len(blocks), axis=-1).assign_coords(block=("trial", blocks))
+    trials["mean_power"] = trials["mean_power"].where(trials["block"] == "exposure", 0.0)
+    only, name = page.field_block(trials)
+    assert name == "exposure" and only.sizes["trial"] == 3
+    by, groups = page.summary_groups(trials)
+    assert by == "C x block" and len(groups) == 6 and "C=0 1 0 3, washout block" in groups
+
+
+def test_a_condition_has_one_colour_in_every_figure():
+    """The seed's figures label a condition "mode 4: ..." and the learning curves "mode 4",
+    in a different order with a wash-out between: the colour is the condition's."""
+    from absynth.report import style
+
+    traces = style.condition_colours(["mode 1: transparent", "mode 3: C = [0 1 0 3]", "mode 4: x"])
+    learning = style.condition_colours(["mode 1", "mode 2", "mode 3", "wash-out", "mode 4"])
+    assert traces["mode 4: x"] == learning["mode 4"] and traces["mode 1: transparent"] == (
+        learning["mode 1"]
+    )
+    assert len(set(map(str, learning.values()))) == len(learning)  # distinct within a figure
+    others = style.condition_colours(["alpha", "beta", "mode 3"])
+    assert others["alpha"] != others["mode 3"] != others["beta"]
