@@ -147,8 +147,14 @@ def page_html(rep, manifest, table, extra) -> str:
         f"<p class='headline'><strong>{html.escape(headline(manifest, table))}</strong></p>",
         "<nav class='toc'>" + "".join(f"<a href='#{a}'>{html.escape(n)}</a>" for a, n in toc)
         + "</nav>",
-        "<h2 id='summary'>Summary</h2>",
     ]  # fmt: skip
+    if rep.explore:
+        h.append(
+            f"<p><a href='{rep.explore}'><strong>Explore the sweep</strong></a>: parallel "
+            "coordinates over its axes and outcomes, linked to its trade-off (brush a region "
+            "to see which settings it holds); one file, no server, works offline.</p>"
+        )
+    h.append("<h2 id='summary'>Summary</h2>")
     groups = table.get("_groups")
     rows = [(k, v) for k, v in table.items() if not k.startswith("_")]
     if groups:

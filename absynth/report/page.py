@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from absynth.report import (
+    explore,
     filmstrip,
     markup,
     paper_figures,
@@ -43,6 +44,7 @@ class Report:
         self.out.mkdir(parents=True, exist_ok=True)
         self.items = []  # (section, file, caption, svg file or None)
         self.notes = []
+        self.explore = None  # the interactive view's file, where one was written
 
     def add(self, section, name, fig, caption, kind=None):
         if fig is None:
@@ -134,6 +136,10 @@ def write(run_dir, render=True) -> Path:
                 )
                 + ", with 95 % bootstrap intervals.",
             )
+    if opened.get("metrics.nc") is not None and style.grid_dims(opened["metrics.nc"])[0]:
+        ds_view, _ = field_block(opened["metrics.nc"])
+        if explore.write(ds_view, rep.out / "explore.html", manifest.get("name", "")):
+            rep.explore = "explore.html"
     extra = _read_text(rep.run_dir / "claims.md")
     index = rep.out / "index.html"
     index.write_text(markup.page_html(rep, manifest, table, extra))

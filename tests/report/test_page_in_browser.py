@@ -3,6 +3,7 @@ on a laptop's window and a phone's."""
 
 import html
 import json
+import re
 import shutil
 import subprocess
 
@@ -87,3 +88,33 @@ def test_the_paper_report_renders_its_claims_and_fits_the_page(paper_run, window
             shown = float(by_metric[metric][head.index(mode)])
             want = float(ds[metric].sel(mode=mode).mean(skipna=True))
             assert shown == pytest.approx(want, rel=5e-4), (metric, mode, shown, want)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium here (Debian: apt install chromium)")
+def test_the_interactive_view_renders_offline(tmp_path):
+    """explore.html, opened from disk with no network, draws its charts (Vega's SVG)
+    and shows no error."""
+    from test_report import synthetic_sweep
+
+    from absynth.report import explore
+
+    path = tmp_path / "explore.html"
+    assert explore.write(synthetic_sweep(tmp_path / "s"), path, "synthetic")
+    r = subprocess.run(
+        [
+            CHROMIUM,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--window-size=1280,900",
+            "--virtual-time-budget=20000",
+            "--dump-dom",
+            path.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    canvas = re.search(r'<(?:svg|canvas)[^>]*class="marks" width="(\d+)" height="(\d+)"', r.stdout)
+    assert canvas, r.stderr[-2000:]  # vega-embed drew its view (an error draws none)
+    assert int(canvas.group(1)) > 600 and int(canvas.group(2)) > 400, canvas.group(0)

@@ -238,3 +238,20 @@ def test_a_condition_has_one_colour_in_every_figure():
     assert len(set(map(str, learning.values()))) == len(learning)  # distinct within a figure
     others = style.condition_colours(["alpha", "beta", "mode 3"])
     assert others["alpha"] != others["mode 3"] != others["beta"]
+
+
+def test_the_interactive_view_is_one_offline_file_with_every_setting(tmp_path):
+    """explore.html holds the Vega libraries and the data itself (no script from the
+    network), one row per setting of the sweep's axes (k x eps x C here)."""
+    from absynth.report import explore
+
+    ds = synthetic_sweep(tmp_path / "s")
+    rows, dims, group = explore.settings_table(ds)
+    assert dims == ["k", "eps", "C"] and group == "C" and len(rows) == 3 * 2 * 2
+    k0 = [r for r in rows if r["k"] == 0.5 and r["eps"] == 0.8 and r["C"] == "C=0 1 0 3"][0]
+    want = float(ds["hand_path_dev_rms"].isel(k=1, eps=1, C=1).mean()) * 1e3
+    assert k0["hand_deviation_mm"] == pytest.approx(want, rel=1e-6)
+    path = tmp_path / "explore.html"
+    assert explore.write(ds, path, "synthetic")
+    text = path.read_text()
+    assert "<script src=" not in text and "vegaEmbed" in text  # inlined, nothing fetched
