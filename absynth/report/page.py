@@ -217,8 +217,10 @@ def _sweep_figures(rep, ds):
                 "maps",
                 f"line_{metric}",
                 sweep_figures.line(ds, metric),
-                f"{metric} [{METRICS[metric].unit}] along {numeric[0]}. "
-                f"{METRICS[metric].description}.",
+                f"{metric} [{METRICS[metric].unit}] along {numeric[0]}: the mean, and the "
+                "middle 68 % (16th to 84th percentile) of "
+                + ", ".join(d for d in ds[metric].dims if d != numeric[0])
+                + f". {METRICS[metric].description}.",
                 kind="line",
             )
     for metric in KEY_METRICS:

@@ -80,7 +80,7 @@ def hand_speed(tr):
     """The hand's (the pointer tip's) speed over time, per condition (seed Fig. 9): the
     point ``peak_hand_speed`` and the claims measure, from its velocity ``J qdot``."""
     colours = style.condition_colours(tr["condition"].values)
-    fig, ax = plt.subplots(figsize=(5.6, 3.4), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
     t = tr["time"].values
     seen = set()
     for p, c in enumerate(tr["condition"].values):
@@ -93,7 +93,7 @@ def hand_speed(tr):
     ax.set_xlabel("time [s]")
     ax.set_ylabel("hand (pointer tip) speed [m/s]")
     ax.set_title("hand speed, every pointing")
-    fig.legend(loc="outside lower center", ncol=min(len(seen), 3), fontsize=7, frameon=False)
+    fig.legend(loc="outside lower center", ncol=2, fontsize=7, frameon=False)
     return fig
 
 
@@ -106,9 +106,8 @@ def hand_paths(tr):
     for p, c in enumerate(tr["condition"].values):
         w = tr["hand"].values[p] - tr["hand"].values[p][:1]
         for ax, (a, b) in zip(axes, ((0, 1), (0, 2)), strict=True):
-            ax.plot(
-                w[:, a], w[:, b], color=colours[c], lw=1, alpha=0.8, label=None if c in seen else c
-            )
+            first = ax is axes[0] and c not in seen  # one legend entry per condition
+            ax.plot(w[:, a], w[:, b], color=colours[c], lw=1, alpha=0.8, label=c if first else None)
         seen.add(c)
     for ax, ylab in zip(axes, ("Y, to the left [m]", "Z, up [m]"), strict=True):
         ax.set_xlabel("X, forward [m]")
@@ -116,7 +115,7 @@ def hand_paths(tr):
         ax.set_aspect("equal", adjustable="datalim")
     axes[0].set_title("X-Y (from above)")
     axes[1].set_title("X-Z (from the side)")
-    fig.legend(loc="outside lower center", ncol=min(len(seen), 3), fontsize=7, frameon=False)
+    fig.legend(loc="outside lower center", ncol=2, fontsize=7, frameon=False)
     return fig
 
 

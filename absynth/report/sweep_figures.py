@@ -62,13 +62,16 @@ def line(ds, metric):
     data = ds[metric]
     rest = [d for d in data.dims if d != x]
     fig, ax = plt.subplots(figsize=(4.2, 3.0), constrained_layout=True)
-    mean, sd = data.mean(rest, skipna=True), data.std(rest, skipna=True)
-    ax.errorbar(ds[x].values, mean.values, yerr=sd.values, marker="o", capsize=3)
+    # The middle 68 % of the rest (never a bar below 0 for a quantity that cannot be)
+    mean = data.mean(rest, skipna=True)
+    lo, hi = (data.quantile(q, rest, skipna=True) for q in (0.16, 0.84))
+    err = np.stack([np.maximum(mean - lo, 0).values, np.maximum(hi - mean, 0).values])
+    ax.errorbar(ds[x].values, mean.values, yerr=err, marker="o", capsize=3)
     if f"{x}_label" in ds.coords:  # a zip group's named settings: one tick each, by name
         ax.set_xticks(ds[x].values, [str(v) for v in ds[f"{x}_label"].values], fontsize=7)
     ax.set_xlabel(style.axis_label(x))
     ax.set_ylabel(style.label(metric))
-    ax.set_title(f"{metric}: mean +- sd over {', '.join(rest)}")
+    ax.set_title(f"{metric}: mean, 16-84 %", fontsize=9)
     return fig
 
 
@@ -171,9 +174,9 @@ def distributions(ds, metric):
         groups = [
             np.asarray(stacked.isel(point=i).values, float) for i in range(stacked.sizes["point"])
         ]
-        names = [
-            ", ".join(f"{style.short(stacked[d].values[i])}" for d in grid)
-            for i in range(stacked.sizes["point"])
+        names = [  # each setting by name (a coupling as its C, not its index)
+            " ".join(style.dim_label(ds, d, i) for d, i in zip(grid, at, strict=True))
+            for at in np.ndindex(*[ds.sizes[d] for d in grid])
         ]
     else:
         groups, names = [np.asarray(data.values, float).ravel()], ["all"]
@@ -183,9 +186,9 @@ def distributions(ds, metric):
         groups, names = [groups[i] for i in order], [names[i] for i in order]
     fig, ax = plt.subplots(figsize=(max(5.0, 0.28 * len(groups) + 2), 3.4), constrained_layout=True)
     ax.boxplot([g if g.size else [np.nan] for g in groups], showfliers=False)
-    ax.set_xticks(range(1, len(names) + 1), names, rotation=70, ha="right", fontsize=6)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=60, ha="right", fontsize=7)
     ax.set_ylabel(style.label(metric))
-    ax.set_title(f"{metric} over {' x '.join(pool)} ({', '.join(grid) or 'all'} per box)")
+    ax.set_title(f"{metric}: one box per setting, over {' x '.join(pool)}")
     return fig
 
 
