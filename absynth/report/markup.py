@@ -127,11 +127,21 @@ def headline(manifest, table) -> str:
     dims = table.get("_dims")
     if not dims:
         return f"{manifest.get('kind', 'run')} {manifest.get('status', '')}".strip()
-    axes = " x ".join(f"{d} ({n})" for d, n in dims.items())
+    axes = " x ".join(f"{d} ({n})" for d, n in dims.items() if d != "trial")
     counts = ", ".join(
         f"{table[k]} {k[1:]}" for k in ("_diverged", "_unstable", "_unfinished") if k in table
     )
-    return f"{table.get('_rollouts')} rollouts over {axes}; {counts}."
+    trials = manifest.get("trials_per_point", 1)
+    if trials > 1:  # a protocol sweep: its lanes, their trials, the recorded ones
+        size = (
+            f"{manifest.get('rollouts')} protocols of {trials} trials (and "
+            f"{manifest.get('references')} transparent references), {dims.get('trial')} "
+            f"recorded trials each, over {axes}"
+        )
+    else:
+        size = f"{table.get('_rollouts')} rollouts over {axes}"
+    best = "".join(f"; {b}" for b in table.get("_best", []))
+    return f"{size}: {counts}{best}."
 
 
 def page_html(rep, manifest, table, extra) -> str:

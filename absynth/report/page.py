@@ -285,11 +285,35 @@ def _sweep_figures(rep, ds):
             for label, mask in groups.items()
         }
     table["_dims"] = {d: ds.sizes[d] for d in ds["diverged"].dims}
+    table["_best"] = best_settings(field_block(ds)[0])
     table["_rollouts"] = int(ds["diverged"].size)
     for flag in ("diverged", "unstable", "unfinished"):
         if flag in ds:
             table[f"_{flag}"] = int(np.nansum(ds[flag].values))
     return table
+
+
+def best_settings(ds) -> list:
+    """Per coupling (or setting of the first categorical axis), the numeric setting that
+    imposes it most (the lowest mean residual of its own C), with its hand-path cost."""
+    numeric, facets = style.grid_dims(ds)
+    if not numeric or "constraint_residual" not in ds:
+        return []
+    facet = facets[0] if facets else None
+    out = []
+    for j in range(ds.sizes[facet]) if facet else [None]:
+        part = ds if facet is None else ds.isel({facet: j})
+        keep = ["constraint_residual", "hand_path_dev_rms"]
+        mean = part[keep].mean([d for d in part[keep[0]].dims if d not in numeric], skipna=True)
+        r = mean["constraint_residual"].values
+        if not np.isfinite(r).any():
+            continue
+        at = np.unravel_index(np.nanargmin(r), r.shape)
+        where = ", ".join(f"{d} {ds[d].values[i]:g}" for d, i in zip(numeric, at, strict=True))
+        head = f"{style.dim_label(ds, facet, j)}: " if facet else ""
+        dev = float(mean["hand_path_dev_rms"].values[at]) * 1e3
+        out.append(f"{head}lowest residual {r[at]:.3g} at {where} (hand {dev:.1f} mm)")
+    return out
 
 
 def summary_groups(ds):
