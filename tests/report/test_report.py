@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from absynth.report import filmstrip, page, sweep_figures
+from absynth.report import filmstrip, page, summary, sweep_figures
 from absynth.sim.metrics import METRIC_NAMES, METRICS
 from absynth.study.commands import tune_eval
 
@@ -209,7 +209,7 @@ def test_no_summary_or_trade_off_pools_couplings_or_blocks(tmp_path):
     keeps each C (and each block) apart, the trade-off draws one panel per C with its own
     Pareto front, and a protocol sweep's maps are of one block."""
     ds = synthetic_sweep(tmp_path / "s")
-    by, groups = page.summary_groups(ds)
+    by, groups = summary.summary_groups(ds)
     assert by == "C" and list(groups) == ["C=0 0.75 0 1", "C=0 1 0 3"]
     fig = sweep_figures.tradeoff(ds)
     panels = [ax for ax in fig.axes if ax.get_title().startswith("C=")]
@@ -219,9 +219,9 @@ def test_no_summary_or_trade_off_pools_couplings_or_blocks(tmp_path):
     blocks = np.array(["baseline"] * 2 + ["exposure"] * 3 + ["washout"] * 2)
     trials = ds.expand_dims(trial=len(blocks), axis=-1).assign_coords(block=("trial", blocks))
     trials["mean_power"] = trials["mean_power"].where(trials["block"] == "exposure", 0.0)
-    only, name = page.field_block(trials)
+    only, name = summary.field_block(trials)
     assert name == "exposure" and only.sizes["trial"] == 3
-    by, groups = page.summary_groups(trials)
+    by, groups = summary.summary_groups(trials)
     assert by == "C x block" and len(groups) == 6 and "C=0 1 0 3, washout block" in groups
 
 
