@@ -202,6 +202,15 @@ def page_html(rep, manifest, table, extra) -> str:
         if sec != section:
             h.append(f"<h2 id='{_anchor(sec)}'>{html.escape(sec)}</h2>")
             section = sec
+            if sec == "filmstrip" and rep.video:  # the video first, the filmstrip its still
+                video, still, words = rep.video
+                h.append(
+                    f"<figure><video controls muted playsinline preload='metadata' "
+                    f"poster='{still}' src='{video}' style='max-width:100%'>"
+                    f"<img src='{still}' alt='the reach, key frames'></video>"
+                    f"<figcaption>{html.escape(words)} <a href='{video}'>[mp4]</a>"
+                    "</figcaption></figure>"
+                )
         link = f" <a href='{svg}'>[svg]</a>" if svg else ""
         h.append(
             f"<figure><a href='{png}'><img src='{png}' alt='{html.escape(caption[:120])}' "

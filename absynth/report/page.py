@@ -46,6 +46,7 @@ class Report:
         self.items = []  # (section, file, caption, svg file or None)
         self.notes = []
         self.explore = None  # the interactive view's file, where one was written
+        self.video = None  # (video file, its still, caption), where one was written
 
     def add(self, section, name, fig, caption, kind=None):
         if fig is None:

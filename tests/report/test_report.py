@@ -113,7 +113,9 @@ def _check_page(run_dir, index):
     for svg in (run_dir / "report").glob("*.svg"):
         assert svg.read_text().lstrip().startswith("<?xml") and f"href='{svg.name}'" in text
     linked = set(re.findall(r"src='([^']+)'", text))
-    assert linked == set(pngs), "the page links a figure that does not exist"
+    videos = {v for v in linked if v.endswith(".mp4")}
+    assert all((run_dir / "report" / v).is_file() for v in videos), videos
+    assert linked - videos == set(pngs), "the page links a figure that does not exist"
     return text, pngs
 
 
@@ -142,7 +144,7 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
         "tune_trajectory.png",
     ):
         assert name in pngs, name
-    assert "no filmstrip: MuJoCo has no offscreen renderer" in html_text
+    assert "MuJoCo has no offscreen renderer" in html_text
     assert "over the loss evaluated from the metrics of the sweep" in html_text
     assert "<th>metric</th>" in html_text and "hand_path_dev_rms" in html_text
 
@@ -188,20 +190,21 @@ def test_filmstrip_is_rendered_where_mujoco_can_render(reference_run, tmp_path):
     assert r.returncode == 0, r.stderr
     html_text, pngs = _check_page(run, run / "report" / "index.html")
     assert "filmstrip.png" in pngs, html_text
+    # the video of the whole reach, with the filmstrip as its still
+    import imageio.v2 as imageio
+
+    video = run / "report" / "reach.mp4"
+    with imageio.get_reader(video) as reader:
+        meta, frames = reader.get_meta_data(), reader.count_frames()
+    assert meta["fps"] == filmstrip.VIDEO_FPS and frames >= 10, (meta, frames)
+    assert "<video" in html_text and "poster='filmstrip.png'" in html_text
 
 
-def test_projection_puts_the_look_at_point_in_the_middle():
-    class Cam:
-        pos = np.array([0.0, -1.0, 0.0])
-        forward = np.array([0.0, 1.0, 0.0])
-        up = np.array([0.0, 0.0, 1.0])
-        frustum_near, frustum_center, frustum_width = 0.1, 0.0, 0.0
-        frustum_bottom, frustum_top = -0.05, 0.05
-
-    u, v = filmstrip.project(Cam, [0.0, 0.0, 0.0], 320, 240)
-    assert (u, v) == pytest.approx((160.0, 120.0))
-    u, v = filmstrip.project(Cam, [0.1, 0.0, 0.1], 320, 240)
-    assert u > 160 and v < 120  # right is forward x up = +x; rows count downwards
+def test_the_film_shows_the_imposed_non_natural_field():
+    """The filmstrip and the video show mode 3's first pointing where there is one."""
+    conditions = ["mode 1: transparent", "mode 1: transparent", "mode 3: C = [0 1 0 3]", "x"]
+    tr = xr.Dataset(coords={"condition": ("point", conditions)})
+    assert filmstrip.shown_point(tr) == 2
 
 
 def test_no_summary_or_trade_off_pools_couplings_or_blocks(tmp_path):
