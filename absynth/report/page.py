@@ -90,8 +90,6 @@ def write(run_dir, render=True) -> Path:
     if (rep.run_dir / "traces.nc").exists():
         tr = opened["traces.nc"]
         _trace_figures(rep, tr)
-        if render:
-            filmstrip.add_to(rep, tr, manifest)
     ident = _read_json(rep.run_dir / "identification.json") or {}
     if ident.get("ucm_by_mode"):
         rep.add(
@@ -104,6 +102,8 @@ def write(run_dir, render=True) -> Path:
             "the planned duration; R_V > 1 is a hand stabilised by joint covariation. An "
             "addition to the seed's figures.",
         )
+    if render and opened.get("traces.nc") is not None:  # after the seed's figures: one section each
+        filmstrip.add_to(rep, opened["traces.nc"], manifest)
     if (rep.run_dir / "tune_log.csv").exists():
         _tune_figures(rep)
     if (rep.run_dir / "learning.nc").exists():
