@@ -89,7 +89,13 @@ def write(run_dir, render=True) -> Path:
         table = _sweep_figures(rep, ds)
     if (rep.run_dir / "traces.nc").exists():
         tr = opened["traces.nc"]
-        _trace_figures(rep, tr)
+        ds = opened.get("metrics.nc")
+        couplings = (  # each block's C, for the line of the coupling it imposes
+            {str(m): ds["C_value"].sel(mode=m).values for m in ds["mode"].values}
+            if ds is not None and "mode" in ds.dims and "C_value" in ds.coords
+            else {}
+        )
+        _trace_figures(rep, tr, couplings)
     ident = _read_json(rep.run_dir / "identification.json") or {}
     if ident.get("ucm_by_mode"):
         rep.add(
@@ -283,13 +289,14 @@ def _sweep_figures(rep, ds):
     return table
 
 
-def _trace_figures(rep, tr):
+def _trace_figures(rep, tr, couplings=None):
     conditions = list(dict.fromkeys(tr["condition"].values))
+    couplings = couplings or {}
     for i, c in enumerate(conditions[:8]):
         rep.add(
             "seed figures",
             f"coordination_{i}",
-            paper_figures.coordination_maps(tr, c),
+            paper_figures.coordination_maps(tr, c, couplings.get(str(c).split(":", 1)[0])),
             f"Joint-speed coordination, {c}: every pair of joint velocities over the reaching "
             "phase of every pointing, with the regression line (the seed's Figs. 4-7).",
         )

@@ -17,8 +17,9 @@ def _reach(tr, p):
     return t <= window
 
 
-def coordination_maps(tr, condition):
-    """Joint-speed coordination maps of one condition (seed Figs. 4-7)."""
+def coordination_maps(tr, condition, C=None):
+    """Joint-speed coordination maps of one condition (seed Figs. 4-7); with the block's
+    ``C`` (l, 4), its coupling's line ``C qdot = 0`` dashed on the pair it couples."""
     points = np.flatnonzero(tr["condition"].values == condition)
     fig, axes = plt.subplots(2, 3, figsize=(8.4, 5.2), constrained_layout=True)
     colour = style.condition_colours(tr["condition"].values)[condition]
@@ -39,6 +40,14 @@ def coordination_maps(tr, condition):
             ax.set_title(f"slope {slope:.2f}, r2 {r2:.2f}")
         ax.set_xlabel(f"qdot{i + 1} [rad/s]")
         ax.set_ylabel(f"qdot{j + 1} [rad/s]")
+        row = None if C is None else np.asarray(C, float).reshape(-1, 4)
+        if row is not None and len(row) == 1 and row[0, j] != 0:
+            others = [k for k in range(4) if k not in (i, j)]
+            if not np.any(row[0, others]):  # C couples exactly this pair
+                grid = np.linspace(x.min(), x.max(), 10)
+                ax.plot(grid, -row[0, i] / row[0, j] * grid, "--", color="crimson", lw=1.2,
+                        label="C qdot = 0 (the block's C)")  # fmt: skip
+                ax.legend(fontsize=7, loc="best")
     fig.suptitle(f"joint-speed coordination, {condition} ({len(points)} pointings, reaching phase)")
     return fig
 
@@ -67,6 +76,7 @@ def forces_and_power(tr):
         ax.barh(where, means, xerr=sds, capsize=3, color=[colours[c] for c in conditions])
         ax.set_xlabel(xlabel)
         ax.axvline(0, color="k", lw=0.6)
+        ax.xaxis.set_major_locator(plt.MaxNLocator(4))  # room for each tick's label
     axes[0].set_yticks(where, conditions)
     axes[0].invert_yaxis()
     fig.suptitle(

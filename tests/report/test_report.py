@@ -258,3 +258,23 @@ def test_the_interactive_view_is_one_offline_file_with_every_setting(tmp_path):
     assert explore.write(ds, path, "synthetic")
     text = path.read_text()
     assert "<script src=" not in text and "vegaEmbed" in text  # inlined, nothing fetched
+
+
+def test_a_coordination_map_draws_the_coupling_its_block_imposes(tmp_path):
+    """Mode 3's C = [0 1 0 3] couples q2 and q4: its line qdot4 = -qdot2 / 3 is drawn on
+    that pair's panel and on no other."""
+    from absynth.report import paper_figures
+
+    (tmp_path / "t").mkdir()
+    tr = synthetic_traces(tmp_path / "t")
+    condition = tr["condition"].values[0]
+    fig = paper_figures.coordination_maps(tr, condition, C=[[0.0, 1.0, 0.0, 3.0]])
+    drawn = {
+        ax.get_xlabel() + " " + ax.get_ylabel(): line
+        for ax in fig.axes
+        for line in ax.get_lines()
+        if str(line.get_label()).startswith("C qdot = 0")
+    }
+    assert list(drawn) == ["qdot2 [rad/s] qdot4 [rad/s]"]
+    x, y = drawn["qdot2 [rad/s] qdot4 [rad/s]"].get_data()
+    assert np.allclose(y, -np.asarray(x) / 3.0)
