@@ -86,7 +86,7 @@ def write(run_dir, render=True) -> Path:
     table = {}
     if opened.get("metrics.nc") is not None:
         ds = opened["metrics.nc"]
-        table = _sweep_figures(rep, ds)
+        table = _sweep_figures(rep, ds, manifest.get("name", ""))
     if (rep.run_dir / "traces.nc").exists():
         tr = opened["traces.nc"]
         ds = opened.get("metrics.nc")
@@ -144,10 +144,6 @@ def write(run_dir, render=True) -> Path:
                 )
                 + ", with 95 % bootstrap intervals.",
             )
-    if opened.get("metrics.nc") is not None and style.grid_dims(opened["metrics.nc"])[0]:
-        ds_view, _ = summary.field_block(opened["metrics.nc"])
-        if explore.write(ds_view, rep.out / "explore.html", manifest.get("name", "")):
-            rep.explore = "explore.html"
     extra = _read_text(rep.run_dir / "claims.md")
     index = rep.out / "index.html"
     index.write_text(markup.page_html(rep, manifest, table, extra))
@@ -188,9 +184,8 @@ def _read_text(path):
     return path.read_text() if path.exists() else None
 
 
-def _sweep_figures(rep, ds):
-    full = ds
-    ds, block = summary.field_block(full)
+def _sweep_figures(rep, full, name=""):
+    ds, block = summary.field_block(full)  # the view every map and the interactive one share
     if block is not None:
         rep.notes.append(
             f"The maps, workspace, trade-off and spreads are of the {block} block's trials "
@@ -267,7 +262,9 @@ def _sweep_figures(rep, ds):
         sweep_figures.diverged(ds),
         "Diverged rollouts per value of the first axis; their metrics are NaN.",
     )
-    ds = full  # the summary keeps every block, each on its own
+    if numeric and explore.write(ds, rep.out / "explore.html", name):
+        rep.explore = "explore.html"
+    view, ds = ds, full  # the summary keeps every block, each on its own
     table = {}
     for metric in floats:
         v = ds[metric].values
@@ -281,7 +278,7 @@ def _sweep_figures(rep, ds):
             for label, mask in groups.items()
         }
     table["_dims"] = {d: ds.sizes[d] for d in ds["diverged"].dims}
-    table["_best"] = summary.best_settings(summary.field_block(ds)[0])
+    table["_best"] = summary.best_settings(view)
     table["_rollouts"] = int(ds["diverged"].size)
     for flag in ("diverged", "unstable", "unfinished"):
         if flag in ds:
