@@ -153,22 +153,8 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
     stream = sys.stderr if stream is None else stream  # the one at call time
     spec = experiment_spec.protocol_spec(exp)
     run_dir = Path(run_dir)
-    rundir.check_run_dir(run_dir, resume=False, resumable=False)
-    p = plant_lib.build_plant(dt=spec.sim["dt"])
-    cfg = sim_config(spec)
-    plan = grid.make_plan(spec)
-    check_block_gains(exp, plan, spec.sim["dt"])
-    n, subject_name = plan.n_points, experiment_spec.preset_of(exp)
-    manifest = rundir.start(
-        run_dir,
-        "experiment",
-        **spec.identity(),
-        config=exp.effective,
-        subject=subject_name,
-        pointings_per_mode=n,
-        experiment=exp.name,
-        experiment_file=experiment_file.shown(exp.path),
-    )
+    plan, p, cfg, manifest = start(exp, spec, run_dir, pointings_per_mode=spec.run["repetitions"])
+    n, subject_name = plan.n_points, manifest["subject"]
     engine = batch.Engine(p, cfg, jax.devices()[:1], log=None)
     lane = _one_lane(engine, plan, p, exp)
     print(
@@ -250,6 +236,31 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
     rundir.write_manifest(run_dir, manifest)
     print(text, file=stream)
     return run_dir
+
+
+def start(exp, spec, run_dir: Path, **fields):
+    """An experiment's run, checked and begun: ``(plan, plant, sim config, manifest)``.
+
+    Everything refusable is refused before the run directory is made (the directory,
+    the plan's targets and synergies, every block's gain); the manifest records the
+    experiment, its file and subject, and ``fields``.
+    """
+    rundir.check_run_dir(run_dir, resume=False, resumable=False)
+    plant = plant_lib.build_plant(dt=spec.sim["dt"])
+    cfg = sim_config(spec)
+    plan = grid.make_plan(spec)
+    check_block_gains(exp, plan, spec.sim["dt"])
+    manifest = rundir.start(
+        run_dir,
+        "experiment",
+        **spec.identity(),
+        config=exp.effective,
+        subject=experiment_spec.preset_of(exp),
+        experiment=exp.name,
+        experiment_file=experiment_file.shown(exp.path),
+        **fields,
+    )
+    return plan, plant, cfg, manifest
 
 
 def _only(out):

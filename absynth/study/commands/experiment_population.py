@@ -24,7 +24,6 @@ import jax
 import numpy as np
 
 from absynth.sim import batch, controller, metrics, trees
-from absynth.sim import plant as plant_lib
 from absynth.store import datasets, rundir
 from absynth.study.analysis import (
     claims,
@@ -35,9 +34,8 @@ from absynth.study.analysis import (
     variability,
 )
 from absynth.study.commands import experiment, experiment_data
-from absynth.study.config import experiment_file, experiment_spec, grid
+from absynth.study.config import experiment_spec
 from absynth.study.config.schema import ConfigError
-from absynth.study.config.sweep_file import sim_config
 
 NOISE_SEED_STRIDE = 7919  # lane i's seeds start at i * this (apart from every trial offset)
 
@@ -71,25 +69,12 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
             "statistics are across subjects); omit --subjects for one"
         )
     spec = experiment_spec.population_spec(exp, n_subjects)
-    rundir.check_run_dir(Path(run_dir), resume=False, resumable=False)
     run_dir = Path(run_dir)
-    p = plant_lib.build_plant(dt=spec.sim["dt"])
-    cfg = sim_config(spec)
-    plan = grid.make_plan(spec)
     n_pointings = spec.run["repetitions"]
-    experiment.check_block_gains(exp, plan, spec.sim["dt"])
-    subject_name = experiment_spec.preset_of(exp)
-    manifest = rundir.start(
-        run_dir,
-        "experiment",
-        **spec.identity(),
-        config=exp.effective,
-        subject=subject_name,
-        subjects=n_subjects,
-        pointings_per_mode=n_pointings,
-        experiment=exp.name,
-        experiment_file=experiment_file.shown(exp.path),
+    plan, p, cfg, manifest = experiment.start(
+        exp, spec, run_dir, subjects=n_subjects, pointings_per_mode=n_pointings
     )
+    subject_name = manifest["subject"]
     engine = batch.Engine(p, cfg, jax.devices(), log=None)
     sc, axes = _lanes(plan, p, n_subjects)
     lanes = experiment.Blocks(
