@@ -53,12 +53,16 @@ def write(script: str, title: str, body: list, t0: float) -> Path:
     return out
 
 
+def absynth_command(*args) -> None:
+    """Run ``absynth ARGS...`` as a child process (its own JAX), from the checkout; a
+    failure stops the page."""
+    command = [sys.executable, "-m", "absynth", *map(str, args)]
+    subprocess.run(command, check=True, cwd=absynth.CHECKOUT)
+
+
 def sweep(config: Path, out: Path, *overrides: str) -> Path:
-    """Run ``absynth sweep CONFIG --out OUT`` (a child process, its own JAX) and return OUT."""
-    args = [sys.executable, "-m", "absynth", "sweep", str(config), "--out", str(out)]
-    for o in overrides:
-        args += ["--set", o]
-    subprocess.run(args, check=True, cwd=absynth.CHECKOUT)
+    """Run ``absynth sweep CONFIG --out OUT`` and return OUT."""
+    absynth_command("sweep", config, "--out", out, *(x for o in overrides for x in ("--set", o)))
     return out
 
 

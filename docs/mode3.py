@@ -17,8 +17,6 @@ power and the hand-path cost.
     python docs/mode3.py            # writes docs/mode3.md (about 3 minutes on 2 cores)
 """
 
-import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -26,7 +24,6 @@ import docpage
 import numpy as np
 import xarray as xr
 
-from absynth.cli import main as absynth
 from absynth.sim import subject
 from absynth.study.analysis import reachability
 
@@ -70,13 +67,10 @@ def along_null(c):
 def main():
     t0 = time.perf_counter()
     couplings = [[c] for c in COUPLINGS.values()]
-    with tempfile.TemporaryDirectory() as tmp:
+    with docpage.scratch() as tmp:
         cfg = Path(tmp) / "ladder.toml"
         cfg.write_text(SWEEP.format(gains=GAINS, couplings=couplings))
-        run = Path(tmp) / "run"
-        status = absynth(["sweep", str(cfg), "--out", str(run)])
-        if status:
-            sys.exit(status)
+        run = docpage.sweep(cfg, Path(tmp) / "run")
         with xr.open_dataset(run / "metrics.nc", engine="scipy") as ds:
             ds = ds.load()
     c_dim = next(d for d in ds.dims if d.startswith("C"))

@@ -9,7 +9,6 @@ Local: ``absynth sensitivity CONFIG`` (every continuous parameter's derivative
 through the rollout); global: ``--method sobol`` over the config's population.
 """
 
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -89,8 +88,7 @@ def global_table(ds) -> list:
 
 
 def _run(out, *args):
-    cmd = [sys.executable, "-m", "absynth", "sensitivity", str(CONFIG), "--out", str(out)]
-    subprocess.run(cmd + list(args) + ["--no-report"], check=True, cwd=absynth.CHECKOUT)
+    docpage.absynth_command("sensitivity", CONFIG, "--out", out, *args, "--no-report")
     return out
 
 
