@@ -168,8 +168,10 @@ def learning_curves(ds):
     )
     blocks = list(dict.fromkeys(ds["block"].values))
     colours = style.condition_colours(blocks)
+    markers = style.condition_markers(blocks)
     fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.2), sharex=True, constrained_layout=True)
     trial = ds["trial"].values
+    style.mark_blocks(axes, trial, ds["block"].values, top=axes[0])
     recorded = ds["recorded"].values.astype(bool)
     population = "subject" in ds.dims
     for ax, (key, ylabel) in zip(axes.flat, panels, strict=True):
@@ -183,17 +185,16 @@ def learning_curves(ds):
             if population:
                 ax.fill_between(trial[inb], lo[inb], hi[inb], color=colours[b], alpha=0.25, lw=0)
             ax.plot(trial[inb], y[inb], "-", color=colours[b], lw=1.0)
-            ax.plot(trial[inb & recorded], y[inb & recorded], "o", ms=3, color=colours[b], label=b)
-            ax.plot(
-                trial[inb & ~recorded], y[inb & ~recorded], "o", ms=3, mfc="none", color=colours[b]
-            )
+            m, c = markers[b], colours[b]
+            ax.plot(trial[inb & recorded], y[inb & recorded], m, ms=4, color=c, label=b)
+            ax.plot(trial[inb & ~recorded], y[inb & ~recorded], m, ms=4, mfc="none", color=c)
         ax.set_ylabel(ylabel)
     for ax in axes[1]:
         ax.set_xlabel("trial")
     axes[0, 0].legend(loc="best", ncols=2)
     fig.suptitle(
         "learning across the protocol's trials (open: practice, filled: recorded pointings "
-        "and wash-out)"
+        "and wash-out; grey: the wash-out)"
         + (
             f"\nthe median of {ds.sizes['subject']} subjects; shaded: their middle half"
             if population

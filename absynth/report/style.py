@@ -58,6 +58,57 @@ def condition_colours(conditions):
     return out
 
 
+# ... and one marker, so that a block reads without its colour (printed in grey, or by
+# a reader who does not tell red from brown).
+FIXED_MARKERS = {
+    "mode 1": "o",
+    "baseline": "o",
+    "mode 2": "s",
+    "mode 2b": "D",
+    "mode 3": "^",
+    "exposure": "^",
+    "mode 4": "v",
+    "wash-out": "X",
+    "washout": "X",
+}
+WASHOUT = ("wash-out", "washout")
+
+
+def condition_markers(conditions):
+    """``{condition: marker}``, like ``condition_colours``."""
+    spare = iter(["P", "*", "h", "<", ">", "p", "d", "8"] * 8)
+    out = {}
+    for c in dict.fromkeys(conditions):
+        name = str(c).split(":", 1)[0].strip()
+        out[c] = FIXED_MARKERS.get(name) or next(spare)
+    return out
+
+
+def mark_blocks(axes, trial, blocks, top):
+    """A protocol's blocks on every panel by more than colour: a dashed line between two,
+    a wash-out shaded grey, and each block's name over its middle on the ``top`` panels."""
+    trial, blocks = np.asarray(trial), np.asarray(blocks)
+    starts = [i for i in range(len(blocks)) if i == 0 or blocks[i] != blocks[i - 1]]
+    ends = starts[1:] + [len(blocks)]
+    for ax in np.ravel(axes):
+        for i, end in zip(starts, ends, strict=True):
+            if i:
+                ax.axvline(trial[i] - 0.5, color="0.6", lw=0.8, ls="--")
+            if str(blocks[i]) in WASHOUT:
+                ax.axvspan(trial[i] - 0.5, trial[end - 1] + 0.5, color="0.9", lw=0, zorder=0)
+    for ax in np.ravel(top):
+        for i, end in zip(starts, ends, strict=True):
+            ax.annotate(
+                str(blocks[i]),
+                ((trial[i] + trial[end - 1]) / 2, 1.0),
+                xycoords=("data", "axes fraction"),
+                fontsize=7,
+                ha="center",
+                va="bottom",
+            )
+    return starts, ends
+
+
 def grid_dims(ds):
     """The sweep's own dimensions, numeric-coordinate ones first."""
     dims = [d for d in ds["hand_path_dev_rms"].dims if d not in NON_GRID]

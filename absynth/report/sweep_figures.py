@@ -231,29 +231,16 @@ def sweep_learning(ds):
     fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.2), sharex=True, constrained_layout=True)
     trial = ds["trial"].values  # integers: whole-trial ticks
     blocks = ds["block"].values
-    starts = [i for i in range(len(blocks)) if i == 0 or blocks[i] != blocks[i - 1]]
+    starts, ends = style.mark_blocks(axes, trial, blocks, top=axes[0])
     for ax, key in zip(axes.flat, SWEEP_LEARNING_PANELS, strict=True):
         for c, idx in enumerate(shown):
             y = mean[key].isel(dict(zip(grid, idx, strict=True))).values
             name = " ".join(style.dim_label(ds, d, i) for d, i in zip(grid, idx, strict=True))
-            ends = starts[1:] + [len(blocks)]
             for k, (i, end) in enumerate(zip(starts, ends, strict=True)):  # no line across blocks
                 ax.plot(trial[i:end], y[i:end], "o-", ms=3, lw=1.0, color=colours[c],
                         label=(name or "all") if k == 0 else None)  # fmt: skip
-        for i in starts[1:]:
-            ax.axvline(trial[i] - 0.5, color="0.6", lw=0.8, ls="--")
         unit = ds[key].attrs.get("units", "-")
         ax.set_ylabel(f"{key} [{unit}]")
-    for i, end in zip(starts, starts[1:] + [len(blocks)], strict=True):
-        for ax in axes[0]:  # each block's name over its middle
-            ax.annotate(
-                str(blocks[i]),
-                ((trial[i] + trial[end - 1]) / 2, 1.0),
-                xycoords=("data", "axes fraction"),
-                fontsize=7,
-                ha="center",
-                va="bottom",
-            )
     for ax in axes[1]:
         ax.set_xlabel("recorded trial")
         ax.xaxis.get_major_locator().set_params(integer=True)

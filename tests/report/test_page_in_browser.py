@@ -14,6 +14,25 @@ from absynth.report import page
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 WINDOWS = {"laptop": (1280, 800), "phone": (390, 844)}  # px
+# First in <head>: every console error, uncaught exception and rejected promise of the
+# page, kept on <html> where --dump-dom shows it.
+ERRORS = """
+<script>
+(() => {
+  const seen = [];
+  const keep = m => {
+    seen.push(String(m).slice(0, 300));
+    document.documentElement.setAttribute('data-errors', JSON.stringify(seen));
+  };
+  document.documentElement.setAttribute('data-errors', '[]');
+  const error = console.error.bind(console);
+  console.error = (...a) => { keep(a.join(' ')); error(...a); };
+  const what = e => e.message || ('failed to load ' + (e.target.src || e.target.href));
+  window.addEventListener('error', e => keep(what(e)), true);
+  window.addEventListener('unhandledrejection', e => keep('unhandled rejection: ' + e.reason));
+})();
+</script>
+"""
 CHECK = """
 <script>
 window.addEventListener('load', () => {
@@ -39,32 +58,48 @@ window.addEventListener('load', () => {
 """
 
 
+def open_in_chromium(page_path, width, height, inject_end=""):
+    """The page as headless Chromium leaves it, through a probe copy beside it (so its
+    relative links resolve) with ERRORS first in its head; returns (DOM, errors)."""
+    text = page_path.read_text()
+    head = re.search(r"<head[^>]*>", text)
+    assert head, "the page has no <head>"
+    text = text[: head.end()] + ERRORS + text[head.end() :]
+    probe = page_path.with_name(f"_browser_check_{width}_{page_path.name}")
+    probe.write_text(text.replace("</body>", inject_end + "</body>"))
+    try:
+        r = subprocess.run(
+            [
+                CHROMIUM,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                f"--window-size={width},{height}",
+                "--virtual-time-budget=20000",
+                "--dump-dom",
+                probe.as_uri(),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        probe.unlink()
+    found = re.search(r'data-errors="([^"]*)"', r.stdout)
+    assert found, "the page never ran its first script: " + r.stderr[-2000:]
+    return r.stdout, json.loads(html.unescape(found.group(1)))
+
+
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium here (Debian: apt install chromium)")
 @pytest.mark.parametrize("window", WINDOWS)
 def test_the_paper_report_renders_its_claims_and_fits_the_page(paper_run, window):
     width, height = WINDOWS[window]
     index = page.write(paper_run, render=False)
-    probe = index.with_name(f"_browser_check_{window}.html")  # beside the page: images resolve
-    probe.write_text(index.read_text().replace("</body>", CHECK + "</body>"))
-    r = subprocess.run(
-        [
-            CHROMIUM,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            f"--window-size={width},{height}",
-            "--virtual-time-budget=20000",
-            "--dump-dom",
-            probe.as_uri(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    probe.unlink()
+    dom, errors = open_in_chromium(index, width, height, inject_end=CHECK)
+    assert errors == [], errors  # nothing on the console
     marker = 'data-check="'
-    assert marker in r.stdout, r.stderr[-2000:]
-    check = json.loads(html.unescape(r.stdout.split(marker, 1)[1].split('"', 1)[0]))
+    assert marker in dom, dom[-2000:]
+    check = json.loads(html.unescape(dom.split(marker, 1)[1].split('"', 1)[0]))
     assert check["viewport"], "no viewport meta tag: phones would zoom the page out"
     assert check["images"] > 5 and check["broken"] == [], check
     assert check["scroll_width"] <= check["inner_width"], check  # nothing runs off the right
@@ -100,21 +135,22 @@ def test_the_interactive_view_renders_offline(tmp_path):
 
     path = tmp_path / "explore.html"
     assert explore.write(synthetic_sweep(tmp_path / "s"), path, "synthetic")
-    r = subprocess.run(
-        [
-            CHROMIUM,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--window-size=1280,900",
-            "--virtual-time-budget=20000",
-            "--dump-dom",
-            path.as_uri(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    canvas = re.search(r'<(?:svg|canvas)[^>]*class="marks" width="(\d+)" height="(\d+)"', r.stdout)
-    assert canvas, r.stderr[-2000:]  # vega-embed drew its view (an error draws none)
+    dom, errors = open_in_chromium(path, 1280, 900)
+    assert errors == [], errors  # nothing on the console
+    canvas = re.search(r'<(?:svg|canvas)[^>]*class="marks" width="(\d+)" height="(\d+)"', dom)
+    assert canvas, dom[-2000:]  # vega-embed drew its view (an error draws none)
     assert int(canvas.group(1)) > 600 and int(canvas.group(2)) > 400, canvas.group(0)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium here (Debian: apt install chromium)")
+def test_the_console_check_sees_an_error_and_a_missing_file(tmp_path):
+    """The console check can fail: a throwing script, a console.error and a missing
+    image are each reported."""
+    bad = tmp_path / "bad.html"
+    bad.write_text(
+        "<html><head><title>x</title></head><body><img src='missing.png'>"
+        "<script>console.error('said'); throw new Error('boom')</script></body></html>"
+    )
+    _, errors = open_in_chromium(bad, 800, 600)
+    text = " ".join(errors)
+    assert "boom" in text and "said" in text and "missing.png" in text, errors

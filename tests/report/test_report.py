@@ -278,3 +278,36 @@ def test_a_coordination_map_draws_the_coupling_its_block_imposes(tmp_path):
     assert list(drawn) == ["qdot2 [rad/s] qdot4 [rad/s]"]
     x, y = drawn["qdot2 [rad/s] qdot4 [rad/s]"].get_data()
     assert np.allclose(y, -np.asarray(x) / 3.0)
+
+
+def test_the_learning_curves_mark_each_block_by_more_than_colour():
+    """The wash-out reads in grey print: its trials are shaded, every block has its own
+    marker and its name over it, and no two blocks share a marker."""
+    import matplotlib.pyplot as plt
+
+    from absynth.report import paper_figures
+
+    blocks = ["mode 1"] * 3 + ["mode 3"] * 3 + ["wash-out"] * 2 + ["mode 4"] * 3
+    n = len(blocks)
+    keys = ("shift_toward_C", "residual_imposed", "learnt", "cuff_force")
+    keys += ("hand_path_dev_rms", "movement_time")
+    ds = xr.Dataset(
+        {key: ("trial", np.linspace(0.0, 1.0, n)) for key in keys},
+        coords={"trial": np.arange(n), "block": ("trial", blocks),
+                "recorded": ("trial", np.arange(n) % 3 != 0)},  # fmt: skip
+    )
+    fig = paper_figures.learning_curves(ds)
+    try:
+        for ax in fig.axes:
+            spans = [p.get_path().vertices @ p.get_patch_transform().get_matrix()[:2, :2].T
+                     + p.get_patch_transform().get_matrix()[:2, 2] for p in ax.patches]  # fmt: skip
+            xs = sorted({(round(v[:, 0].min(), 6), round(v[:, 0].max(), 6)) for v in spans})
+            assert (5.5, 7.5) in xs, f"the wash-out (trials 6-7) is not shaded: {xs}"
+            markers = {ln.get_label(): ln.get_marker() for ln in ax.lines if ln.get_marker()
+                       not in ("None", None, "")}  # fmt: skip
+            named = {str(m) for m in markers.values()}
+            assert len(named) >= 4, markers  # one marker per block
+        names = {t.get_text() for t in fig.axes[0].texts}
+        assert set(blocks) <= names, names
+    finally:
+        plt.close(fig)
