@@ -19,6 +19,7 @@ from absynth import jaxenv  # noqa: E402
 
 jaxenv.enable_compilation_cache(CACHE)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+pytest_plugins = ["programs"]  # what each test compiles (tests/programs.py)
 
 
 @pytest.fixture(scope="module")
