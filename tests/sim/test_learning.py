@@ -44,6 +44,7 @@ def _closed_form(f, n, s, z0=(0.0, 0.0)):
 # --- the learners alone ---------------------------------------------------------------
 
 
+@pytest.mark.quick
 def test_the_error_based_update_is_the_two_rate_model_and_its_fixed_point_the_asymptote():
     s = subject.healthy()
     fast, slow, xs = 0.0, 0.0, []
@@ -56,6 +57,7 @@ def test_the_error_based_update_is_the_two_rate_model_and_its_fixed_point_the_as
     assert float(learning.asymptote(1.0, s)) < 1.0  # retention < 1 leaves a residual error
 
 
+@pytest.mark.quick
 def test_familiarisation_is_the_learners_response_to_the_same_felt_interaction():
     s = subject.healthy()
     fit = np.random.default_rng(0).normal(size=(3, 4, learning.N_FEATURES))
@@ -226,6 +228,7 @@ def _two_rate_response(felt, s):
     return np.array(xs)
 
 
+@pytest.mark.quick
 def test_a_probe_is_learnt_at_the_two_rate_models_rates(probed):
     """What the probe adds to the interaction the subject feels along n, and to what it
     expects there, are the input and the state of the two-rate model: the expectation
@@ -260,6 +263,7 @@ def test_the_after_effect_opposes_the_first_exposure_and_decays(run_trials, prob
     assert abs(drift[-1]) < 0.5 * abs(after)  # and fades in the wash-out
 
 
+@pytest.mark.slow
 def test_gradients_through_a_learning_block_equal_central_differences():
     """d/dk of what a three-trial block leaves learnt and of its last reach's effort,
     in float64 with the encoder quantum made negligible (as tune's gradient test)."""
@@ -286,8 +290,8 @@ def test_gradients_through_a_learning_block_equal_central_differences():
             )
 
         k0, h = jnp.float64(1.0), 1e-5
-        f = jax.jit(outputs)
-        _, tangent = jax.jit(lambda k: jax.jvp(outputs, (k,), (jnp.ones_like(k),)))(k0)
-        central = (f(k0 + h) - f(k0 - h)) / (2 * h)
+        jvp = jax.jit(lambda k: jax.jvp(outputs, (k,), (jnp.ones_like(k),)))
+        _, tangent = jvp(k0)
+        central = (jvp(k0 + h)[0] - jvp(k0 - h)[0]) / (2 * h)  # its values: one program
     assert np.all(np.abs(np.asarray(central)) > 1e-7)  # all depend on k
     np.testing.assert_allclose(np.asarray(tangent), np.asarray(central), rtol=2e-4)

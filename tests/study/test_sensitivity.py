@@ -33,6 +33,7 @@ def config_file(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_local_derivatives_equal_central_differences(config_file):
     """Every default outcome (movement time included: its threshold crossings are
     interpolated) against central differences, through controlled and reference reach."""
@@ -46,17 +47,17 @@ def test_local_derivatives_equal_central_differences(config_file):
         plant = plant_lib.build_plant(dt=spec.sim["dt"])
         sc, axes = sensitivity.nominal_scenarios(spec, plant)  # as local() runs it
         sc = jax.tree_util.tree_map(jnp.asarray, sc)
-        f = jax.jit(
-            sensitivity.outcome_function(
-                plant, sensitivity.sim_config(spec), sc, axes, sensitivity.DEFAULT_OUTPUTS, chosen
-            )
+        # The differences from the same compiled program's values (no second program)
+        f = sensitivity.derivative_function(
+            plant, sensitivity.sim_config(spec), sc, axes, sensitivity.DEFAULT_OUTPUTS, chosen, mode
         )
+        value = lambda x: np.asarray(f(jnp.asarray(x))[1][0])  # noqa: E731
+        np.testing.assert_array_equal(value(x0), y)  # the program local() ran
         fd = np.zeros_like(J)
         for i in range(len(chosen)):
             e = np.zeros(len(x0))
             e[i] = h = 1e-5 * max(abs(x0[i]), 1.0)
-            up, down = f(jnp.asarray(x0 + e))[0], f(jnp.asarray(x0 - e))[0]
-            fd[:, i] = (np.asarray(up) - np.asarray(down)) / (2 * h)
+            fd[:, i] = (value(x0 + e) - value(x0 - e)) / (2 * h)
     names = [c[0] for c in chosen]
     assert mode == "forward" and names[0] == "controller.k" and len(names) == 7
     # The field sees C only through its row space: y(C) = y(s C), so sum_j C_j dy/dC_j = 0.
@@ -69,6 +70,7 @@ def test_local_derivatives_equal_central_differences(config_file):
     assert np.all(err <= 1.0), (J, fd)
 
 
+@pytest.mark.quick
 def test_the_dataset_is_labelled_with_units_and_elasticities():
     J = np.array([[2.0, 0.5], [0.0, -1.0]])
     y, x0 = np.array([4.0, 2.0]), np.array([2.0, 0.0])
@@ -87,6 +89,7 @@ def test_the_dataset_is_labelled_with_units_and_elasticities():
     assert effect == pytest.approx(-1.0 * 0.1 / 2.0)
 
 
+@pytest.mark.quick
 def test_bad_requests_are_refused_with_what_is_allowed(config_file, tmp_path):
     with pytest.raises(ConfigError, match="--outputs speed: not an outcome; one of"):
         sensitivity.check_outputs(["speed"])
@@ -108,6 +111,7 @@ def _ishigami(X):
     return {"y": y}
 
 
+@pytest.mark.quick
 def test_sobol_indices_of_the_ishigami_function():
     """The path global runs take (draw, evaluate, analyse) on a function with known
     indices (Ishigami & Homma 1990; a = 7, b = 0.1: S1 = .314, .442, 0; ST = .558, .442, .244)."""
@@ -130,6 +134,7 @@ def test_sobol_indices_of_the_ishigami_function():
     assert mu[1] > mu[2] and m["y"]["sigma"][2] > 0
 
 
+@pytest.mark.quick
 def test_a_population_becomes_the_global_factors():
     from absynth.study.commands import global_sensitivity as gs
 

@@ -206,15 +206,25 @@ def local(spec, outputs=DEFAULT_OUTPUTS, patterns=(), gradient="auto", plant=Non
     if mode == "auto":
         mode = "forward" if len(chosen) <= len(outputs) else "reverse"
     cfg = dataclasses.replace(sim_config(spec), remat=mode == "reverse")
-    f = outcome_function(plant, cfg, sc, axes, outputs, chosen)
-    jac = jax.jacfwd if mode == "forward" else jax.jacrev
-    y, bad = jax.jit(f)(x0)
+    J, (y, bad) = derivative_function(plant, cfg, sc, axes, outputs, chosen, mode)(x0)
     if int(bad):
         raise ConfigError(
             f"{int(bad)} of the nominal point's reaches diverged: no derivative to take there"
         )
-    J = jax.jit(jac(lambda x: f(x)[0]))(x0)
     return np.asarray(J, float), np.asarray(y, float), np.asarray(x0, float), chosen, mode
+
+
+def derivative_function(plant, cfg, sc, axes, outputs, chosen, mode):
+    """``jit(x -> (dy/dx (n_out, n_par), (y, diverged count)))``: the outcomes and their
+    derivatives from one compiled program (``mode``: "forward" or "reverse")."""
+    f = outcome_function(plant, cfg, sc, axes, outputs, chosen)
+    jac = jax.jacfwd if mode == "forward" else jax.jacrev
+
+    def y_and_aux(x):
+        y, bad = f(x)
+        return y, (y, bad)
+
+    return jax.jit(jac(y_and_aux, has_aux=True))
 
 
 def dataset(J, y, x0, chosen, outputs, attrs):
