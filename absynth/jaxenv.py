@@ -41,6 +41,29 @@ def device_summary() -> str:
     return f"{devices[0].device_kind} x{len(devices)}"
 
 
+# A protocol runs its trials one after another, and a step of one lane is ~170 small
+# kernels, each waiting on the last: on an H100 that is ~0.2 ms a step whatever the lanes
+# up to ~1,000 (launch latency), on one CPU core ~0.08 ms (benchmarks/NOTES.md,
+# "Sequential protocols"). Up to this many lanes, such work runs on the host's CPU.
+HOST_LANES = 16
+PLACEMENTS = {
+    "auto": f"the host's CPU for up to {HOST_LANES} lanes, else the accelerator",
+    "host": "the host's CPU",
+    "accelerator": "the default device (a GPU where there is one)",
+}
+
+
+def protocol_devices(lanes: int, placement: str = "auto") -> list:
+    """The devices a protocol of ``lanes`` lanes runs on (``placement``: see PLACEMENTS)."""
+    if placement not in PLACEMENTS:
+        raise ValueError(f"placement {placement!r}: one of {', '.join(PLACEMENTS)}")
+    devices = jax.devices()
+    on_host = devices[0].platform != "cpu" and (
+        placement == "host" or (placement == "auto" and lanes <= HOST_LANES)
+    )
+    return jax.devices("cpu")[:1] if on_host else devices
+
+
 def initialize_distributed(coordinator: str, num_processes: int, process_id: int):
     """Join a multi-process JAX run (one process per host, or per GPU).
 

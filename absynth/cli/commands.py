@@ -293,7 +293,11 @@ def cmd_paper(args) -> int:
     from absynth.study.commands import experiment, experiment_population
 
     jaxenv.enable_compilation_cache(args.cache)
-    options = {"familiarisation": args.familiarisation, "washout": args.washout}
+    options = {
+        "familiarisation": args.familiarisation,
+        "washout": args.washout,
+        "placement": args.placement,
+    }
     try:
         if many:
             experiment_population.run(args.subject, args.subjects, run_dir, args.set, **options)
@@ -324,9 +328,11 @@ def cmd_experiment(args) -> int:
     jaxenv.enable_compilation_cache(args.cache)
     try:
         if many:
-            experiment_population.run_experiment(exp, args.subjects, run_dir)
+            experiment_population.run_experiment(
+                exp, args.subjects, run_dir, placement=args.placement
+            )
         else:
-            experiment.run_experiment(exp, run_dir)
+            experiment.run_experiment(exp, run_dir, placement=args.placement)
     except (ConfigError, FileExistsError) as e:
         raise UsageError(str(e)) from None
     if not args.no_report:

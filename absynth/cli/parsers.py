@@ -239,6 +239,7 @@ def experiment(sub):
         "the share of subjects for whom it holds",
     )
     ep.add_argument("--no-report", action="store_true", help="skip the figures")
+    _add_placement(ep)
     _add_cache(ep)
     ep.set_defaults(run=commands.cmd_experiment)
 
@@ -308,6 +309,7 @@ def paper(sub):
         "every claim on subject means, with the share of subjects for whom it holds",
     )
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
+    _add_placement(pp)
     _add_cache(pp)
     pp.set_defaults(run=commands.cmd_paper)
 
@@ -386,6 +388,20 @@ def bench(sub):
     )
     bn.add_argument("args", nargs=argparse.REMAINDER)
     bn.set_defaults(run=commands.cmd_bench)
+
+
+def _add_placement(p):
+    """Where a protocol's lanes run (jaxenv.protocol_devices)."""
+    from absynth.jaxenv import HOST_LANES, PLACEMENTS
+
+    p.add_argument(
+        "--placement",
+        choices=list(PLACEMENTS),
+        default="auto",
+        help=f"where the lanes run (default auto: the host's CPU for up to {HOST_LANES} "
+        "lanes, since trials run one after another and a GPU's step is launch-bound at "
+        "that size; else the accelerator)",
+    )
 
 
 def _add_cache(p):

@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from absynth import jaxenv
 from absynth.sim import batch, controller, learning, metrics, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim import protocol as protocol_lib
@@ -141,21 +142,30 @@ def run(
     stream=None,
     familiarisation: int | None = None,
     washout: int | None = None,
+    placement: str = "auto",
 ) -> Path:
     """``absynth paper``: the seed's experiment for the preset into ``run_dir``."""
     exp = experiment_spec.seed_experiment(subject_name, overrides, familiarisation, washout)
-    return run_experiment(exp, run_dir, stream)
+    return run_experiment(exp, run_dir, stream, placement)
 
 
-def run_experiment(exp, run_dir: Path, stream=None) -> Path:
+def run_experiment(exp, run_dir: Path, stream=None, placement: str = "auto") -> Path:
     """Run an experiment on one subject into ``run_dir``: its blocks in order, then
-    metrics.nc, traces.nc, identification.json, learning.nc and claims.md."""
+    metrics.nc, traces.nc, identification.json, learning.nc and claims.md. One lane:
+    ``placement`` "auto" runs it on the host's CPU (``jaxenv.protocol_devices``)."""
+    devices = jaxenv.protocol_devices(1, placement)[:1]
+    with jax.default_device(devices[0]):
+        return _run_experiment(exp, Path(run_dir), stream, devices)
+
+
+def _run_experiment(exp, run_dir: Path, stream, devices) -> Path:
     stream = sys.stderr if stream is None else stream  # the one at call time
     spec = experiment_spec.protocol_spec(exp)
-    run_dir = Path(run_dir)
-    plan, p, cfg, manifest = start(exp, spec, run_dir, pointings_per_mode=spec.run["repetitions"])
+    plan, p, cfg, manifest = start(
+        exp, spec, run_dir, devices, pointings_per_mode=spec.run["repetitions"]
+    )
     n, subject_name = plan.n_points, manifest["subject"]
-    engine = batch.Engine(p, cfg, jax.devices()[:1], log=None)
+    engine = batch.Engine(p, cfg, devices, log=None)
     lane = _one_lane(engine, plan, p, exp)
     print(
         f"{exp.name}: {len(exp.blocks)} blocks on one {subject_name} subject, {n} pointings "
@@ -238,15 +248,17 @@ def run_experiment(exp, run_dir: Path, stream=None) -> Path:
     return run_dir
 
 
-def start(exp, spec, run_dir: Path, **fields):
-    """An experiment's run, checked and begun: ``(plan, plant, sim config, manifest)``.
+def start(exp, spec, run_dir: Path, devices, **fields):
+    """An experiment's run on ``devices``, checked and begun: ``(plan, plant, sim config,
+    manifest)``.
 
     Everything refusable is refused before the run directory is made (the directory,
     the plan's targets and synergies, every block's gain); the manifest records the
-    experiment, its file and subject, and ``fields``.
+    experiment, its file and subject, the devices, and ``fields``.
     """
     rundir.check_run_dir(run_dir, resume=False, resumable=False)
-    plant = plant_lib.build_plant(dt=spec.sim["dt"])
+    gpu = devices[0].platform == "gpu"  # the plant's factorisation, as for its platform
+    plant = plant_lib.build_plant(dt=spec.sim["dt"], sparse_inertia=gpu)
     cfg = sim_config(spec)
     plan = grid.make_plan(spec)
     check_block_gains(exp, plan, spec.sim["dt"])
@@ -254,6 +266,7 @@ def start(exp, spec, run_dir: Path, **fields):
         run_dir,
         "experiment",
         **spec.identity(),
+        devices=devices,
         config=exp.effective,
         subject=experiment_spec.preset_of(exp),
         experiment=exp.name,

@@ -23,6 +23,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from absynth import jaxenv
 from absynth.sim import batch, controller, metrics, trees
 from absynth.store import datasets, rundir
 from absynth.study.analysis import (
@@ -48,6 +49,7 @@ def run(
     stream=None,
     familiarisation: int | None = None,
     washout: int | None = None,
+    placement: str = "auto",
 ) -> Path:
     """``absynth paper --subjects N``: the seed's experiment on ``n_subjects``."""
     if n_subjects < 2:
@@ -56,12 +58,21 @@ def run(
             "statistics are across subjects); omit --subjects for one"
         )
     exp = experiment_spec.seed_experiment(subject_name, overrides, familiarisation, washout)
-    return run_experiment(exp, n_subjects, run_dir, stream)
+    return run_experiment(exp, n_subjects, run_dir, stream, placement)
 
 
-def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
+def run_experiment(
+    exp, n_subjects: int, run_dir: Path, stream=None, placement: str = "auto"
+) -> Path:
     """Run an experiment on ``n_subjects`` simulated subjects into ``run_dir``: one
-    lane per subject, its blocks in order; claims on subject means and per subject."""
+    lane per subject, its blocks in order; claims on subject means and per subject.
+    ``placement``: as ``jaxenv.protocol_devices`` places ``n_subjects`` lanes."""
+    devices = jaxenv.protocol_devices(n_subjects, placement)
+    with jax.default_device(devices[0]):
+        return _run_experiment(exp, n_subjects, Path(run_dir), stream, devices)
+
+
+def _run_experiment(exp, n_subjects, run_dir, stream, devices) -> Path:
     stream = sys.stderr if stream is None else stream
     if n_subjects < 2:
         raise ConfigError(
@@ -72,10 +83,10 @@ def run_experiment(exp, n_subjects: int, run_dir: Path, stream=None) -> Path:
     run_dir = Path(run_dir)
     n_pointings = spec.run["repetitions"]
     plan, p, cfg, manifest = experiment.start(
-        exp, spec, run_dir, subjects=n_subjects, pointings_per_mode=n_pointings
+        exp, spec, run_dir, devices, subjects=n_subjects, pointings_per_mode=n_pointings
     )
     subject_name = manifest["subject"]
-    engine = batch.Engine(p, cfg, jax.devices(), log=None)
+    engine = batch.Engine(p, cfg, devices, log=None)
     sc, axes = _lanes(plan, p, n_subjects)
     lanes = experiment.Blocks(
         engine,
