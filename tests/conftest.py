@@ -6,6 +6,8 @@ with finite differences or MuJoCo C switch float64 on themselves.
 """
 
 import os
+import shutil
+import time
 from pathlib import Path
 
 import jax
@@ -73,15 +75,48 @@ def tiny_file(tmp_path_factory):
     return path
 
 
+def built_once(tmp_path_factory, name, build):
+    """A run directory that ``build(path)`` writes once per test session, in whichever
+    xdist worker asks first (the others wait for it); every caller gets its own copy,
+    since tests write reports into it."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker is None:  # one process: nothing to share
+        out = tmp_path_factory.mktemp(name) / "run"
+        build(out)
+        return out
+    shared = tmp_path_factory.getbasetemp().parent  # this session's, for all its workers
+    built, done = shared / f"{name}-built" / "run", shared / f"{name}.done"
+    try:
+        os.close(os.open(shared / f"{name}.lock", os.O_CREAT | os.O_EXCL))
+        mine = True
+    except FileExistsError:
+        mine = False
+    if mine:
+        try:
+            build(built)
+        except BaseException as e:
+            done.write_text(f"{worker} failed: {e!r}")
+            raise
+        done.write_text("ok")
+    else:
+        while not done.exists():
+            time.sleep(0.5)
+        if done.read_text() != "ok":
+            pytest.fail(f"the shared {name} run failed in another worker: {done.read_text()}")
+    copy = tmp_path_factory.mktemp(name) / "run"
+    shutil.copytree(built, copy)
+    return copy
+
+
 @pytest.fixture(scope="session")
 def reference_run(tmp_path_factory):
-    """A small uninterrupted sweep, in this process (shared by the sweep and report tests)."""
+    """A small uninterrupted sweep (shared by the sweep, resume and report tests)."""
     from absynth.study.commands import sweep
     from absynth.study.config import sweep_file
 
-    out = tmp_path_factory.mktemp("runs") / "ref"
-    sweep.run(sweep_file.loads(TINY_SWEEP), out)
-    return out
+    return built_once(
+        tmp_path_factory, "ref", lambda out: sweep.run(sweep_file.loads(TINY_SWEEP), out)
+    )
 
 
 # Eight pointings, as the seed: enough that every statistical claim can pass or fail.
@@ -91,18 +126,45 @@ PAPER_PRACTICE = 2  # practice trials per mode (the wash-out: a mode's block, 10
 
 @pytest.fixture(scope="session")
 def paper_run(tmp_path_factory):
-    """The seed's protocol, 1.5 s reaches, 2 practice trials a mode (shared by the paper
-    and report tests)."""
+    """The seed's protocol, 1.5 s reaches, 2 practice trials a mode (shared by the paper,
+    experiment and report tests)."""
     from absynth.study.commands import experiment
 
-    out = tmp_path_factory.mktemp("paper") / "run"
-    experiment.run(
-        "healthy",
-        out,
-        [f"run.repetitions={PAPER_POINTINGS}", "sim.duration=1.5"],
-        familiarisation=PAPER_PRACTICE,
-    )
-    return out
+    def build(out):
+        experiment.run(
+            "healthy",
+            out,
+            [f"run.repetitions={PAPER_POINTINGS}", "sim.duration=1.5"],
+            familiarisation=PAPER_PRACTICE,
+        )
+
+    return built_once(tmp_path_factory, "paper", build)
+
+
+# The files that take longest, first: xdist hands whole files to its workers in the order
+# they come, and a long file handed out last leaves the other workers idle at the end.
+LONGEST_FIRST = (
+    "study/test_tune.py",
+    "study/test_sensitivity.py",
+    "study/test_tune_protocol.py",
+    "study/test_tune_population.py",
+    "sim/test_rollout.py",
+    "study/test_protocol_sweep.py",
+    "sim/test_learning.py",
+    "study/test_sweep.py",
+    "study/test_population.py",
+    "study/test_paper.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+
+    def order(item):
+        path = item.path.as_posix()
+        return next((i for name, i in rank.items() if path.endswith(name)), len(rank))
+
+    items.sort(key=order)  # stable: the rest keep their order
 
 
 def run_cli(capsys, *args):

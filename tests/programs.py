@@ -2,32 +2,45 @@
 
 Every XLA program a test builds is recorded with its name, its argument shapes, its
 compile time and whether the persistent cache had it. The end of a run prints the tests
-that spent most on compiling, the programs one process compiled more than once under the
-same name and shapes (a value baked in as a constant, where it could be an argument), and
+that spent most on compiling, the names one process compiled more than once with the same
+argument shapes (another program of that name, or a value baked in as a constant where
+it could be an argument), and
 how many distinct costly programs there were: those that took >= 1 s to compile or came
 from the persistent cache, which keeps only such (``jaxenv``'s threshold).
 
-A run of the whole suite fails when it builds more distinct costly programs than
-``tests/programs.txt`` allows: each costs a cold machine 10-20 s (issue 36), so a change
-that adds one says so by raising the budget.
+With ``--modules-entered`` it also records which of absynth's modules each test ran a
+function of, and fails when one with functions was never entered: how ``pytest -m quick
+--modules-entered`` shows that the quick tier covers every module.
+
+A run of the README's command (every file, everything but the slow tier) fails when it
+builds more distinct costly programs than ``tests/programs.txt`` allows: each costs a
+cold machine 10-20 s (issue 36), so a change that adds one says so by raising the budget.
 """
 
+import ast
 import hashlib
 import json
 import logging
 import os
 import shutil
+import sys
+import threading
 from collections import Counter, defaultdict
 from pathlib import Path
 
 import jax.monitoring
 import pytest
 
-BUDGET = Path(__file__).with_name("programs.txt")
+import absynth
+
+BUDGET = Path(__file__).with_name("programs.txt")  # for the README's command
 COSTLY_S = 1.0  # jaxenv.enable_compilation_cache's jax_persistent_cache_min_compile_time_secs
 REPEAT_S = 0.25  # a repeat cheaper than this is not reported
 _COMPILE = "/jax/core/compile/backend_compile_duration"
 _HIT = "/jax/compilation_cache/cache_hits"
+
+PACKAGE = Path(absynth.__file__).parent
+_entered = set()  # co_filenames of absynth functions run in this test
 
 _now = {"test": "(collection)", "key": None, "name": None, "hit": False}
 _records = []  # one dict per backend compile
@@ -79,6 +92,9 @@ def pytest_configure(config):
     logger.addHandler(_Compiling())
     jax.monitoring.register_event_listener(_on_event)
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
+    if config.getoption("--modules-entered"):  # from here: collection's imports count too
+        sys.settrace(_tracer)
+        threading.settrace(_tracer)
     if not hasattr(config, "workerinput"):  # the controller (or the one process) starts afresh
         os.environ.pop("ABSYNTH_PROGRAMS_DIR", None)  # (a pytest run inside a test's)
         where = _ledger_dir(config)
@@ -87,17 +103,46 @@ def pytest_configure(config):
             old.unlink()
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--modules-entered",
+        action="store_true",
+        help="record the absynth modules each test runs a function of; fail if one with "
+        "functions is never entered (tests/programs.py)",
+    )
+
+
+def _tracer(frame, event, arg):  # called once per Python call: no line tracing
+    code = frame.f_code
+    if code.co_name != "<module>" and code.co_filename.startswith(str(PACKAGE)):
+        _entered.add(code.co_filename)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     _now["test"] = item.nodeid
+    if item.config.getoption("--modules-entered"):  # (a test may have reset it)
+        sys.settrace(_tracer)
+        threading.settrace(_tracer)
     yield
 
 
+def modules_with_functions() -> set[str]:
+    """absynth's modules that define a function or method (a module of constants has none)."""
+    out = set()
+    for path in PACKAGE.rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        if any(isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) for n in ast.walk(tree)):
+            out.add(str(path.relative_to(PACKAGE.parent)))
+    return out
+
+
 def _whole_suite(config) -> bool:
-    """Run as the README says: every test file, no selection."""
+    """Run as the README says: every test file, no selection but pyproject's own."""
     o = config.option
     chosen = [a for a in config.args if Path(a).resolve() != Path(config.rootpath, "tests")]
-    return not (chosen or o.keyword or o.markexpr or o.lf or o.failedfirst or o.exitfirst)
+    default_tier = o.markexpr in ("", "not slow")
+    return not (chosen or o.keyword or not default_tier or o.lf or o.failedfirst or o.maxfail)
 
 
 def _summary(records):
@@ -123,9 +168,12 @@ def pytest_sessionfinish(session, exitstatus):
         r["process"] = process
     where.mkdir(parents=True, exist_ok=True)
     (where / f"{process}.json").write_text(json.dumps(_records))
+    rel = sorted(str(Path(f).relative_to(PACKAGE.parent)) for f in _entered)
+    (where / f"{process}.entered").write_text("\n".join(rel))
     if hasattr(config, "workerinput"):
         return
     records = [r for f in sorted(where.glob("*.json")) for r in json.loads(f.read_text())]
+    entered = {m for f in where.glob("*.entered") for m in f.read_text().split()}
     if os.environ.get("ABSYNTH_PROGRAMS_KEEP") != "1":  # (=1 keeps every record, to read)
         shutil.rmtree(where, ignore_errors=True)
     costly, per_test, repeated, names = _summary(records)
@@ -144,6 +192,11 @@ def pytest_sessionfinish(session, exitstatus):
         )
         for key, n in repeated.most_common(10):
             lines.append(f"  {n:3d} x  {names[key]}")
+    if config.getoption("--modules-entered"):
+        never = sorted(modules_with_functions() - entered)
+        lines.append(f"modules entered: {len(entered)}; with functions but never entered: {never}")
+        if never:
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
     budget = read_budget()
     if _whole_suite(config) and budget is not None and len(costly) > budget:
         lines.append(

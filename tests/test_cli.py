@@ -34,6 +34,7 @@ def test_simulate_json_prints_every_metric_on_the_last_line(capsys):
     assert values["hand_path_dev_rms"] > 0  # measured against the transparent reach
 
 
+@pytest.mark.quick
 def test_simulate_table_names_units(capsys):
     status, out, err = run_cli(capsys, "simulate", "--duration", "1.5")
     assert status == 0, err
@@ -54,6 +55,7 @@ def test_simulate_table_names_units(capsys):
         (["--duration", "0.555"], "--duration 0.555"),
     ],
 )
+@pytest.mark.quick
 def test_bad_flags_exit_2_and_name_the_flag(capsys, flags, message):
     assert message in refused(capsys, "simulate", *flags)
 
@@ -65,6 +67,7 @@ def configs(tmp_path):
     return tmp_path, sweep
 
 
+@pytest.mark.quick
 def test_tune_without_a_tune_section(capsys, configs):
     tmp, sweep = configs
     line = refused(capsys, "tune", str(sweep), "--out", str(tmp / "out"))
@@ -90,6 +93,7 @@ def test_paper_with_an_unknown_subject(capsys, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.quick
 def test_paper_on_no_subjects_and_sensitivity_of_no_outcome(capsys, configs):
     tmp, sweep = configs
     line = refused(capsys, "paper", "--subjects", "1", "--out", str(tmp / "out"))
@@ -108,6 +112,7 @@ def test_sweep_coordinator_without_its_companions(capsys, configs):
     assert not (tmp / "out").exists()
 
 
+@pytest.mark.quick
 def test_report_on_a_missing_or_incomplete_directory(capsys, tmp_path):
     assert "no such run directory" in refused(capsys, "report", str(tmp_path / "none"))
     run = tmp_path / "killed"
@@ -118,6 +123,7 @@ def test_report_on_a_missing_or_incomplete_directory(capsys, tmp_path):
     assert sorted(p.name for p in run.iterdir()) == ["manifest.json"]
 
 
+@pytest.mark.quick
 def test_help_teaches_every_command(capsys):
     status, out, _ = run_cli(capsys, "--help")
     assert status == 0

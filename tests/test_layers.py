@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
+
 PACKAGE = Path(__file__).resolve().parents[1] / "absynth"
 MODULES = sorted(
     ".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts)

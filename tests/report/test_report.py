@@ -119,6 +119,7 @@ def _check_page(run_dir, index):
     return text, pngs
 
 
+@pytest.mark.quick
 def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     run = tmp_path / "run"
@@ -149,11 +150,13 @@ def test_synthetic_sweep_traces_and_tune_report(tmp_path, monkeypatch):
     assert "<th>metric</th>" in html_text and "hand_path_dev_rms" in html_text
 
 
+@pytest.mark.quick
 def test_pareto_front_is_the_set_of_non_dominated_points():
     pts = np.array([[1, 1, 1], [2, 2, 2], [0, 3, 1], [1, 1, 0.5], [np.nan, 0, 0]])
     np.testing.assert_array_equal(sweep_figures.pareto_mask(pts), [False, False, True, True, False])
 
 
+@pytest.mark.quick
 def test_real_sweep_report(reference_run):
     html_text, pngs = _check_page(reference_run, page.write(reference_run, render=False))
     assert "map_constraint_residual.png" in pngs and "coordination_0.png" in pngs
@@ -200,6 +203,7 @@ def test_filmstrip_is_rendered_where_mujoco_can_render(reference_run, tmp_path):
     assert "<video" in html_text and "poster='filmstrip.png'" in html_text
 
 
+@pytest.mark.quick
 def test_the_film_shows_the_imposed_non_natural_field():
     """The filmstrip and the video show mode 3's first pointing where there is one."""
     conditions = ["mode 1: transparent", "mode 1: transparent", "mode 3: C = [0 1 0 3]", "x"]
@@ -207,6 +211,7 @@ def test_the_film_shows_the_imposed_non_natural_field():
     assert filmstrip.shown_point(tr) == 2
 
 
+@pytest.mark.quick
 def test_no_summary_or_trade_off_pools_couplings_or_blocks(tmp_path):
     """A residual is of its own C and a block's trials are not another's: the summary
     keeps each C (and each block) apart, the trade-off draws one panel per C with its own
@@ -228,6 +233,7 @@ def test_no_summary_or_trade_off_pools_couplings_or_blocks(tmp_path):
     assert by == "C x block" and len(groups) == 6 and "C=0 1 0 3, washout block" in groups
 
 
+@pytest.mark.quick
 def test_a_condition_has_one_colour_in_every_figure():
     """The seed's figures label a condition "mode 4: ..." and the learning curves "mode 4",
     in a different order with a wash-out between: the colour is the condition's."""
@@ -243,6 +249,7 @@ def test_a_condition_has_one_colour_in_every_figure():
     assert others["alpha"] != others["mode 3"] != others["beta"]
 
 
+@pytest.mark.quick
 def test_the_interactive_view_is_one_offline_file_with_every_setting(tmp_path):
     """explore.html holds the Vega libraries and the data itself (no script from the
     network), one row per setting of the sweep's axes (k x eps x C here)."""
@@ -280,6 +287,7 @@ def test_a_coordination_map_draws_the_coupling_its_block_imposes(tmp_path):
     assert np.allclose(y, -np.asarray(x) / 3.0)
 
 
+@pytest.mark.quick
 def test_the_learning_curves_mark_each_block_by_more_than_colour():
     """The wash-out reads in grey print: its trials are shaded, every block has its own
     marker and its name over it, and no two blocks share a marker."""
@@ -311,3 +319,45 @@ def test_the_learning_curves_mark_each_block_by_more_than_colour():
         assert set(blocks) <= names, names
     finally:
         plt.close(fig)
+
+
+@pytest.mark.quick
+def test_the_tornado_puts_the_largest_effect_on_top_and_colours_its_sign():
+    """sensitivity_figures on a dataset whose relative effects are known: k +1, eps -0.125,
+    height +0.025 (J p / y); Sobol' bars with their intervals, two per parameter."""
+    import matplotlib.pyplot as plt
+
+    from absynth.report import sensitivity_figures
+    from absynth.study.commands import sensitivity
+
+    chosen = [
+        ("controller.k", "controller", "k", (), "N m s/rad", 2.0),
+        ("controller.eps", "controller", "eps", (), "-", 1.0),
+        ("subject.height", "subject", "height", (), "m", 1.0),
+    ]
+    J, y, x0 = np.array([[2.0, -0.5, 0.1]]), np.array([4.0]), np.array([2.0, 1.0, 1.0])
+    ds = sensitivity.dataset(J, y, x0, chosen, ("mean_power",), {})
+    fig = sensitivity_figures.tornado(ds)
+    ax = fig.axes[0]
+    names = [t.get_text() for t in ax.get_yticklabels()]
+    assert names == ["subject.height", "controller.eps", "controller.k"]  # largest on top
+    widths = [p.get_width() for p in ax.patches]
+    np.testing.assert_allclose(widths, [0.025, -0.125, 1.0])
+    for p, w in zip(ax.patches, widths, strict=True):  # red where y rises with p, else blue
+        r, _, b, _ = p.get_facecolor()
+        assert (r > b) == (w > 0), (p.get_facecolor(), w)
+    plt.close(fig)
+    out, par = ["mean_power", "cuff_force"], ["subject.height", "subject.mass"]
+    sobol = xr.Dataset(
+        {
+            name: (("output", "parameter"), np.full((2, 2), v))
+            for name, v in (("S1", 0.3), ("ST", 0.5), ("S1_conf", 0.05), ("ST_conf", 0.1))
+        },
+        coords={"output": out, "parameter": par},
+        attrs={"method": "sobol", "samples": 64},
+    )
+    fig = sensitivity_figures.global_indices(sobol)
+    assert len(fig.axes) == 2 and len(fig.axes[0].patches) == 4  # S1 and ST per parameter
+    assert [t.get_text() for t in fig.axes[0].get_yticklabels()] == ["height", "mass"]
+    assert "Sobol" in fig._suptitle.get_text() and "64 samples" in fig._suptitle.get_text()
+    plt.close(fig)

@@ -1,8 +1,11 @@
 """de Leva's (1996) segment tables, scaled by height and mass."""
 
 import numpy as np
+import pytest
 
 from absynth.sim import anthropometry
+
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
 
 
 def test_de_leva_scaling():

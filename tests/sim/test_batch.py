@@ -34,6 +34,7 @@ def test_a_padded_batch_equals_its_points_run_alone(plant, engine):
         np.testing.assert_array_equal(h[0], out["hand"][i])  # same program, same lane arithmetic
 
 
+@pytest.mark.quick
 def test_changing_values_never_recompiles(plant, engine):
     sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1, 2])
     engine.run("sweep", sc, axes, size=4)
@@ -51,6 +52,7 @@ def test_the_field_changes_the_reach_and_transparent_turns_it_off(plant, engine)
     assert off_axes.field == trees.UNBATCHED_FIELD and float(off.field.k) == 0.0
 
 
+@pytest.mark.quick
 def test_batch_size_is_checked_across_leaves(plant):
     sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1])
     with pytest.raises(ValueError, match="disagree on the batch size"):
@@ -100,6 +102,7 @@ def test_programs_reduce_the_same_rollout(plant, engine):
     np.testing.assert_allclose(host["shift_toward_C"], scored["shift_toward_C"], rtol=1e-4)
 
 
+@pytest.mark.quick
 def test_like_repeats_a_tree_where_the_batch_varies():
     axes = {"a": 0, "b": None}
     out = trees.like({"a": np.asarray([1.0, 2.0]), "b": np.asarray(3.0)}, axes, 3)

@@ -59,6 +59,7 @@ def test_power_identity_holds_exactly_where_alpha_is_uncapped():
     assert checked > 300  # most random draws are uncapped
 
 
+@pytest.mark.quick
 def test_power_where_the_cap_is_active_is_the_documented_one():
     # qdot almost in the row space of C: a / b far above alpha_max.
     C = jnp.array([[0.0, 1.0, 0.0, 3.0]])
@@ -73,6 +74,7 @@ def test_power_where_the_cap_is_active_is_the_documented_one():
     np.testing.assert_allclose(tau @ qdot, -k * (a - eps * alpha_max * b), rtol=1e-12)
 
 
+@pytest.mark.quick
 def test_eps_one_is_power_neutral_and_eps_zero_purely_dissipative():
     rng = np.random.default_rng(2)
     C, qdot, k, _ = _random_case(rng, 4, 1)
@@ -83,6 +85,7 @@ def test_eps_one_is_power_neutral_and_eps_zero_purely_dissipative():
     assert abs(float(tau1 @ qdot)) < 1e-12 * float(jnp.abs(tau1).max() * jnp.abs(qdot).max())
 
 
+@pytest.mark.quick
 def test_zero_torque_when_the_constraint_is_satisfied():
     rng = np.random.default_rng(3)
     for n, l in [(4, 1), (4, 2), (6, 3)]:
@@ -93,6 +96,7 @@ def test_zero_torque_when_the_constraint_is_satisfied():
             np.testing.assert_allclose(field_torque(qdot, C, 2.0, eps), 0.0, atol=1e-12)
 
 
+@pytest.mark.quick
 def test_seed_figure_2_example():
     # n = 2, l = 1, C = [-1 3], eps = 1: the field only redirects, it never dissipates.
     C = jnp.array([[-1.0, 3.0]])
@@ -164,6 +168,7 @@ def test_vmap_over_qdot_C_k_eps_equals_a_loop():
         )
 
 
+@pytest.mark.quick
 def test_bad_shapes_are_refused_with_the_shape_named():
     with pytest.raises(ValueError, match=r"\(l, n\) matrix with 1 <= l < n"):
         field_torque(jnp.ones(4), jnp.ones((4, 4)), 1.0, 0.0)

@@ -2,8 +2,11 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from absynth.sim import exo_loop
+
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
 
 
 def test_encoders_quantise_to_their_resolution():

@@ -1,9 +1,12 @@
 """The metrics' statistics against their definitions, from reach sums built by hand."""
 
 import numpy as np
+import pytest
 
 from absynth.sim import controller, metrics
 from absynth.sim.types import ReachSums
+
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
 
 
 def _sums(qdot):

@@ -244,6 +244,7 @@ def test_the_synergy_reflex_moves_the_arm_along_its_redundant_direction_only(ste
     assert hand_share(np.linalg.solve(np.asarray(inertia, float), along * np.asarray(n))) > 0.1
 
 
+@pytest.mark.quick
 def test_in_the_hold_the_feedforward_does_not_feed_the_arms_own_motion_back(step, plan):
     """After the reach the plan asks for no motion, so the internal model's torque does not
     depend on how the Jacobian moved over the last step: the J-dot qdot it corrects for

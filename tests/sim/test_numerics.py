@@ -3,8 +3,11 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from absynth.sim.numerics import det3, safe_div, safe_norm, safe_sqrt, spd_solve, straight_through
+
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
 
 
 def test_safe_div_divides_and_fills_with_finite_gradients_at_zero():

@@ -3,10 +3,13 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from absynth.sim import controller, subject
 from absynth.sim import plant as plant_lib
 from absynth.sim.types import SIM_INFO, SimConfig
+
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
 
 
 def _check(values, table, owner):

@@ -70,6 +70,7 @@ def test_no_constraint_rows_anywhere(composed):
         assert d.nefc == 0 and d.ncon == 0
 
 
+@pytest.mark.quick
 def test_subject_fields_match_the_mjspec_composition(plant64, composed):
     with jax.enable_x64(True):
         m = _subject_model(plant64)

@@ -3,9 +3,12 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from absynth.sim import reach_plan
 from absynth.sim import subject as subj
+
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
 
 DT = 1e-3
 

@@ -7,6 +7,8 @@ from absynth.store import tomlfile
 from absynth.study.config import grid, sweep_file
 from absynth.study.config.schema import ConfigError
 
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
+
 
 def no_check(subject, offsets):
     return [""] * len(offsets)

@@ -22,6 +22,7 @@ def _raw():
         return tomllib.load(f)
 
 
+@pytest.mark.quick
 def test_the_shipped_experiments_load():
     for path in sorted(experiment_file.EXPERIMENTS.glob("*.toml")):
         exp = experiment_file.load(path)
@@ -62,6 +63,7 @@ def _set(path, value):
         (_set(["claims", 15, "trials"], [3, 1]), "claims[15].trials"),
     ],
 )
+@pytest.mark.quick
 def test_a_malformed_experiment_is_refused_naming_the_key(mutate, names):
     raw = mutate(_raw())
     raw = {k: v for k, v in raw.items() if v is not None}
@@ -98,6 +100,7 @@ def _row(kind, verdict):
     return {"claim": f"{kind} {verdict}", "kind": kind, "verdict": verdict}
 
 
+@pytest.mark.quick
 def test_only_tests_are_counted_and_the_rest_is_listed_apart():
     table = [
         _row("test", claims.REPRODUCED),
@@ -150,6 +153,7 @@ def _angle(a, b):
     return np.degrees(np.arccos(min(1.0, abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b))))
 
 
+@pytest.mark.quick
 def test_pca_and_the_regression_recover_a_four_joint_synergy_from_noiseless_reaches():
     """The minimum-jerk reach that holds c . qdot = 0 exactly (reachability's), at the
     seed's target: both methods recover c, which joins all four joints."""
@@ -260,6 +264,7 @@ def test_a_field_that_resists_the_reach_fails_every_unchanged_claim(control_run)
         assert verdicts[claim] in (claims.DIFFERS, claims.FAILS), (claim, verdicts[claim])
 
 
+@pytest.mark.quick
 def test_the_seed_command_is_the_seed_file(paper_run, tmp_path):
     """``absynth paper`` and ``absynth experiment experiments/crocher_seed.toml`` with the
     same settings give the same metrics.nc and claims.md."""

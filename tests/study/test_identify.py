@@ -131,6 +131,7 @@ def test_the_more_of_the_exo_its_model_holds_the_more_linear_its_own_coupling(
 @pytest.mark.parametrize(
     "c", [[0.0, 0.75, 0.0, 1.0], [1.0, 0.0, 0.0, -0.8], [0.0, 1.0, -1.0, 0.0]], ids=str
 )
+@pytest.mark.quick
 def test_a_synergy_held_exactly_is_its_own_most_linear_pair(c):
     """The ideal reach of ``reachability.identifiability``: pair r2 = 1, runner-up below."""
     from absynth.sim import subject
@@ -157,6 +158,7 @@ def test_the_patients_pair_leaves_the_ranking_almost_no_margin_at_the_seed_targe
     assert patient["margin"] < 0.03 < 0.1 < healthy["margin"]
 
 
+@pytest.mark.quick
 def test_a_reach_that_cannot_hold_its_synergy_says_why():
     from absynth.sim import subject
     from absynth.study.analysis import reachability

@@ -23,6 +23,7 @@ def _open(path):
         return ds.load()
 
 
+@pytest.mark.quick
 def test_the_run_directory_holds_the_protocol(paper_run):
     ds = _open(paper_run / "metrics.nc")
     assert list(ds["mode"].values) == ["mode 1", "mode 2", "mode 2b", "mode 3", "mode 4"]
@@ -102,6 +103,7 @@ def test_the_subject_learns_across_the_protocols_trials(paper_run):
 @pytest.mark.parametrize(
     "wash, direction", [(-0.2, "away from C"), (0.2, "toward C"), (0.005, "none")]
 )
+@pytest.mark.quick
 def test_the_after_effect_is_signed(wash, direction):
     """Toward C, away from C, or none: the interval of the wash-out's first trials' shift
     minus mode 1's recorded trials' (whose shift is about 0)."""
@@ -128,6 +130,7 @@ def test_the_after_effect_is_signed(wash, direction):
     assert first["low"] < first["shift"] < first["high"]
 
 
+@pytest.mark.quick
 def test_bad_protocol_lengths_are_refused_before_any_work(tmp_path):
     with pytest.raises(ConfigError, match="familiarisation"):
         experiment.run("healthy", tmp_path / "run", familiarisation=-1)
@@ -222,6 +225,7 @@ def _verdicts(p):
     return {c["claim"]: c["verdict"] for c in claims.claims(p, SPECS)}
 
 
+@pytest.mark.quick
 def test_every_verdict_flips_when_its_numbers_do():
     base = _verdicts(_protocol())
     assert sorted(set(base.values())) == sorted(
@@ -318,6 +322,7 @@ def test_every_verdict_flips_when_its_numbers_do():
             )
 
 
+@pytest.mark.quick
 def test_too_few_pointings_are_not_testable():
     verdicts = _verdicts(_protocol(n=2))
     untestable = [k for k, v in verdicts.items() if v == claims.UNTESTABLE]
@@ -326,6 +331,7 @@ def test_too_few_pointings_are_not_testable():
     assert set(untestable) == set(verdicts) - set(identification) - set(by_construction)
 
 
+@pytest.mark.quick
 def test_equivalence_and_effects():
     from absynth.study.analysis import stats
 

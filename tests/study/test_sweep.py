@@ -14,6 +14,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import xarray as xr
 from conftest import TINY_SWEEP as TINY
 from conftest import cli_env, run_cli, sweep_killed_after
@@ -65,6 +66,7 @@ def test_diverged_rollouts_are_flagged_and_excluded(reference_run):
     assert json.loads((reference_run / "manifest.json").read_text())["diverged"] == 16
 
 
+@pytest.mark.quick
 def test_physics_in_the_dataset(reference_run):
     ds = _open(reference_run / "metrics.nc")
     ds = ds.sel(cuff_damping=20.0)
@@ -82,6 +84,7 @@ def test_traces_hold_only_the_points_asked_for(reference_run):
     assert tr.sizes["time"] == 50 and tr["q"].attrs["units"] == "rad"
 
 
+@pytest.mark.quick
 def test_a_non_empty_out_is_refused_and_left_alone(reference_run, tiny_file, capsys):
     before = (reference_run / "metrics.nc").read_bytes()
     status, _, err = run_cli(capsys, "sweep", str(tiny_file), "--out", str(reference_run))
@@ -129,6 +132,7 @@ def test_two_cpu_devices_give_the_same_dataset(reference_run, tiny_file, tmp_pat
     assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
 
 
+@pytest.mark.slow
 def test_two_processes_under_jax_distributed_give_the_same_dataset(
     reference_run, tiny_file, tmp_path
 ):
@@ -217,6 +221,7 @@ def test_the_cache_can_be_turned_off(tiny_file):
     assert "compilation cache: off" in r.stdout
 
 
+@pytest.mark.quick
 def test_bad_config_exits_2_before_any_work(tiny_file, tmp_path, capsys):
     out = tmp_path / "bad"
     status, _, err = run_cli(

@@ -58,6 +58,7 @@ def no_check(subject, offsets):
 # --- the optimiser ----------------------------------------------------------
 
 
+@pytest.mark.quick
 def test_adam_matches_its_definition_and_respects_bounds():
     params = {"a": jnp.array(1.0), "b": jnp.array([0.5, -0.5])}
     grads = {"a": jnp.array(0.3), "b": jnp.array([-2.0, 4.0])}
@@ -75,6 +76,17 @@ def test_adam_matches_its_definition_and_respects_bounds():
             assert np.all(new[k] >= lo[k]) and np.all(new[k] <= hi[k])
 
 
+@pytest.mark.quick
+def test_a_config_with_nothing_free_is_refused_before_any_file(tmp_path):
+    from absynth.study.config.schema import ConfigError
+
+    bare = TINY.split("[tune]")[0]
+    with pytest.raises(ConfigError, match="no \\[tune\\] section"):
+        tune.run(sweep_file.loads(bare), tmp_path / "run", check=no_check)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.quick
 def test_schedules():
     cos = optim.schedule("cosine", 1.0, 10, decay=0.1)
     assert cos(0) == pytest.approx(1.0) and cos(10) == pytest.approx(0.1)
@@ -153,6 +165,7 @@ def gradient_problem():
     return problem, (theta, sc, axes, refs), weights, fd
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("weighting", list(WEIGHTINGS))
 @pytest.mark.parametrize("mode", ["forward", "reverse"])
 def test_gradients_through_the_rollout_equal_central_differences(gradient_problem, mode, weighting):
@@ -176,13 +189,18 @@ def test_gradients_through_the_rollout_equal_central_differences(gradient_proble
 # --- a small problem, solved ------------------------------------------------
 
 
+AGAIN_STEPS = 5  # the second run: its first steps must be the first run's, to the digit
+
+
 @pytest.fixture(scope="module")
 def tuned_twice(tmp_path_factory):
+    """The small problem tuned, and tuned again for its first few steps (a constant
+    schedule: the same steps, the same compiled programs)."""
     spec = sweep_file.loads(TINY)
     runs = []
-    for i in range(2):
+    for i, again in enumerate((spec, sweep_file.loads(TINY, [f"tune.steps={AGAIN_STEPS}"]))):
         out = tmp_path_factory.mktemp(f"tune{i}")
-        tune.run(spec, out / "run", check=no_check)
+        tune.run(again, out / "run", check=no_check)
         runs.append(out / "run")
     return spec, runs
 
@@ -192,6 +210,7 @@ def _log(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_tuning_from_a_poor_start_beats_the_best_grid_point(tuned_twice):
     spec, (run, _) = tuned_twice
     problem = tune_problem.Problem(spec, check=no_check)
@@ -214,10 +233,11 @@ def test_tuning_from_a_poor_start_beats_the_best_grid_point(tuned_twice):
     assert final <= min(losses) * (1 + 1e-3), (final, min(losses), grid[int(np.argmin(losses))])
 
 
+@pytest.mark.slow
 def test_bounds_hold_and_the_same_config_gives_the_same_trajectory(tuned_twice):
     spec, (a, b) = tuned_twice
     log_a, log_b = _log(a / "tune_log.csv"), _log(b / "tune_log.csv")
-    assert len(log_a) == spec.tune["steps"]
+    assert len(log_a) == spec.tune["steps"] and len(log_b) == AGAIN_STEPS
     expected = {
         "step",
         "loss",
@@ -231,9 +251,10 @@ def test_bounds_hold_and_the_same_config_gives_the_same_trajectory(tuned_twice):
         "time_s",
     }
     assert expected <= set(log_a[0])
-    for ra, rb in zip(log_a, log_b, strict=True):
+    for ra in log_a:
         assert 0.0 <= float(ra["controller.k"]) <= 1.5
         assert 0.0 <= float(ra["controller.eps"]) <= 1.0
+    for ra, rb in zip(log_a[:AGAIN_STEPS], log_b, strict=True):
         for key in ra:
             if key != "time_s":
                 assert ra[key] == rb[key], key

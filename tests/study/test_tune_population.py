@@ -46,6 +46,7 @@ seed = 4
 """.replace("{population}", POPULATION)
 
 
+@pytest.mark.quick
 def test_cvar_is_the_mean_of_the_worst_share():
     losses = jnp.asarray([1.0, 5.0, 3.0, 2.0])
     assert float(tune_problem.cvar(losses, 0.25)) == 5.0
@@ -53,11 +54,13 @@ def test_cvar_is_the_mean_of_the_worst_share():
     assert float(tune_problem.cvar(losses, 1.0)) == pytest.approx(2.75)
 
 
+@pytest.mark.quick
 def test_a_risk_over_subjects_needs_a_population():
     with pytest.raises(ConfigError, match="needs a subject.population"):
         tune_problem.Problem(sweep_file.loads(TOY.replace(POPULATION, "")))
 
 
+@pytest.mark.slow
 def test_population_tuning_lowers_the_held_out_risk(tmp_path):
     spec = sweep_file.loads(TOY)
     run_dir = tune.run(spec, tmp_path / "tune")

@@ -62,6 +62,7 @@ def _loss(text):
     return float(total), {k: float(terms[k]) for k in ("hand_path", "energy", "constraint")}
 
 
+@pytest.mark.slow
 def test_a_protocol_of_one_trial_is_the_single_reach_problem():
     plain, terms_plain = _loss(
         BASE.replace("repetitions = 1\n", "repetitions = 1\nfamiliarisation = 0\n")
@@ -79,6 +80,7 @@ def washout():
     return text
 
 
+@pytest.mark.slow
 def test_a_washout_loss_feels_the_gains_only_through_learning(washout):
     off = [  # both learners
         "subject.learning_rate_fast=0.0",

@@ -8,6 +8,8 @@ import pytest
 from absynth.sim import subject
 from absynth.study.analysis import reachability, variability
 
+pytestmark = pytest.mark.quick  # the whole file: no program of its own over a second
+
 SUBJECT = subject.healthy()
 ARM = reachability.ArmKinematics(SUBJECT)
 Q0 = np.asarray(SUBJECT.start_posture, float)
