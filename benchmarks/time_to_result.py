@@ -13,6 +13,9 @@ paper_cold        ``absynth paper --no-report`` with an empty cache
 workspace_cold    ``absynth sweep sweeps/workspace_k_eps.toml`` with an empty cache
                   (sized for a GPU: about an hour on a 2-core CPU)
 pytest_cold       the README's test command with an empty cache, as CI runs it
+pytest_quick      the quick tier, ``pytest -m quick --modules-entered``, once to fill an
+                  empty cache (checking that it enters every module of absynth), then
+                  timed warm: what a developer waits for after an edit
 
 Each row gives the process's wall time and, where the command records them
 (``manifest.json``), the seconds spent compiling each program and running.
@@ -40,6 +43,7 @@ ROWS = (
     "paper_cold",
     "workspace_cold",
     "pytest_cold",
+    "pytest_quick",
 )
 
 
@@ -47,13 +51,13 @@ def _absynth(*args):
     return [sys.executable, "-m", "absynth", *args]
 
 
-def _run(cmd, cache, log):
+def _run(cmd, cache, log, check=True):
     env = dict(os.environ, ABSYNTH_JAX_CACHE=str(cache), PYTHONUNBUFFERED="1")
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     log.write_text(r.stdout + r.stderr)
-    if r.returncode != 0:
+    if check and r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited {r.returncode}; see {log}")
     return wall, r.stdout + r.stderr
 
@@ -101,6 +105,21 @@ def measure(rows, work: Path) -> dict:
             wall, text = _run([sys.executable, "-m", "pytest", "-q"], fresh(row), log)
             found = re.search(r"(\d+) passed", text)
             out[row] = {"wall_s": wall, "passed": int(found.group(1)) if found else None}
+        elif row == "pytest_quick":
+            cache = fresh(row)
+            quick = [sys.executable, "-m", "pytest", "-q", "-m", "quick"]
+            cold, text = _run(
+                [*quick, "--modules-entered"], cache, work / f"{row}-cold.log", check=False
+            )
+            never = re.search(r"with functions but never entered: (\[.*\])", text)
+            wall, text = _run(quick, cache, log)
+            found = re.search(r"(\d+) passed", text)
+            out[row] = {
+                "wall_s": wall,
+                "cold_wall_s": cold,
+                "passed": int(found.group(1)) if found else None,
+                "modules_never_entered": never.group(1) if never else None,
+            }
         print(f"{row}: {out[row]}", file=sys.stderr, flush=True)
     return out
 
