@@ -95,12 +95,9 @@ def pytest_configure(config):
     if config.getoption("--modules-entered"):  # from here: collection's imports count too
         sys.settrace(_tracer)
         threading.settrace(_tracer)
-    if not hasattr(config, "workerinput"):  # the controller (or the one process) starts afresh
-        os.environ.pop("ABSYNTH_PROGRAMS_DIR", None)  # (a pytest run inside a test's)
-        where = _ledger_dir(config)
-        where.mkdir(parents=True, exist_ok=True)
-        for old in where.glob("*.json"):
-            old.unlink()
+    if not hasattr(config, "workerinput"):  # the controller (or the one process): its own
+        os.environ.pop("ABSYNTH_PROGRAMS_DIR", None)  # folder (not a pytest run's around it)
+        _ledger_dir(config).mkdir(parents=True, exist_ok=True)
 
 
 def pytest_addoption(parser):

@@ -392,15 +392,16 @@ def bench(sub):
 
 def _add_placement(p):
     """Where a protocol's lanes run (jaxenv.protocol_devices)."""
-    from absynth.jaxenv import HOST_LANES, PLACEMENTS
+    from absynth.jaxenv import PLACEMENTS
 
     p.add_argument(
         "--placement",
         choices=list(PLACEMENTS),
         default="auto",
-        help=f"where the lanes run (default auto: the host's CPU for up to {HOST_LANES} "
-        "lanes, since trials run one after another and a GPU's step is launch-bound at "
-        "that size; else the accelerator)",
+        help="where the lanes run: "
+        + "; ".join(f"{name}, {what}" for name, what in PLACEMENTS.items())
+        + " (default auto: trials run one after another, and at that size a GPU's step "
+        "is launch-bound)",
     )
 
 

@@ -80,7 +80,6 @@ def _run_experiment(exp, n_subjects, run_dir, stream, devices) -> Path:
             "statistics are across subjects); omit --subjects for one"
         )
     spec = experiment_spec.population_spec(exp, n_subjects)
-    run_dir = Path(run_dir)
     n_pointings = spec.run["repetitions"]
     plan, p, cfg, manifest = experiment.start(
         exp, spec, run_dir, devices, subjects=n_subjects, pointings_per_mode=n_pointings
