@@ -133,6 +133,12 @@ def main(argv=None):
         default="auto",
         help="inertia factorisation (default: the plant's choice)",
     )
+    ap.add_argument(
+        "--dynamics",
+        choices=["chain", "mjx"],
+        default="chain",
+        help="how the plant is evaluated (SimConfig.dynamics)",
+    )
     ap.add_argument("--hlo", type=Path, default=None, help="folder for the compiled program's text")
     ap.add_argument("--out", type=Path, default=None, help="JSON file for every number")
     a = ap.parse_args(argv)
@@ -148,6 +154,7 @@ def main(argv=None):
         "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__},
         "batch": a.batch,
         "sparse_inertia": plant.mj_model.opt.jacobian == 1,
+        "dynamics": a.dynamics,
     }
 
     if not a.no_cost:
@@ -163,7 +170,7 @@ def _cost_and_profile(a, plant, out):
     # Per-step cost from two short programs, one step apart in their loop body.
     short = {}
     for u in (1, 2):
-        short[u] = tp.sweep_chunk(plant, a.batch, a.profile_duration, u)
+        short[u] = tp.sweep_chunk(plant, a.batch, a.profile_duration, u, a.dynamics)
     costs = {u: cost(mp.fn) for u, mp in short.items()}
     per = {k: (costs[2][k] - costs[1][k]) / a.batch for k in ("flops", "bytes")}
     out["per_rollout_step"] = per
@@ -200,7 +207,7 @@ def _variants(a, plant, out):
     per = out.get("per_rollout_step")
     out["variants"] = []
     for u in a.unroll:
-        mp = tp.sweep_chunk(plant, a.batch, a.duration, u)
+        mp = tp.sweep_chunk(plant, a.batch, a.duration, u, a.dynamics)
         compile_s = mp.compile_s
         run_s, runs = tp._median_time(partial(mp.fn, *mp.args), a.repeats)
         steps = a.batch * mp.cfg.steps(plant.dt)

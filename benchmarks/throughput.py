@@ -104,7 +104,7 @@ class SweepChunk(NamedTuple):
     plan: object
 
 
-def sweep_chunk(plant, n, duration, unroll=1) -> SweepChunk:
+def sweep_chunk(plant, n, duration, unroll=1, dynamics="chain") -> SweepChunk:
     """The sweep's compiled program (the batch engine's "sweep") for a chunk of ``n`` points."""
     from absynth.sim import batch
     from absynth.study.config import grid, sweep_file
@@ -112,7 +112,7 @@ def sweep_chunk(plant, n, duration, unroll=1) -> SweepChunk:
     n_k = min(n, 4)
     spec = sweep_file.loads(BENCH.format(n=max(n // n_k, 1), duration=duration, n_k=n_k))
     plan = grid.make_plan(spec, check=no_check)
-    cfg = replace(sweep_file.sim_config(spec), unroll=unroll)
+    cfg = replace(sweep_file.sim_config(spec), unroll=unroll, dynamics=dynamics)
     engine = batch.Engine(plant, cfg, log=None)
     flat = np.arange(plan.n_points)
     sc, axes = plan.scenarios(flat, plant, np.zeros(len(flat), bool))  # as a chunk of points
@@ -121,7 +121,7 @@ def sweep_chunk(plant, n, duration, unroll=1) -> SweepChunk:
     return SweepChunk(fn, args, time.perf_counter() - t0, cfg, plan)
 
 
-def time_rows(batches, duration, repeats, sparse, unroll=1):
+def time_rows(batches, duration, repeats, sparse, unroll=1, dynamics="chain"):
     """The sweep's own compiled program, at each batch size."""
     from absynth.sim import plant as plant_lib
 
@@ -129,7 +129,7 @@ def time_rows(batches, duration, repeats, sparse, unroll=1):
     rows = []
     for n in batches:
         try:
-            mp = sweep_chunk(plant, n, duration, unroll)
+            mp = sweep_chunk(plant, n, duration, unroll, dynamics)
             plan, compile_s = mp.plan, mp.compile_s
             run_s, runs = _median_time(partial(mp.fn, *mp.args), repeats)
         except Exception as e:  # "up to the largest batch that fits"
@@ -149,6 +149,7 @@ def time_rows(batches, duration, repeats, sparse, unroll=1):
                 "reaches_per_s": plan.n_points / run_s,
                 "peak_memory_bytes": _peak_memory(),
                 "sparse_inertia": plant.mj_model.opt.jacobian == 1,
+                "dynamics": dynamics,
             }
         )
         _say(
@@ -305,6 +306,12 @@ def main(argv=None):
     ap.add_argument(
         "--unroll", type=int, default=1, help="control steps per inner-scan iteration of the rows"
     )
+    ap.add_argument(
+        "--dynamics",
+        choices=["chain", "mjx"],
+        default="chain",
+        help="how the rows evaluate the plant (SimConfig.dynamics; --sparse only matters for mjx)",
+    )
     ap.add_argument("--out", type=Path, help="write everything as JSON here")
     ap.add_argument(
         "--update",
@@ -352,7 +359,7 @@ def main(argv=None):
                 f"reaches, this run is {device.device_kind!r} at {args.duration} s; "
                 "write to another file"
             )
-        keep = ["rows", "unroll", "baseline", "grad"]
+        keep = ["rows", "unroll", "dynamics", "baseline", "grad"]
         if not {"rows", "baseline"} & set(args.parts):  # else the ratio must be remeasured
             keep.append("ratio_vs_baseline")
         kept = {k: old[k] for k in keep if k in old}
@@ -371,8 +378,11 @@ def main(argv=None):
         args.batch = [2**i for i in range(top.bit_length()) if 2**i <= top]
     if "rows" in args.parts:
         sparse = SPARSE_INERTIA[args.sparse]
-        result["rows"] = time_rows(args.batch, args.duration, args.repeats, sparse, args.unroll)
+        result["rows"] = time_rows(
+            args.batch, args.duration, args.repeats, sparse, args.unroll, args.dynamics
+        )
         result["unroll"] = args.unroll
+        result["dynamics"] = args.dynamics
         result["part_dates"]["rows"] = result["date"]
         save()
     if "baseline" in args.parts:

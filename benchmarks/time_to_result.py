@@ -9,7 +9,10 @@ quickstart_cold   ``absynth sweep sweeps/quickstart.toml`` with an empty compila
                   cache (a new temporary directory)
 quickstart_warm   the same again, another ``--out``, the same cache directory
 simulate_cold     ``absynth simulate`` with an empty cache
-paper_cold        ``absynth paper --no-report`` with an empty cache
+paper_cold        ``absynth paper --no-report`` with an empty cache (its default
+                  placement: one subject's lanes on the host's CPU, see jaxenv)
+paper_accelerator_cold
+                  the same with ``--placement accelerator``: the protocol on the GPU
 workspace_cold    ``absynth sweep sweeps/workspace_k_eps.toml`` with an empty cache
                   (sized for a GPU: about an hour on a 2-core CPU)
 pytest_cold       the README's test command with an empty cache, as CI runs it
@@ -41,6 +44,7 @@ ROWS = (
     "quickstart_warm",
     "simulate_cold",
     "paper_cold",
+    "paper_accelerator_cold",
     "workspace_cold",
     "pytest_cold",
     "pytest_quick",
@@ -92,9 +96,12 @@ def measure(rows, work: Path) -> dict:
             wall, text = _run(_absynth("simulate", "--k", "1", "--C", "0,1,0,3"), fresh(row), log)
             found = re.search(r"both reaches in ([0-9.]+) s", text)
             out[row] = {"wall_s": wall, "batch_s": float(found.group(1)) if found else None}
-        elif row == "paper_cold":
+        elif row in ("paper_cold", "paper_accelerator_cold"):
             run_dir = work / row
-            wall, _ = _run(_absynth("paper", "--no-report", "--out", str(run_dir)), fresh(row), log)
+            cmd = _absynth("paper", "--no-report", "--out", str(run_dir))
+            if row == "paper_accelerator_cold":
+                cmd += ["--placement", "accelerator"]
+            wall, _ = _run(cmd, fresh(row), log)
             out[row] = {"wall_s": wall, **_timings(run_dir)}
         elif row == "workspace_cold":
             run_dir = work / row
@@ -140,7 +147,9 @@ def main(argv=None):
 
     device = jax.devices()[0]
     gpu = device.platform == "gpu"
-    rows = args.rows or [r for r in ROWS[:4]] + (["workspace_cold"] if gpu else [])
+    rows = args.rows or [r for r in ROWS[:4]] + (
+        ["paper_accelerator_cold", "workspace_cold"] if gpu else []
+    )
     slug = re.sub(r"[^a-z0-9]+", "-", device.device_kind.lower()).strip("-")
     slug = slug if gpu else f"cpu-{os.cpu_count()}core"
     path = args.out or ROOT / "benchmarks" / "results" / f"time_to_result-{slug}.json"

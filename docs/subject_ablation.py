@@ -324,9 +324,8 @@ def held_exactly(subj):
 
 def start_null_direction(plant):
     s = subject.healthy()
-    d = dynamics.evaluate(
-        plant.model, dynamics.initial_data(plant, s.start_posture, s.start_posture)
-    )
+    q0 = dynamics.initial_qpos(plant, s.start_posture, s.start_posture)
+    d = dynamics.evaluate(plant, plant.model, q0, plant.data.qvel)
     return np.asarray(subject.null_direction(dynamics.site_jacobian(plant, d, "arm_pointer")))
 
 

@@ -1,7 +1,8 @@
-"""The coupled plant's dynamics, step by step: MJX's kinematics and dynamics of ABLE
-and the arm, one explicit step, Jacobians, ABLE's gravity and mass matrix, the joint
-stops, dry friction and the cuffs' spring-dampers. Pure JAX on an ``mjx.Model`` and
-its ``mjx.Data``; the model itself is built by ``plant``."""
+"""The coupled plant's dynamics, step by step: the kinematics and dynamics of ABLE and
+the arm (closed form for their hinge chains, ``absynth.sim.chain``, or MJX's general
+stages), one explicit step, Jacobians, ABLE's gravity, the joint stops, dry friction
+and the cuffs' spring-dampers. Pure JAX on an ``mjx.Model`` (the subject's fields)
+and an evaluated ``chain.State``; the model itself is built by ``plant``."""
 
 import contextlib
 import io
@@ -15,7 +16,17 @@ with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp
     from mujoco.mjx._src import forward as mjx_forward
     from mujoco.mjx._src import smooth as mjx_smooth
 
+from absynth.sim import chain
 from absynth.sim.plant import EXO_PREFIX, GRAVITY, Layout, Plant
+
+# The two ways to evaluate the plant (``SimConfig.dynamics``); they agree to float64
+# rounding (tests/sim/test_chain.py).
+DYNAMICS = {
+    "chain": "closed form for the plant's fixed hinge chains (absynth.sim.chain): few, "
+    "fused kernels; the default",
+    "mjx": "MJX's general smooth stages (kinematics, com, crb, factor_m, com_vel, rne) "
+    "and its solve_m: any model MuJoCo can step without constraints",
+}
 
 
 def _mjx_shapes():
@@ -23,40 +34,66 @@ def _mjx_shapes():
     return jax.numpy_rank_promotion("allow")
 
 
-def evaluate(m: mjx.Model, d: mjx.Data) -> mjx.Data:
-    """Position and velocity stages at the current state (kinematics, M, bias)."""
-    with _mjx_shapes():
-        d = mjx_forward.fwd_position(m, d)
-        return mjx_forward.fwd_velocity(m, d)
+def evaluate(plant: Plant, m: mjx.Model, qpos, qvel, dynamics: str = "chain") -> chain.State:
+    """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
 
-
-def advance(m: mjx.Model, d: mjx.Data, qfrc_applied) -> mjx.Data:
-    """Finish the step from an evaluated ``d`` under the given joint forces.
-
-    Equivalent to ``mjx.step`` with ``qfrc_applied`` set, for a model with no
-    actuators and no constraint rows (which ``build_plant`` checks), but without
-    repeating the position and velocity stages the controller already used, and
-    without MJX's ``fwd_acceleration``: that also projects ``xfrc_applied`` (body
-    wrenches, always zero here) through every body's Jacobian, work XLA cannot
-    drop because it does not know the zeros (benchmarks/NOTES.md, v5).
+    ``m`` is the subject's model (``plant.subject_model``). With ``"mjx"`` the
+    state also keeps MJX's ``Data`` (``State.data``), which ``advance`` factorises.
     """
+    if dynamics == "chain":
+        return chain.evaluate(m, plant.topology, qpos, qvel)
+    if dynamics != "mjx":
+        raise ValueError(f"dynamics {dynamics!r}: allowed are {', '.join(DYNAMICS)}")
+    with _mjx_shapes():
+        d = mjx_forward.fwd_position(m, plant.data.replace(qpos=qpos, qvel=qvel))
+        d = mjx_forward.fwd_velocity(m, d)
+        M = mjx.full_m(m, d)
+    return chain.State(
+        qpos=d.qpos,
+        qvel=d.qvel,
+        xpos=d.xpos,
+        xipos=d.xipos,
+        xaxis=d.xaxis,
+        xanchor=d.xanchor,
+        site_xpos=d.site_xpos,
+        site_xmat=d.site_xmat,
+        qM=M,
+        qfrc_bias=d.qfrc_bias,
+        qfrc_passive=d.qfrc_passive,
+        data=d,
+    )
+
+
+def advance(plant: Plant, m: mjx.Model, s: chain.State, qfrc_applied):
+    """One semi-implicit Euler step from an evaluated state: ``(qpos, qvel)`` next.
+
+    Equivalent to ``mujoco.mj_step`` with ``qfrc_applied`` set, for a model with no
+    actuators and no constraint rows (which ``build_plant`` checks), without
+    repeating the position and velocity stages the controller already used. The
+    MJX path skips MJX's ``fwd_acceleration``: that also projects ``xfrc_applied``
+    (body wrenches, always zero here) through every body's Jacobian, work XLA
+    cannot drop because it does not know the zeros (benchmarks/NOTES.md, v5).
+    """
+    if s.data is None:
+        return chain.euler(s, chain.acceleration(plant.topology, s, qfrc_applied), m.opt.timestep)
+    d = s.data
     qfrc_smooth = d.qfrc_passive - d.qfrc_bias + qfrc_applied
     with _mjx_shapes():
         qacc = mjx_smooth.solve_m(m, d, qfrc_smooth)
         d = d.replace(
             qfrc_applied=qfrc_applied, qfrc_smooth=qfrc_smooth, qacc_smooth=qacc, qacc=qacc
         )
-        return mjx_forward.euler(m, d)
+        d = mjx_forward.euler(m, d)
+    return d.qpos, d.qvel
 
 
-def initial_data(plant: Plant, q_exo, q_arm) -> mjx.Data:
-    """Data at rest with the exo at ``q_exo`` and the arm at ``q_arm`` (seed order)."""
-    d, lay = plant.data, plant.layout
-    qpos = d.qpos.at[lay.exo_qpos].set(q_exo).at[lay.arm_qpos].set(q_arm)
-    return d.replace(qpos=qpos)
+def initial_qpos(plant: Plant, q_exo, q_arm) -> jax.Array:
+    """(nq,) joint positions with the exo at ``q_exo`` and the arm at ``q_arm`` (seed order)."""
+    lay = plant.layout
+    return plant.data.qpos.at[lay.exo_qpos].set(q_exo).at[lay.arm_qpos].set(q_arm)
 
 
-def hinge_jacobian(d: mjx.Data, joints: np.ndarray, moves: np.ndarray, point) -> jax.Array:
+def hinge_jacobian(d: chain.State, joints: np.ndarray, moves: np.ndarray, point) -> jax.Array:
     """(3, 4) translational Jacobian of a world point w.r.t. four hinges.
 
     Args:
@@ -70,7 +107,7 @@ def hinge_jacobian(d: mjx.Data, joints: np.ndarray, moves: np.ndarray, point) ->
     return columns.T
 
 
-def site_jacobian(plant: Plant, d: mjx.Data, site: str, point=None) -> jax.Array:
+def site_jacobian(plant: Plant, d: chain.State, site: str, point=None) -> jax.Array:
     """(3, 4) Jacobian of a site (or of ``point`` fixed to the site's body)."""
     lay = plant.layout
     joints = lay.exo_jnt if site.startswith(EXO_PREFIX) else lay.arm_jnt
@@ -78,7 +115,7 @@ def site_jacobian(plant: Plant, d: mjx.Data, site: str, point=None) -> jax.Array
     return hinge_jacobian(d, joints, lay.site_joints[site], p)
 
 
-def exo_gravity_torque(m: mjx.Model, d: mjx.Data, layout: Layout) -> jax.Array:
+def exo_gravity_torque(m: mjx.Model, d: chain.State, layout: Layout) -> jax.Array:
     """(4,) generalised gravity force on the exo joints, seed order [N m].
 
     The torque gravity exerts; a compensation applies its negative.
@@ -88,12 +125,6 @@ def exo_gravity_torque(m: mjx.Model, d: mjx.Data, layout: Layout) -> jax.Array:
     lever = d.xipos[None, :, :] - anchors[:, None, :]  # (4, nbody, 3)
     moment = jnp.cross(lever, weight[None]) * jnp.asarray(layout.exo_gravity_mask)[..., None]
     return jnp.einsum("jk,jk->j", axes, moment.sum(axis=1))
-
-
-def mass_matrix(m: mjx.Model, d: mjx.Data) -> jax.Array:
-    """(nv, nv) joint-space inertia of an evaluated ``d`` (armature included)."""
-    with _mjx_shapes():
-        return mjx.full_m(m, d)
 
 
 def soft_limit_torque(q, lower, upper, stiffness, width):

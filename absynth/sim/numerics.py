@@ -8,6 +8,7 @@ value and the gradient finite.
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def safe_div(num, den, fill=0.0):
@@ -44,7 +45,7 @@ def spd_solve(A, b):
     An unrolled Cholesky factorisation in plain array ops: on a GPU this fuses
     with its neighbours instead of calling a batched LAPACK kernel per step.
     """
-    n = A.shape[-1]
+    n = len(b)  # A: anything indexed as A[i, j]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
         s = A[j, j] - sum(L[j][k] ** 2 for k in range(j))
@@ -58,3 +59,33 @@ def spd_solve(A, b):
     for i in reversed(range(n)):
         x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
     return jnp.stack(x)
+
+
+def materialise(tree):
+    """``tree`` unchanged in value, computed once into memory, read by every consumer.
+
+    XLA fuses a cheap producer into each of its consumers and evaluates it per
+    output element, so a chain of scalar arithmetic read by many outputs (the
+    joint-space inertia's entries from one set of frames) is recomputed in each;
+    ``lax.optimization_barrier`` does not stop that, since XLA removes barriers
+    before fusing. A reduction ends a fusion: the leaves, stacked, are summed with
+    a zero XLA cannot fold (``0 * x`` is NaN for an infinite ``x``), so they are
+    written once. The values are those of ``tree`` for every finite leaf.
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    traced = [i for i, x in enumerate(leaves) if not isinstance(x, float)]  # floats: constants
+    out = list(leaves)
+    if all(np.ndim(leaves[i]) == 0 for i in traced):  # scalars: one stack, no reshapes
+        flat = jnp.stack([leaves[i] for i in traced])
+        flat = jnp.stack([flat, 0.0 * flat]).sum(axis=0)
+        for k, i in enumerate(traced):
+            out[i] = flat[k]
+        return jax.tree_util.tree_unflatten(treedef, out)
+    flat = jnp.concatenate([jnp.ravel(leaves[i]) for i in traced])
+    flat = jnp.stack([flat, 0.0 * flat]).sum(axis=0)
+    start = 0
+    for i in traced:
+        size = int(np.prod(np.shape(leaves[i])))
+        out[i] = flat[start : start + size].reshape(np.shape(leaves[i]))
+        start += size
+    return jax.tree_util.tree_unflatten(treedef, out)

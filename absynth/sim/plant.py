@@ -1,4 +1,4 @@
-"""The plant: ABLE and a human arm, composed per subject, stepped by MJX.
+"""The plant: ABLE and a human arm, composed per subject, put on the device by MJX.
 
 ``models/able.xml`` (the exoskeleton) and ``models/arm.xml`` (the arm template)
 are composed with ``mujoco.MjSpec``: the arm is attached at ABLE's shoulder
@@ -8,7 +8,9 @@ Two kinematic trees result, coupled only by the cuffs: 3-D translational
 spring-dampers between an exo site and an arm site (rotations passive, as ABLE's
 passive fixation DOFs make them). The cuff force is the simulated F/T reading.
 
-Sweeping a subject does not recompile: ``subject_model`` writes the same
+The rollout steps it with ``absynth.sim.chain`` (closed form for its two hinge
+chains, from the static ``Topology`` read here) or with MJX's general stages
+(``SimConfig.dynamics``). Sweeping a subject does not recompile: ``subject_model`` writes the same
 per-subject numbers into the fields of the template ``mjx.Model`` inside the
 traced rollout, so a vmapped batch of subjects is a batch of model fields.
 
@@ -31,7 +33,7 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp is absent
     from mujoco import mjx
 
-from absynth.sim import anthropometry
+from absynth.sim import anthropometry, chain
 from absynth.sim.params import Info, check_table
 
 PAPER_JOINTS = ("abduction", "rotation", "flexion", "elbow")
@@ -250,6 +252,7 @@ class Plant:
     model: mjx.Model
     data: mjx.Data  # at rest at q = 0, the template every rollout starts from
     layout: Layout
+    topology: chain.Topology  # the static tree the closed-form dynamics walks
     exo_range: np.ndarray  # (4, 2) mechanical stops, seed order [rad]
     arm_range: np.ndarray  # (4, 2) anatomical range, seed order [rad]
     defaults: PlantParams
@@ -264,7 +267,8 @@ def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
 
     Args:
       dt: control and integration period [s].
-      sparse_inertia: factorise the joint-space inertia sparsely. MJX's sparse
+      sparse_inertia: with ``SimConfig.dynamics = "mjx"``, factorise the joint-space
+        inertia sparsely (the chain dynamics factorises each tree itself). MJX's sparse
         path is index arithmetic that fuses; its dense path calls a batched
         Cholesky kernel per step. Default (None): sparse on a GPU, dense on a
         CPU, where the dense LAPACK call is the faster (benchmarks/NOTES.md).
@@ -308,6 +312,7 @@ def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
         model=mjx.put_model(mj_model, device=device, impl="jax"),
         data=mjx.make_data(mj_model, device=device, impl="jax"),
         layout=layout,
+        topology=chain.Topology.of(mj_model),
         exo_range=mj_model.jnt_range[layout.exo_jnt].copy(),
         arm_range=mj_model.jnt_range[layout.arm_jnt].copy(),
         defaults=defaults,
@@ -381,9 +386,3 @@ def _subtree_mass(m: mjx.Model, body_mass):
     for child in range(m.nbody - 1, 0, -1):  # children have larger ids than parents
         total = total.at[parent[child]].add(total[child])
     return total
-
-
-# --- stepping ---------------------------------------------------------------
-
-
-# --- kinematic quantities ---------------------------------------------------

@@ -55,7 +55,7 @@ from absynth.sim.types import Outcome, ReachSums, Scenario, SimConfig
 
 
 class _Carry(NamedTuple):
-    qpos: jax.Array  # the physical state; everything else in mjx.Data is derived
+    qpos: jax.Array  # the physical state; everything in chain.State is derived from it
     qvel: jax.Array
     estimator: exo_loop.Estimator
     subject: motor.SubjectState
@@ -84,7 +84,7 @@ class _Reach(NamedTuple):
     """Per-rollout constants, computed once before the scan."""
 
     model: object  # the subject's mjx.Model
-    d0: object  # mjx.Data at the start posture
+    d0: object  # the evaluated chain.State at the start posture
     P: jax.Array  # (4, 4) projector of the field's C
     cuff_rest: tuple  # per cuff: (3,) arm site offset in the exo site's frame at the start [m]
     start: jax.Array  # (3,) start point [m]
@@ -107,7 +107,9 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
         sp.joint_damping * jnp.ones(4),
     )
     q0 = sp.start_posture
-    d0 = dynamics.evaluate(m, dynamics.initial_data(plant, q0, q0))
+    d0 = dynamics.evaluate(
+        plant, m, dynamics.initial_qpos(plant, q0, q0), plant.data.qvel, cfg.dynamics
+    )
     # Cuffs are strapped at the start posture, so a misaligned shoulder pre-loads nothing.
     rest = tuple(
         d0.site_xmat[lay.site[e]].T @ (d0.site_xpos[lay.site[a]] - d0.site_xpos[lay.site[e]])
@@ -184,7 +186,7 @@ def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
 def _arm_state(plant: Plant, r: _Reach, d) -> motor.ArmState:
     """What the subject's controller acts on: its arm's state, Jacobian and inertia."""
     lay = plant.layout
-    M = dynamics.mass_matrix(r.model, d)
+    M = d.qM
     return motor.ArmState(
         q=d.qpos[lay.arm_qpos],
         qdot=d.qvel[lay.arm_dof],
@@ -204,8 +206,7 @@ def _integrate(plant: Plant, r: _Reach, d, c: "_Carry", tau_exo, tau_arm, cfg: S
     """
     lay = plant.layout
     qfrc = jnp.zeros(lay.nv, d.qpos.dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
-    d_next = dynamics.advance(r.model, d, qfrc)
-    qpos, qvel = d_next.qpos, d_next.qvel
+    qpos, qvel = dynamics.advance(plant, r.model, d, qfrc)
     bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
         jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
     )
@@ -221,7 +222,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
     r = _reach(plant, cfg, sc)
 
     def control_step(c: _Carry, _):
-        d = dynamics.evaluate(r.model, plant.data.replace(qpos=c.qpos, qvel=c.qvel))
+        d = dynamics.evaluate(plant, r.model, c.qpos, c.qvel, cfg.dynamics)
         t = c.step * dt
         ended = (c.sums.phase_end >= 0) & (t >= c.sums.phase_end + cfg.reach_margin)
         in_reach = ~ended & ~c.sums.diverged

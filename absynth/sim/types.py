@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from absynth.sim.controller import FieldParams
+from absynth.sim.dynamics import DYNAMICS
 from absynth.sim.learning import LearnerState
 from absynth.sim.params import Info
 from absynth.sim.plant import PlantParams
@@ -41,6 +42,9 @@ class SimConfig:
       max_joint_speed: joint speed beyond which a rollout is diverged [rad/s].
       unroll: control steps per iteration of the inner scan (speed only: the
         same arithmetic, so the same results; see benchmarks/NOTES.md).
+      dynamics: how the plant is evaluated, ``"chain"`` (closed form for its hinge
+        chains, the default) or ``"mjx"`` (MJX's general stages); the two agree to
+        rounding (``absynth.sim.dynamics.DYNAMICS``, benchmarks/NOTES.md).
     """
 
     duration: float = 2.0
@@ -53,6 +57,14 @@ class SimConfig:
     speed_threshold: float = 0.05
     max_joint_speed: float = 50.0
     unroll: int = 1
+    dynamics: str = "chain"
+
+    def __post_init__(self):
+        if self.dynamics not in DYNAMICS:
+            raise ValueError(
+                f"SimConfig.dynamics {self.dynamics!r}: allowed are "
+                + "; ".join(f"{k!r} ({v})" for k, v in DYNAMICS.items())
+            )
 
     def steps(self, dt: float) -> int:
         n = round(self.duration / dt)

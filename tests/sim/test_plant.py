@@ -1,4 +1,4 @@
-"""The plant: composition per subject, MJX against MuJoCo C, kinematic helpers."""
+"""The plant: composition per subject, its step against MuJoCo C, kinematic helpers."""
 
 import jax
 import jax.numpy as jnp
@@ -9,8 +9,8 @@ import pytest
 from absynth.sim import anthropometry, dynamics
 from absynth.sim import plant as plant_lib
 
-# MJX (float64) against MuJoCo C after a few hundred steps from the same state.
-MJX_VS_C_ATOL = 1e-8
+# absynth's step (float64, either dynamics) against MuJoCo C after a few hundred steps.
+STEP_VS_C_ATOL = 1e-8
 # Fields written by MjSpec and by subject_model are the same numbers.
 FIELD_ATOL = 1e-12
 
@@ -99,8 +99,9 @@ def test_arm_template_holds_de_leva_for_the_nominal_subject():
     np.testing.assert_allclose(-spec.body("hand").pos[2], seg.length[1], rtol=1e-3)
 
 
-def test_mjx_steps_like_mujoco_c(plant64, composed):
-    """Same state, same applied joint forces, 300 steps: MJX (absynth's split step) == C."""
+@pytest.mark.parametrize("dyn", sorted(dynamics.DYNAMICS))
+def test_steps_like_mujoco_c(plant64, composed, dyn):
+    """Same state, same applied joint forces, 300 steps: absynth's split step == C."""
     rng = np.random.default_rng(1)
     qpos = rng.uniform(-0.5, 0.5, composed.nq) + np.r_[0.4, -0.2, -0.4, 1.6, 0.4, -0.2, -0.4, 1.6]
     qvel = rng.normal(scale=0.5, size=composed.nv)
@@ -114,19 +115,16 @@ def test_mjx_steps_like_mujoco_c(plant64, composed):
 
     with jax.enable_x64(True):
         m = _subject_model(plant64)
-        dx = dynamics.initial_data(plant64, np.zeros(4), np.zeros(4)).replace(
-            qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel)
+
+        def step(x, _):
+            s = dynamics.evaluate(plant64, m, *x, dynamics=dyn)
+            return dynamics.advance(plant64, m, s, jnp.asarray(qfrc)), None
+
+        x, _ = jax.jit(lambda x: jax.lax.scan(step, x, None, length=steps))(
+            (jnp.asarray(qpos), jnp.asarray(qvel))
         )
-
-        def step(dx, _):
-            dx = dynamics.evaluate(m, dx)
-            return dynamics.advance(m, dx, jnp.asarray(qfrc)), None
-
-        dx, _ = jax.jit(lambda dx: jax.lax.scan(step, dx, None, length=steps))(dx)
-    np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=MJX_VS_C_ATOL, err_msg="qpos")
-    np.testing.assert_allclose(
-        np.asarray(dx.qvel), d.qvel, atol=MJX_VS_C_ATOL * 100, err_msg="qvel"
-    )
+    np.testing.assert_allclose(np.asarray(x[0]), d.qpos, atol=STEP_VS_C_ATOL, err_msg="qpos")
+    np.testing.assert_allclose(np.asarray(x[1]), d.qvel, atol=STEP_VS_C_ATOL * 100, err_msg="qvel")
 
 
 def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
@@ -141,10 +139,9 @@ def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
     point = d.site_xpos[sid] + d.site_xmat[sid].reshape(3, 3) @ np.array([0.01, -0.02, 0.005])
     sites = ("exo_cuff_upper", "exo_cuff_wrist", "arm_cuff_upper", "arm_pointer")
 
-    @jax.jit  # one program, not MJX op by op
+    @jax.jit  # one program, not op by op
     def kinematics(m, qpos, point):
-        d0 = dynamics.initial_data(plant64, np.zeros(4), np.zeros(4))
-        dx = dynamics.evaluate(m, d0.replace(qpos=qpos))
+        dx = dynamics.evaluate(plant64, m, qpos, jnp.zeros_like(qpos))
         jacobians = {site: dynamics.site_jacobian(plant64, dx, site) for site in sites}
         off_site = dynamics.site_jacobian(plant64, dx, "exo_cuff_wrist", point)
         return dynamics.exo_gravity_torque(m, dx, lay), jacobians, off_site

@@ -193,8 +193,9 @@ def _short(v):
 
 def estimate_bytes_per_rollout(plant, cfg, traced=False) -> int:
     """Rough device memory of one rollout in a batch (carry, paths, traces, temporaries)."""
-    d = dynamics.initial_data(plant, np.zeros(4), np.zeros(4))
-    carry = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(d))
+    q0 = dynamics.initial_qpos(plant, np.zeros(4), np.zeros(4))
+    state = jax.eval_shape(lambda: dynamics.evaluate(plant, plant.model, q0, q0, cfg.dynamics))
+    carry = sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(state))
     samples = cfg.steps(plant.dt) // cfg.decimation
     per_sample = 3 + (TRACE_FLOATS if traced else 0)
     return int(4 * carry + 3 * samples * per_sample * 4)

@@ -1,0 +1,426 @@
+"""Rigid-body dynamics of a plant of hinge chains, in closed form for its fixed tree.
+
+ABLE and the arm are two trees of eight hinges and seven bodies. MJX's smooth
+stages handle any MuJoCo model: they walk the tree level by level with gathers,
+in 6-D spatial algebra, and they are ~60 % of the compiled rollout and most of a
+GPU step's ~170 kernels (benchmarks/NOTES.md). Here the same quantities come from
+the tree's static structure (numpy masks, read once from the ``mujoco.MjModel``)
+and the model's traced fields (``mjx.Model``: per-subject lengths, masses,
+inertias): forward kinematics as a product of rotations down each chain, each
+body's Jacobians from its ancestors' hinge axes, then
+
+* ``M = sum_b m_b Jv_b' Jv_b + Jw_b' I_b Jw_b + diag(armature)``,
+* ``qfrc_bias = sum_b Jv_b' m_b (a_b - g) + Jw_b' (I_b alpha_b + w_b x I_b w_b)``,
+
+with ``a_b``, ``alpha_b`` the accelerations at ``qacc = 0`` (the Jacobians' time
+derivatives times ``qdot``). The arithmetic is elementwise over (body, dof) arrays,
+so XLA fuses it into a few kernels. ``tests/sim/test_chain.py`` holds it to MJX and
+to MuJoCo C in float64: the same positions, frames, inertia, bias forces and steps.
+
+Only what such a plant has is supported (``Topology.of`` says so otherwise):
+hinge joints, no actuators, constraints or tendons; joint springs and damping are
+the passive forces; gravity is the model's.
+"""
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from absynth.sim.numerics import materialise, spd_solve
+
+
+@dataclass(frozen=True)
+class Topology:
+    """The static tree of a hinge-only model (numpy, never traced)."""
+
+    parent: np.ndarray  # (nbody,) parent body id
+    body_joints: tuple  # per body: its joint ids, in MuJoCo's order
+    moves: np.ndarray  # (nbody, nv) float: dof j moves body b (j in b or an ancestor)
+    frame_moves: np.ndarray  # (nv, nv) float: dof i moves dof j's axis and anchor
+    levels: tuple  # the moving bodies by depth in the tree: level 1 first
+    site_body: np.ndarray  # (nsite,) body of each site
+    trees: tuple  # per kinematic tree: its dofs (M is block diagonal over trees)
+    # The constant geometry (what plant.subject_model never writes), as Python floats:
+    jnt_axis: tuple  # per joint: its axis in its body's frame
+    jnt_pos: tuple  # per joint: its anchor in its body's frame [m]
+    qpos0: tuple  # per joint: the reference position [rad]
+    body_rot: tuple  # per body: the rotation of its frame in its parent's
+    inertia_rot: tuple  # per body: the rotation of its principal axes of inertia
+    site_rot: tuple  # per site: the rotation of its frame in its body's
+
+    @staticmethod
+    def of(m: mujoco.MjModel) -> "Topology":
+        hinge = mujoco.mjtJoint.mjJNT_HINGE
+        if m.njnt and (m.jnt_type != hinge).any():
+            kinds = sorted({mujoco.mjtJoint(t).name for t in m.jnt_type if t != hinge})
+            raise ValueError(f"chain dynamics supports hinge joints only; the model has {kinds}")
+        if m.nu or m.neq or m.ntendon:
+            raise ValueError("chain dynamics supports no actuators, equalities or tendons")
+        if m.nq != m.nv or m.njnt != m.nv:
+            raise ValueError(f"chain dynamics needs one dof per joint (nq {m.nq}, nv {m.nv})")
+        if m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER or not (
+            m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+        ):
+            raise ValueError("chain dynamics steps as MuJoCo's Euler with eulerdamp disabled")
+        if m.jnt_limited.any() or m.dof_frictionloss.any():
+            raise ValueError("chain dynamics has no constraint rows: no limits, no frictionloss")
+        dof_body = m.jnt_bodyid[np.argsort(m.jnt_dofadr)]
+
+        def ancestors_or_self(b):
+            out = []
+            while b > 0:
+                out.append(b)
+                b = m.body_parentid[b]
+            return set(out)
+
+        moves = np.array(
+            [[dof_body[j] in ancestors_or_self(b) for j in range(m.nv)] for b in range(m.nbody)]
+        )
+        # Dof i moves dof j's frame when i's body is a strict ancestor of j's, or i comes
+        # earlier in the same body (MuJoCo applies a body's joints in order).
+        frame_moves = np.array(
+            [
+                [
+                    (dof_body[i] in ancestors_or_self(m.body_parentid[dof_body[j]]))
+                    or (dof_body[i] == dof_body[j] and i < j)
+                    for i in range(m.nv)
+                ]
+                for j in range(m.nv)
+            ]
+        )
+        depth = [0] * m.nbody
+        for b in range(1, m.nbody):  # MuJoCo numbers a parent before its children
+            depth[b] = depth[m.body_parentid[b]] + 1
+        levels = tuple(
+            tuple(b for b in range(1, m.nbody) if depth[b] == d) for d in range(1, max(depth) + 1)
+        )
+        trees = tuple(
+            tuple(int(i) for i in np.flatnonzero(m.dof_treeid == t))
+            for t in np.unique(m.dof_treeid)
+        )
+        return Topology(
+            parent=m.body_parentid.copy(),
+            body_joints=tuple(
+                tuple(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]))
+                for b in range(m.nbody)
+            ),
+            levels=levels,
+            moves=moves.astype(float),
+            frame_moves=frame_moves.astype(float),
+            site_body=m.site_bodyid.copy(),
+            trees=trees,
+            jnt_axis=tuple(_constant_vector(x) for x in m.jnt_axis),
+            jnt_pos=tuple(_constant_vector(x) for x in m.jnt_pos),
+            qpos0=_constant_vector(m.qpos0),
+            body_rot=tuple(_constant_rotation(x) for x in m.body_quat),
+            inertia_rot=tuple(_constant_rotation(x) for x in m.body_iquat),
+            site_rot=tuple(_constant_rotation(x) for x in m.site_quat),
+        )
+
+
+class State(NamedTuple):
+    """An evaluated state: what the control loop reads (MuJoCo's names and units)."""
+
+    qpos: jax.Array  # (nq,) [rad]
+    qvel: jax.Array  # (nv,) [rad/s]
+    xpos: jax.Array  # (nbody, 3) body frame origins [m]
+    xipos: jax.Array  # (nbody, 3) centres of mass [m]
+    xaxis: jax.Array  # (njnt, 3) hinge axes, world
+    xanchor: jax.Array  # (njnt, 3) hinge anchors, world [m]
+    site_xpos: jax.Array  # (nsite, 3) [m]
+    site_xmat: jax.Array  # (nsite, 3, 3)
+    qM: jax.Array  # (nv, nv) joint-space inertia, armature included [kg m^2]
+    qfrc_bias: jax.Array  # (nv,) gravity, Coriolis and centrifugal forces [N m]
+    qfrc_passive: jax.Array  # (nv,) joint springs and damping [N m]
+    data: object = None  # MJX's Data where MJX evaluated it (dynamics "mjx"), which it factorises
+
+
+# --- small vectors and rotations, written out --------------------------------
+# A 3-vector is a tuple of three scalars and a rotation a tuple of three rows:
+# every operation is then elementwise on (batch,) arrays, with no reduction, no
+# stacking or slicing of tiny axes (which a batch turns into transposes). A scalar
+# is a JAX array or, for the model's constant geometry (hinge axes, frame
+# rotations), a Python float: products with a constant 0 or 1 are dropped while
+# tracing, so the program holds only the tree's non-zero terms.
+
+
+def _is(x, value):
+    return isinstance(x, float) and x == value
+
+
+def _times(a, b):
+    if _is(a, 0.0) or _is(b, 0.0):
+        return 0.0
+    if _is(a, 1.0):
+        return b
+    if _is(b, 1.0):
+        return a
+    if _is(a, -1.0):
+        return -b
+    if _is(b, -1.0):
+        return -a
+    return a * b
+
+
+def _plus(a, b):
+    if _is(a, 0.0):
+        return b
+    if _is(b, 0.0):
+        return a
+    return a + b
+
+
+def _minus(a, b):
+    if _is(b, 0.0):
+        return a
+    if _is(a, 0.0):
+        return -b
+    return a - b
+
+
+def _vec(x):
+    return (x[0], x[1], x[2])
+
+
+def _add(a, b):
+    return tuple(_plus(x, y) for x, y in zip(a, b))
+
+
+def _sub(a, b):
+    return tuple(_minus(x, y) for x, y in zip(a, b))
+
+
+def _scale(a, s):
+    return tuple(_times(x, s) for x in a)
+
+
+def _dot(a, b):
+    return _plus(_plus(_times(a[0], b[0]), _times(a[1], b[1])), _times(a[2], b[2]))
+
+
+def _cross(a, b):
+    return (
+        _minus(_times(a[1], b[2]), _times(a[2], b[1])),
+        _minus(_times(a[2], b[0]), _times(a[0], b[2])),
+        _minus(_times(a[0], b[1]), _times(a[1], b[0])),
+    )
+
+
+def _sum(vectors):
+    out = (0.0, 0.0, 0.0)
+    for v in vectors:
+        out = _add(out, v)
+    return out
+
+
+def _mul_diag(a, d):
+    return tuple(_times(x, y) for x, y in zip(a, d))
+
+
+def _apply(R, v):
+    return (_dot(R[0], v), _dot(R[1], v), _dot(R[2], v))
+
+
+def _transpose(R):
+    return tuple(zip(*R))
+
+
+def _mul(A, B):
+    Bt = _transpose(B)
+    return tuple(tuple(_dot(row, col) for col in Bt) for row in A)
+
+
+def _constant_rotation(quat):
+    """A unit quaternion's rotation as Python floats (exact 0 and 1 where they are)."""
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, np.asarray(quat, float) / np.linalg.norm(quat))
+    R[np.abs(R) < 1e-15] = 0.0
+    return tuple(tuple(float(e) for e in row) for row in R.reshape(3, 3))
+
+
+def _constant_vector(x):
+    return tuple(float(e) for e in x)
+
+
+def _rotation(axis, c, s):
+    """Rodrigues: the rotation about the unit ``axis`` by the angle of cosine ``c``, sine ``s``."""
+    x, y, z = axis
+    t = 1.0 - c
+    return (
+        (
+            _plus(c, _times(t, x * x)),
+            _minus(_times(t, x * y), _times(s, z)),
+            _plus(_times(t, x * z), _times(s, y)),
+        ),
+        (
+            _plus(_times(t, x * y), _times(s, z)),
+            _plus(c, _times(t, y * y)),
+            _minus(_times(t, y * z), _times(s, x)),
+        ),
+        (
+            _minus(_times(t, x * z), _times(s, y)),
+            _plus(_times(t, y * z), _times(s, x)),
+            _plus(c, _times(t, z * z)),
+        ),
+    )
+
+
+def _array(v, dtype):
+    return jnp.stack([jnp.asarray(e, dtype) for e in v])
+
+
+def _matrix(R, dtype):
+    return jnp.stack([_array(row, dtype) for row in R])
+
+
+# --- the stages -------------------------------------------------------------
+
+
+def evaluate(m, topo: Topology, qpos, qvel) -> State:
+    """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
+
+    ``m`` is the (per-subject) ``mjx.Model``: its lengths, masses, inertias, sites,
+    armature, damping and gravity are read from it (traced, so a batch of subjects is
+    a batch of fields); the constant geometry (axes, frame rotations) from ``topo``.
+    """
+    nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
+    qd = [qvel[j] for j in range(nv)]
+    # XLA fuses cheap arithmetic into every consumer and evaluates it per output
+    # element, so each stage's results are materialised (``numerics.materialise``)
+    # before the next reads them; else every entry of M would recompute the frames
+    # (measured on a CPU: 20x slower than MJX). One materialisation per tree level.
+    q = jnp.stack([qpos[j] - topo.qpos0[j] for j in range(nv)])
+    cos, sin = materialise((jnp.cos(q), jnp.sin(q)))
+    # Forward kinematics down each chain, a tree level at a time: frames, hinge axes
+    # and anchors (MuJoCo's order: a body's joints rotate its frame one after another
+    # about their anchors).
+    xpos = {0: (0.0, 0.0, 0.0)}
+    xmat = {0: ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))}
+    xaxis, xanchor = {}, {}
+    for level in topo.levels:
+        frames = {}
+        for b in level:
+            p = topo.parent[b]
+            pos = _add(xpos[p], _apply(xmat[p], _vec(m.body_pos[b])))
+            R = _mul(xmat[p], topo.body_rot[b])
+            joints = {}
+            for j in topo.body_joints[b]:
+                axis, offset = topo.jnt_axis[j], topo.jnt_pos[j]
+                anchor = _add(pos, _apply(R, offset))
+                joints[j] = (_apply(R, axis), anchor)
+                R = _mul(R, _rotation(axis, cos[j], sin[j]))
+                pos = _sub(anchor, _apply(R, offset))
+            frames[b] = (pos, R, joints)
+        for b, (pos, R, joints) in materialise(frames).items():
+            xpos[b], xmat[b] = pos, R
+            for j, (axis, anchor) in joints.items():
+                xaxis[j], xanchor[j] = axis, anchor
+    xipos = {b: _add(xpos[b], _apply(xmat[b], _vec(m.body_ipos[b]))) for b in xpos}
+    site_xpos, site_xmat = [], []
+    for i, b in enumerate(topo.site_body):
+        site_xpos.append(_add(xpos[b], _apply(xmat[b], _vec(m.site_pos[i]))))
+        site_xmat.append(_mul(xmat[b], topo.site_rot[i]))
+
+    # Each hinge's frame: its angular velocity (the dofs before it), the axis's rate
+    # and the anchor's velocity.
+    axis_dot, anchor_vel = [], []
+    for j in range(nv):
+        before = [i for i in range(nv) if topo.frame_moves[j, i]]
+        w_frame = _sum([_scale(xaxis[i], qd[i]) for i in before])
+        axis_dot.append(_cross(w_frame, xaxis[j]))
+        anchor_vel.append(
+            _sum([_scale(_cross(xaxis[i], _sub(xanchor[j], xanchor[i])), qd[i]) for i in before])
+        )
+
+    # Body by body: Jacobians at the centre of mass, velocities, accelerations at
+    # qacc = 0, the world inertia, the Newton-Euler force and torque at qacc = 0.
+    gravity = _vec(jnp.asarray(m.opt.gravity, dtype))
+    bodies = {}
+    for b in range(1, nbody):
+        dofs = [j for j in range(nv) if topo.moves[b, j]]
+        if not dofs:
+            continue
+        lever = {j: _sub(xipos[b], xanchor[j]) for j in dofs}
+        Jv = {j: _cross(xaxis[j], lever[j]) for j in dofs}
+        v = _sum([_scale(Jv[j], qd[j]) for j in dofs])
+        w = _sum([_scale(xaxis[j], qd[j]) for j in dofs])
+        a = _sum(
+            [
+                _scale(
+                    _add(_cross(axis_dot[j], lever[j]), _cross(xaxis[j], _sub(v, anchor_vel[j]))),
+                    qd[j],
+                )
+                for j in dofs
+            ]
+        )
+        alpha = _sum([_scale(axis_dot[j], qd[j]) for j in dofs])
+        Ri = _mul(xmat[b], topo.inertia_rot[b])
+        diag = _vec(m.body_inertia[b])
+        inertia = _mul(tuple(_mul_diag(r, diag) for r in Ri), _transpose(Ri))
+        force = _scale(_sub(a, gravity), m.body_mass[b])
+        torque = _add(_apply(inertia, alpha), _cross(w, _apply(inertia, w)))
+        I_axis = {j: _apply(inertia, xaxis[j]) for j in dofs}
+        bodies[b] = (Jv, I_axis, force, torque)
+    bodies = materialise(bodies)
+
+    # What each body adds to M and to the bias forces.
+    M = {(i, i): m.dof_armature[i] for i in range(nv)}
+    bias = [0.0] * nv
+    for b, (Jv, I_axis, force, torque) in bodies.items():
+        mass = m.body_mass[b]
+        for j in Jv:
+            bias[j] = _plus(bias[j], _plus(_dot(Jv[j], force), _dot(xaxis[j], torque)))
+            for i in Jv:
+                if i <= j:
+                    term = _plus(_times(mass, _dot(Jv[i], Jv[j])), _dot(xaxis[i], I_axis[j]))
+                    M[i, j] = _plus(M[i, j], term) if (i, j) in M else term
+    qM = jnp.stack(
+        [_array([M.get((min(i, j), max(i, j)), 0.0) for j in range(nv)], dtype) for i in range(nv)]
+    )
+    passive = -m.dof_damping * qvel - m.jnt_stiffness * (qpos - m.qpos_spring)
+    return State(
+        qpos=qpos,
+        qvel=qvel,
+        xpos=jnp.stack([_array(xpos[b], dtype) for b in range(nbody)]),
+        xipos=jnp.stack([_array(xipos[b], dtype) for b in range(nbody)]),
+        xaxis=jnp.stack([_array(xaxis[j], dtype) for j in range(nv)]),
+        xanchor=jnp.stack([_array(xanchor[j], dtype) for j in range(nv)]),
+        site_xpos=jnp.stack([_array(x, dtype) for x in site_xpos]),
+        site_xmat=jnp.stack([_matrix(R, dtype) for R in site_xmat]),
+        qM=qM,
+        qfrc_bias=_array(bias, dtype),
+        qfrc_passive=passive,
+    )
+
+
+class _Block:
+    """``M[dofs][:, dofs]`` read entry by entry (no gather in the program)."""
+
+    def __init__(self, M, dofs):
+        self.M, self.dofs = M, dofs
+
+    def __getitem__(self, ij):
+        return self.M[self.dofs[ij[0]], self.dofs[ij[1]]]
+
+
+def acceleration(topo: Topology, s: State, qfrc_applied) -> jax.Array:
+    """``qacc = M^-1 (passive - bias + applied)``, one small Cholesky per tree."""
+    # Materialised first: fused into the factorisation, each entry of M would be
+    # recomputed in every term that reads it.
+    M, f = materialise((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
+    qacc = [None] * len(f)
+    for dofs in topo.trees:
+        x = spd_solve(_Block(M, dofs), [f[i] for i in dofs])
+        for k, i in enumerate(dofs):
+            qacc[i] = x[k]
+    return jnp.stack(qacc)
+
+
+def euler(s: State, qacc, dt):
+    """MuJoCo's semi-implicit Euler for hinges (eulerdamp off): ``(qpos, qvel)`` next."""
+    qvel = s.qvel + dt * qacc
+    return s.qpos + dt * qvel, qvel

@@ -1,0 +1,151 @@
+"""The closed-form dynamics of the plant's hinge chains against MuJoCo C and MJX."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from absynth.sim import anthropometry, chain, dynamics, numerics
+from absynth.sim import plant as plant_lib
+
+pytestmark = pytest.mark.quick
+
+SUBJECT = dict(
+    height=1.58, mass=52.0, female=1.0, misalignment=(-0.012, 0.02, 0.015), pointer_length=0.13
+)
+ARM_DAMPING = 0.10  # arm.xml's, so that MuJoCo C's passive forces are the same
+# float64, one evaluation: what rounding leaves of the same arithmetic.
+ATOL = 1e-12
+FIELDS = (
+    "xpos",
+    "xipos",
+    "xaxis",
+    "xanchor",
+    "site_xpos",
+    "site_xmat",
+    "qM",
+    "qfrc_bias",
+    "qfrc_passive",
+)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    with jax.enable_x64(True):
+        plant = plant_lib.build_plant()
+        seg = anthropometry.segments(SUBJECT["height"], SUBJECT["mass"], SUBJECT["female"])
+        m = plant_lib.subject_model(
+            plant,
+            seg,
+            jnp.asarray(SUBJECT["misalignment"]),
+            SUBJECT["pointer_length"],
+            plant.defaults.exo_damping,
+            ARM_DAMPING * jnp.ones(4),
+        )
+        evaluate = {
+            dyn: jax.jit(
+                lambda q, v, dyn=dyn: dynamics.evaluate(plant, m, q, v, dyn)._replace(data=None)
+            )
+            for dyn in dynamics.DYNAMICS
+        }
+    return plant, m, plant_lib.compose(**SUBJECT), evaluate
+
+
+def _states(n=3):
+    rng = np.random.default_rng(7)
+    return [(rng.uniform(-2.0, 2.0, 8), rng.normal(scale=2.0, size=8)) for _ in range(n)]
+
+
+def _c_fields(composed, qpos, qvel):
+    d = mujoco.MjData(composed)
+    d.qpos[:], d.qvel[:] = qpos, qvel
+    mujoco.mj_forward(composed, d)
+    M = np.zeros((composed.nv, composed.nv))
+    mujoco.mj_fullM(composed, d, M)
+    return {
+        "xpos": d.xpos,
+        "xipos": d.xipos,
+        "xaxis": d.xaxis,
+        "xanchor": d.xanchor,
+        "site_xpos": d.site_xpos,
+        "site_xmat": d.site_xmat.reshape(-1, 3, 3),
+        "qM": M,
+        "qfrc_bias": d.qfrc_bias,
+        "qfrc_passive": d.qfrc_passive,
+        "qacc": d.qacc,
+    }
+
+
+def test_chain_evaluates_like_mujoco_c_and_like_mjx(setup):
+    """Frames, sites, inertia, bias and passive forces at random states far from rest."""
+    plant, m, composed, evaluate = setup
+    with jax.enable_x64(True):
+        for qpos, qvel in _states():
+            want = _c_fields(composed, qpos, qvel)
+            got = evaluate["chain"](jnp.asarray(qpos), jnp.asarray(qvel))
+            via_mjx = evaluate["mjx"](jnp.asarray(qpos), jnp.asarray(qvel))
+            for field in FIELDS:
+                np.testing.assert_allclose(
+                    np.asarray(getattr(got, field)), want[field], atol=ATOL, err_msg=field
+                )
+                np.testing.assert_allclose(
+                    np.asarray(getattr(got, field)),
+                    np.asarray(getattr(via_mjx, field)),
+                    atol=ATOL,
+                    err_msg=field,
+                )
+            qacc = chain.acceleration(plant.topology, got, jnp.zeros(8))
+            np.testing.assert_allclose(np.asarray(qacc), want["qacc"], atol=1e-10)
+
+
+def test_the_inertia_is_block_diagonal_over_the_two_trees(setup):
+    plant, _, _, evaluate = setup
+    with jax.enable_x64(True):
+        qpos, qvel = _states(1)[0]
+        M = np.asarray(evaluate["chain"](jnp.asarray(qpos), jnp.asarray(qvel)).qM)
+    exo, arm = plant.topology.trees
+    assert np.all(M[np.ix_(exo, arm)] == 0.0)
+    np.testing.assert_allclose(M, M.T, atol=1e-15)
+    assert np.all(np.linalg.eigvalsh(M) > 0)
+
+
+def test_bias_derivative_matches_central_differences(setup):
+    """The Coriolis terms through autodiff: d(qfrc_bias)/d(qvel), float64."""
+    plant, m, _, _ = setup
+    qpos, qvel = _states(1)[0]
+    with jax.enable_x64(True):
+
+        @jax.jit
+        def bias(v):
+            return chain.evaluate(m, plant.topology, jnp.asarray(qpos), v).qfrc_bias
+
+        J = np.asarray(jax.jacfwd(bias)(jnp.asarray(qvel)))
+        h = 1e-6
+        fd = np.stack(
+            [
+                (
+                    np.asarray(bias(jnp.asarray(qvel + h * e)))
+                    - np.asarray(bias(jnp.asarray(qvel - h * e)))
+                )
+                / (2 * h)
+                for e in np.eye(8)
+            ],
+            axis=1,
+        )
+    np.testing.assert_allclose(J, fd, atol=1e-6)
+
+
+def test_materialise_keeps_values_and_constants():
+    tree = {"a": jnp.arange(3.0), "b": (jnp.float32(2.5), 0.0), "c": jnp.ones((2, 2))}
+    out = numerics.materialise(tree)
+    np.testing.assert_array_equal(out["a"], tree["a"])
+    np.testing.assert_array_equal(out["c"], tree["c"])
+    assert float(out["b"][0]) == 2.5 and out["b"][1] == 0.0 and isinstance(out["b"][1], float)
+
+
+def test_a_model_outside_the_chains_scope_is_refused():
+    body = '<body><joint type="slide"/><geom size="0.1"/></body>'
+    spec = mujoco.MjSpec.from_string(f"<mujoco><worldbody>{body}</worldbody></mujoco>")
+    with pytest.raises(ValueError, match="hinge joints only.*mjJNT_SLIDE"):
+        chain.Topology.of(spec.compile())
