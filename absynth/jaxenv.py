@@ -45,6 +45,16 @@ def device_summary() -> str:
 # kernels, each waiting on the last: on an H100 that is ~0.2 ms a step whatever the lanes
 # up to ~1,000 (launch latency), on one CPU core ~0.08 ms (benchmarks/NOTES.md,
 # "Sequential protocols"). Up to this many lanes, such work runs on the host's CPU.
+def compute_platform() -> str:
+    """The platform the code being traced now will run on: that of the
+    ``jax.default_device`` in force (a protocol placed on the host), else the
+    default backend's. For code whose best form differs by compiler (``sim.chain``)."""
+    device = jax.config.jax_default_device
+    if device is None:
+        return jax.default_backend()
+    return device if isinstance(device, str) else device.platform
+
+
 HOST_LANES = 16
 PLACEMENTS = {
     "auto": f"the host's CPU for up to {HOST_LANES} lanes, else the accelerator",

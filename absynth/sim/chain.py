@@ -30,7 +30,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from absynth.sim.numerics import materialise, spd_solve
+from absynth import jaxenv
+from absynth.sim import numerics
+from absynth.sim.numerics import spd_solve
 
 
 @dataclass(frozen=True)
@@ -269,6 +271,22 @@ def _rotation(axis, c, s):
     )
 
 
+def _materialiser():
+    """How stage results are kept from being recomputed, by the compiler that will run them.
+
+    XLA's CPU compiler fuses cheap arithmetic into every consumer and evaluates it
+    per output element, so each stage's results are written to memory
+    (``numerics.materialise``) before the next reads them, one write per tree
+    level: without it every entry of M recomputes the frames (measured: 20-30x
+    slower than MJX on a CPU). XLA's GPU compiler weighs that duplication in its
+    own fusion pass, and there the writes cost: H100, 32,768 lanes, 64.8 M steps/s
+    and 70 s of compile with them, 108 M and 26 s without (benchmarks/NOTES.md).
+    """
+    if jaxenv.compute_platform() == "cpu":
+        return numerics.materialise
+    return lambda tree: tree
+
+
 def _array(v, dtype):
     return jnp.stack([jnp.asarray(e, dtype) for e in v])
 
@@ -289,10 +307,7 @@ def evaluate(m, topo: Topology, qpos, qvel) -> State:
     """
     nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
     qd = [qvel[j] for j in range(nv)]
-    # XLA fuses cheap arithmetic into every consumer and evaluates it per output
-    # element, so each stage's results are materialised (``numerics.materialise``)
-    # before the next reads them; else every entry of M would recompute the frames
-    # (measured on a CPU: 20x slower than MJX). One materialisation per tree level.
+    materialise = _materialiser()
     q = jnp.stack([qpos[j] - topo.qpos0[j] for j in range(nv)])
     cos, sin = materialise((jnp.cos(q), jnp.sin(q)))
     # Forward kinematics down each chain, a tree level at a time: frames, hinge axes
@@ -409,9 +424,9 @@ class _Block:
 
 def acceleration(topo: Topology, s: State, qfrc_applied) -> jax.Array:
     """``qacc = M^-1 (passive - bias + applied)``, one small Cholesky per tree."""
-    # Materialised first: fused into the factorisation, each entry of M would be
-    # recomputed in every term that reads it.
-    M, f = materialise((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
+    # Materialised first (on a CPU): fused into the factorisation, each entry of M
+    # would be recomputed in every term that reads it.
+    M, f = _materialiser()((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
     qacc = [None] * len(f)
     for dofs in topo.trees:
         x = spd_solve(_Block(M, dofs), [f[i] for i in dofs])

@@ -136,6 +136,32 @@ def test_bias_derivative_matches_central_differences(setup):
     np.testing.assert_allclose(J, fd, atol=1e-6)
 
 
+def test_the_gpu_form_computes_the_same(setup, monkeypatch):
+    """Traced for a GPU the stages are not written to memory between them (XLA's GPU
+    fusion weighs recomputation itself): the same arithmetic, the same numbers up to
+    the rounding a different fusion may give (float64)."""
+    plant, m, _, evaluate = setup
+    with jax.enable_x64(True):
+        qpos, qvel = (jnp.asarray(x) for x in _states(1)[0])
+        cpu = evaluate["chain"](qpos, qvel)
+        monkeypatch.setattr(chain.jaxenv, "compute_platform", lambda: "gpu")
+        gpu = jax.jit(lambda q, v: chain.evaluate(m, plant.topology, q, v))(qpos, qvel)
+        acc = jax.jit(lambda s: chain.acceleration(plant.topology, s, jnp.zeros(8)))(gpu)
+        monkeypatch.undo()
+        acc_cpu = jax.jit(lambda s: chain.acceleration(plant.topology, s, jnp.zeros(8)))(cpu)
+    for field in FIELDS:
+        np.testing.assert_allclose(
+            np.asarray(getattr(gpu, field)), np.asarray(getattr(cpu, field)), atol=ATOL
+        )
+    np.testing.assert_allclose(np.asarray(acc), np.asarray(acc_cpu), atol=1e-10)
+
+
+def test_compute_platform_follows_the_default_device():
+    assert chain.jaxenv.compute_platform() == jax.default_backend()
+    with jax.default_device(jax.devices("cpu")[0]):
+        assert chain.jaxenv.compute_platform() == "cpu"
+
+
 def test_materialise_keeps_values_and_constants():
     tree = {"a": jnp.arange(3.0), "b": (jnp.float32(2.5), 0.0), "c": jnp.ones((2, 2))}
     out = numerics.materialise(tree)
