@@ -13,9 +13,12 @@ body's Jacobians from its ancestors' hinge axes, then
 * ``qfrc_bias = sum_b Jv_b' m_b (a_b - g) + Jw_b' (I_b alpha_b + w_b x I_b w_b)``,
 
 with ``a_b``, ``alpha_b`` the accelerations at ``qacc = 0`` (the Jacobians' time
-derivatives times ``qdot``). The arithmetic is elementwise over (body, dof) arrays,
-so XLA fuses it into a few kernels. ``tests/sim/test_chain.py`` holds it to MJX and
-to MuJoCo C in float64: the same positions, frames, inertia, bias forces and steps.
+derivatives times ``qdot``), and one small Cholesky per tree. It is written as
+scalar arithmetic with the tree's static zeros dropped while tracing, so XLA fuses
+it into few kernels: 61 a control step on an H100 for the whole rollout against
+MJX's 171, 2.6-3.2x the steps/s (benchmarks/NOTES.md, v6). ``tests/sim/test_chain.py``
+holds it to MJX and to MuJoCo C in float64: the same positions, frames, inertia,
+bias forces and steps.
 
 Only what such a plant has is supported (``Topology.of`` says so otherwise):
 hinge joints, no actuators, constraints or tendons; joint springs and damping are
@@ -37,7 +40,7 @@ from absynth.sim.numerics import spd_solve
 
 @dataclass(frozen=True)
 class Topology:
-    """The static tree of a hinge-only model (numpy, never traced)."""
+    """The static tree of a hinge-only model and its constant geometry (never traced)."""
 
     parent: np.ndarray  # (nbody,) parent body id
     body_joints: tuple  # per body: its joint ids, in MuJoCo's order
