@@ -41,10 +41,6 @@ def device_summary() -> str:
     return f"{devices[0].device_kind} x{len(devices)}"
 
 
-# A protocol runs its trials one after another, and a step of one lane is ~170 small
-# kernels, each waiting on the last: on an H100 that is ~0.2 ms a step whatever the lanes
-# up to ~1,000 (launch latency), on one CPU core ~0.08 ms (benchmarks/NOTES.md,
-# "Sequential protocols"). Up to this many lanes, such work runs on the host's CPU.
 def compute_platform() -> str:
     """The platform the code being traced now will run on: that of the
     ``jax.default_device`` in force (a protocol placed on the host), else the
@@ -55,6 +51,10 @@ def compute_platform() -> str:
     return device if isinstance(device, str) else device.platform
 
 
+# A protocol runs its trials one after another, and a step of one lane is ~170 small
+# kernels, each waiting on the last: on an H100 that is ~0.2 ms a step whatever the lanes
+# up to ~1,000 (launch latency), on one CPU core ~0.08 ms (benchmarks/NOTES.md,
+# "Sequential protocols"). Up to this many lanes, such work runs on the host's CPU.
 HOST_LANES = 16
 PLACEMENTS = {
     "auto": f"the host's CPU for up to {HOST_LANES} lanes, else the accelerator",

@@ -143,6 +143,11 @@ class State(NamedTuple):
     qfrc_passive: jax.Array  # (nv,) joint springs and damping [N m]
     data: object = None  # MJX's Data where MJX evaluated it (dynamics "mjx"), which it factorises
 
+    @staticmethod
+    def floats(m: mujoco.MjModel) -> int:
+        """How many numbers the arrays above hold for ``m`` (without ``data``)."""
+        return m.nq + 3 * m.nv + m.nv * m.nv + 6 * m.nbody + 6 * m.njnt + 12 * m.nsite
+
 
 # --- small vectors and rotations, written out --------------------------------
 # A 3-vector is a tuple of three scalars and a rotation a tuple of three rows:

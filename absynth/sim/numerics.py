@@ -75,12 +75,6 @@ def materialise(tree):
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     traced = [i for i, x in enumerate(leaves) if not isinstance(x, float)]  # floats: constants
     out = list(leaves)
-    if all(np.ndim(leaves[i]) == 0 for i in traced):  # scalars: one stack, no reshapes
-        flat = jnp.stack([leaves[i] for i in traced])
-        flat = jnp.stack([flat, 0.0 * flat]).sum(axis=0)
-        for k, i in enumerate(traced):
-            out[i] = flat[k]
-        return jax.tree_util.tree_unflatten(treedef, out)
     flat = jnp.concatenate([jnp.ravel(leaves[i]) for i in traced])
     flat = jnp.stack([flat, 0.0 * flat]).sum(axis=0)
     start = 0

@@ -99,6 +99,17 @@ def test_chain_evaluates_like_mujoco_c_and_like_mjx(setup):
             np.testing.assert_allclose(np.asarray(qacc), want["qacc"], atol=1e-10)
 
 
+def test_the_state_counts_its_own_numbers(setup):
+    """``State.floats`` (the sweep's memory estimate) is the size of an evaluated state."""
+    plant, _, _, evaluate = setup
+    with jax.enable_x64(True):
+        qpos, qvel = (jnp.asarray(x) for x in _states(1)[0])
+        state = evaluate["chain"](qpos, qvel)
+    assert chain.State.floats(plant.mj_model) == sum(
+        x.size for x in jax.tree_util.tree_leaves(state)
+    )
+
+
 def test_the_inertia_is_block_diagonal_over_the_two_trees(setup):
     plant, _, _, evaluate = setup
     with jax.enable_x64(True):

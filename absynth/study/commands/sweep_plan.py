@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 import absynth
-from absynth.sim import batch, dynamics, metrics
+from absynth.sim import batch, chain, metrics
 from absynth.study.config import grid, protocol_config
 from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import sim_config
@@ -193,9 +193,9 @@ def _short(v):
 
 def estimate_bytes_per_rollout(plant, cfg, traced=False) -> int:
     """Rough device memory of one rollout in a batch (carry, paths, traces, temporaries)."""
-    q0 = dynamics.initial_qpos(plant, np.zeros(4), np.zeros(4))
-    state = jax.eval_shape(lambda: dynamics.evaluate(plant, plant.model, q0, q0, cfg.dynamics))
-    carry = sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(state))
+    carry = chain.State.floats(plant.mj_model) * plant.data.qpos.dtype.itemsize
+    if cfg.dynamics == "mjx":  # the state keeps MJX's Data too
+        carry += sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(plant.data))
     samples = cfg.steps(plant.dt) // cfg.decimation
     per_sample = 3 + (TRACE_FLOATS if traced else 0)
     return int(4 * carry + 3 * samples * per_sample * 4)
