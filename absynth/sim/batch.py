@@ -343,7 +343,8 @@ class Engine:
     def _lower(self, name, axes, args, trials=False):
         prog = PROGRAMS[name]
         # Never differentiated: no rematerialisation (it only costs compile time).
-        cfg = dataclasses.replace(self.cfg, record=prog.record, remat=False)
+        lanes = max(trees.batch_size(args[0], axes) // self.n_devices, 1)
+        cfg = dataclasses.replace(self.cfg, record=prog.record, remat=False, lanes=lanes)
         dt = self.plant.dt
         if trials:  # args: (lanes, learner, transparent, rows)
             f = protocol.trials(self.plant, cfg, axes, lambda out: prog.reduce(out, cfg, dt))

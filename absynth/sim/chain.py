@@ -279,18 +279,28 @@ def _rotation(axis, c, s):
     )
 
 
-def _materialiser():
-    """How stage results are kept from being recomputed, by the compiler that will run them.
+# Fewer lanes than this per device and XLA's CPU code runs faster without the
+# stage writes: 2-core CPU, one lane, 2 s reaches, 0.072-0.079 s a reach without
+# them against 0.11-0.19 s with, and a compile 4-5 s shorter; level at 4 lanes, the
+# writes ahead from 8 (benchmarks/NOTES.md, "v6c").
+WRITE_LANES = 8
+
+
+def _materialiser(lanes=None):
+    """How stage results are kept from being recomputed, by the compiler that will run
+    them and the lanes (per device) it runs them for (None: many).
 
     XLA's CPU compiler fuses cheap arithmetic into every consumer and evaluates it
     per output element, so each stage's results are written to memory
     (``numerics.materialise``) before the next reads them, one write per tree
     level: without it every entry of M recomputes the frames (measured: 20-30x
-    slower than MJX on a CPU). XLA's GPU compiler weighs that duplication in its
+    slower than MJX on a CPU at 256 lanes). Below ``WRITE_LANES`` lanes a step is
+    bound by the count of its kernels, not their arithmetic, and the fewer kernels
+    of the unwritten form win. XLA's GPU compiler weighs that duplication in its
     own fusion pass, and there the writes cost: H100, 32,768 lanes, 64.8 M steps/s
     and 70 s of compile with them, 108 M and 26 s without (benchmarks/NOTES.md).
     """
-    if jaxenv.compute_platform() == "cpu":
+    if jaxenv.compute_platform() == "cpu" and (lanes is None or lanes >= WRITE_LANES):
         return numerics.materialise
     return lambda tree: tree
 
@@ -306,16 +316,17 @@ def _matrix(R, dtype):
 # --- the stages -------------------------------------------------------------
 
 
-def evaluate(m, topo: Topology, qpos, qvel) -> State:
+def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
     """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
 
     ``m`` is the (per-subject) ``mjx.Model``: its lengths, masses, inertias, sites,
     armature, damping and gravity are read from it (traced, so a batch of subjects is
     a batch of fields); the constant geometry (axes, frame rotations) from ``topo``.
+    ``lanes``: the lanes per device the program runs (speed only, ``_materialiser``).
     """
     nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
     qd = [qvel[j] for j in range(nv)]
-    materialise = _materialiser()
+    materialise = _materialiser(lanes)
     q = jnp.stack([qpos[j] - topo.qpos0[j] for j in range(nv)])
     cos, sin = materialise((jnp.cos(q), jnp.sin(q)))
     # Forward kinematics down each chain, a tree level at a time: frames, hinge axes
@@ -430,11 +441,11 @@ class _Block:
         return self.M[self.dofs[ij[0]], self.dofs[ij[1]]]
 
 
-def acceleration(topo: Topology, s: State, qfrc_applied) -> jax.Array:
+def acceleration(topo: Topology, s: State, qfrc_applied, lanes=None) -> jax.Array:
     """``qacc = M^-1 (passive - bias + applied)``, one small Cholesky per tree."""
     # Materialised first (on a CPU): fused into the factorisation, each entry of M
     # would be recomputed in every term that reads it.
-    M, f = _materialiser()((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
+    M, f = _materialiser(lanes)((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
     qacc = [None] * len(f)
     for dofs in topo.trees:
         x = spd_solve(_Block(M, dofs), [f[i] for i in dofs])

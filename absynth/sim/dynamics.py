@@ -34,14 +34,17 @@ def _mjx_shapes():
     return jax.numpy_rank_promotion("allow")
 
 
-def evaluate(plant: Plant, m: mjx.Model, qpos, qvel, dynamics: str = "chain") -> chain.State:
+def evaluate(
+    plant: Plant, m: mjx.Model, qpos, qvel, dynamics: str = "chain", lanes=None
+) -> chain.State:
     """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
 
     ``m`` is the subject's model (``plant.subject_model``). With ``"mjx"`` the
     state also keeps MJX's ``Data`` (``State.data``), which ``advance`` factorises.
+    ``lanes``: ``SimConfig.lanes`` (speed only).
     """
     if dynamics == "chain":
-        return chain.evaluate(m, plant.topology, qpos, qvel)
+        return chain.evaluate(m, plant.topology, qpos, qvel, lanes)
     if dynamics != "mjx":
         raise ValueError(f"dynamics {dynamics!r}: allowed are {', '.join(DYNAMICS)}")
     with _mjx_shapes():
@@ -64,7 +67,7 @@ def evaluate(plant: Plant, m: mjx.Model, qpos, qvel, dynamics: str = "chain") ->
     )
 
 
-def advance(plant: Plant, m: mjx.Model, s: chain.State, qfrc_applied):
+def advance(plant: Plant, m: mjx.Model, s: chain.State, qfrc_applied, lanes=None):
     """One semi-implicit Euler step from an evaluated state: ``(qpos, qvel)`` next.
 
     Equivalent to ``mujoco.mj_step`` with ``qfrc_applied`` set, for a model with no
@@ -75,7 +78,8 @@ def advance(plant: Plant, m: mjx.Model, s: chain.State, qfrc_applied):
     cannot drop because it does not know the zeros (benchmarks/NOTES.md, v5).
     """
     if s.data is None:
-        return chain.euler(s, chain.acceleration(plant.topology, s, qfrc_applied), m.opt.timestep)
+        qacc = chain.acceleration(plant.topology, s, qfrc_applied, lanes)
+        return chain.euler(s, qacc, m.opt.timestep)
     d = s.data
     qfrc_smooth = d.qfrc_passive - d.qfrc_bias + qfrc_applied
     with _mjx_shapes():

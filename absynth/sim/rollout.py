@@ -108,7 +108,7 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
     )
     q0 = sp.start_posture
     d0 = dynamics.evaluate(
-        plant, m, dynamics.initial_qpos(plant, q0, q0), plant.data.qvel, cfg.dynamics
+        plant, m, dynamics.initial_qpos(plant, q0, q0), plant.data.qvel, cfg.dynamics, cfg.lanes
     )
     # Cuffs are strapped at the start posture, so a misaligned shoulder pre-loads nothing.
     rest = tuple(
@@ -206,7 +206,7 @@ def _integrate(plant: Plant, r: _Reach, d, c: "_Carry", tau_exo, tau_arm, cfg: S
     """
     lay = plant.layout
     qfrc = jnp.zeros(lay.nv, d.qpos.dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
-    qpos, qvel = dynamics.advance(plant, r.model, d, qfrc)
+    qpos, qvel = dynamics.advance(plant, r.model, d, qfrc, cfg.lanes)
     bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
         jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
     )
@@ -222,7 +222,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
     r = _reach(plant, cfg, sc)
 
     def control_step(c: _Carry, _):
-        d = dynamics.evaluate(plant, r.model, c.qpos, c.qvel, cfg.dynamics)
+        d = dynamics.evaluate(plant, r.model, c.qpos, c.qvel, cfg.dynamics, cfg.lanes)
         t = c.step * dt
         ended = (c.sums.phase_end >= 0) & (t >= c.sums.phase_end + cfg.reach_margin)
         in_reach = ~ended & ~c.sums.diverged

@@ -45,6 +45,9 @@ class SimConfig:
       dynamics: how the plant is evaluated, ``"chain"`` (closed form for its hinge
         chains, the default) or ``"mjx"`` (MJX's general stages); the two agree to
         rounding (``absynth.sim.dynamics.DYNAMICS``, benchmarks/NOTES.md).
+      lanes: the lanes per device the program is compiled for, where its caller
+        knows them (``sim.batch.Engine`` does); None: many. Speed only: it picks the
+        form of the chain's arithmetic on a CPU (``sim.chain.WRITE_LANES``).
     """
 
     duration: float = 2.0
@@ -58,6 +61,7 @@ class SimConfig:
     max_joint_speed: float = 50.0
     unroll: int = 1
     dynamics: str = "chain"
+    lanes: int | None = None
 
     def __post_init__(self):
         if self.dynamics not in DYNAMICS:

@@ -147,24 +147,34 @@ def test_bias_derivative_matches_central_differences(setup):
     np.testing.assert_allclose(J, fd, atol=1e-6)
 
 
-def test_the_gpu_form_computes_the_same(setup, monkeypatch):
-    """Traced for a GPU the stages are not written to memory between them (XLA's GPU
-    fusion weighs recomputation itself): the same arithmetic, the same numbers up to
-    the rounding a different fusion may give (float64)."""
+def test_the_unwritten_form_computes_the_same(setup):
+    """For a GPU, and for a CPU below ``WRITE_LANES`` lanes, the stages are not written
+    to memory between them: the same arithmetic, the same numbers up to the rounding a
+    different fusion may give (float64)."""
     plant, m, _, evaluate = setup
+    assert chain._materialiser(chain.WRITE_LANES) is numerics.materialise
     with jax.enable_x64(True):
         qpos, qvel = (jnp.asarray(x) for x in _states(1)[0])
-        cpu = evaluate["chain"](qpos, qvel)
-        monkeypatch.setattr(chain.jaxenv, "compute_platform", lambda: "gpu")
-        gpu = jax.jit(lambda q, v: chain.evaluate(m, plant.topology, q, v))(qpos, qvel)
-        acc = jax.jit(lambda s: chain.acceleration(plant.topology, s, jnp.zeros(8)))(gpu)
-        monkeypatch.undo()
-        acc_cpu = jax.jit(lambda s: chain.acceleration(plant.topology, s, jnp.zeros(8)))(cpu)
+        written = evaluate["chain"](qpos, qvel)
+        few = jax.jit(lambda q, v: chain.evaluate(m, plant.topology, q, v, lanes=1))(qpos, qvel)
+        acc = jax.jit(lambda s: chain.acceleration(plant.topology, s, jnp.zeros(8), 1))(few)
+        acc_written = jax.jit(lambda s: chain.acceleration(plant.topology, s, jnp.zeros(8)))(
+            written
+        )
     for field in FIELDS:
         np.testing.assert_allclose(
-            np.asarray(getattr(gpu, field)), np.asarray(getattr(cpu, field)), atol=ATOL
+            np.asarray(getattr(few, field)), np.asarray(getattr(written, field)), atol=ATOL
         )
-    np.testing.assert_allclose(np.asarray(acc), np.asarray(acc_cpu), atol=1e-10)
+    np.testing.assert_allclose(np.asarray(acc), np.asarray(acc_written), atol=1e-10)
+
+
+def test_the_gpu_form_is_the_unwritten_one(monkeypatch):
+    monkeypatch.setattr(chain.jaxenv, "compute_platform", lambda: "gpu")
+    tree = (jnp.ones(3),)
+    assert chain._materialiser()(tree) is tree
+    assert chain._materialiser(chain.WRITE_LANES)(tree) is tree
+    monkeypatch.undo()
+    assert chain._materialiser(chain.WRITE_LANES - 1)(tree) is tree
 
 
 def test_compute_platform_follows_the_default_device():
