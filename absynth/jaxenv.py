@@ -63,15 +63,35 @@ PLACEMENTS = {
 }
 
 
-def protocol_devices(lanes: int, placement: str = "auto") -> list:
-    """The devices a protocol of ``lanes`` lanes runs on (``placement``: see PLACEMENTS)."""
+def _placed_on_host(lanes: int, placement: str) -> bool:
     if placement not in PLACEMENTS:
         raise ValueError(f"placement {placement!r}: one of {', '.join(PLACEMENTS)}")
+    return placement == "host" or (placement == "auto" and lanes <= HOST_LANES)
+
+
+def protocol_devices(lanes: int, placement: str = "auto") -> list:
+    """The devices a protocol of ``lanes`` lanes runs on (``placement``: see PLACEMENTS)."""
+    on_host = _placed_on_host(lanes, placement)
     devices = jax.devices()
-    on_host = devices[0].platform != "cpu" and (
-        placement == "host" or (placement == "auto" and lanes <= HOST_LANES)
-    )
+    on_host = on_host and devices[0].platform != "cpu"
     return jax.devices("cpu")[:1] if on_host else devices
+
+
+def host_only(lanes: int, placement: str = "auto") -> bool:
+    """For a process that runs one protocol (a CLI command): where its ``lanes`` will
+    run on the host's CPU, keep JAX from starting an accelerator it will not use.
+
+    JAX starts every backend it finds at its first device query, and starting a
+    GPU's takes seconds (benchmarks/NOTES.md, "v6c"). True where the process is now
+    CPU-only; False where the lanes go to an accelerator, or JAX has started already
+    (a library caller's process is left as it is).
+    """
+    from jax._src import xla_bridge
+
+    if not _placed_on_host(lanes, placement) or xla_bridge.backends_are_initialized():
+        return False
+    jax.config.update("jax_platforms", "cpu")
+    return True
 
 
 def initialize_distributed(coordinator: str, num_processes: int, process_id: int):
@@ -102,8 +122,8 @@ def in_persistent_cache(lowered) -> bool | None:
 
     Found by compiling it with XLA's compile step refused: a hit loads from the cache,
     a miss would compile and is stopped there. None where that cannot be told (the
-    cache is off, several processes, or a JAX that keeps its cache differently). The
-    one place absynth reaches into JAX's private modules.
+    cache is off, several processes, or a JAX that keeps its cache differently). With
+    ``host_only``, the places absynth reaches into JAX's private modules.
     """
     from jax._src import compiler
 

@@ -1,4 +1,7 @@
-"""Where a protocol's lanes run (``jaxenv.protocol_devices``)."""
+"""Where a protocol's lanes run (``jaxenv.protocol_devices``, ``jaxenv.host_only``)."""
+
+import subprocess
+import sys
 
 import jax
 import pytest
@@ -30,3 +33,21 @@ def test_on_a_cpu_every_placement_is_the_cpu_and_a_bad_one_is_named():
         assert jaxenv.protocol_devices(3, placement) == jax.devices()
     with pytest.raises(ValueError, match="placement 'gpu': one of auto, host, accelerator"):
         jaxenv.protocol_devices(1, "gpu")
+
+
+def test_a_process_placed_on_the_host_never_starts_an_accelerator():
+    """``host_only`` before JAX starts: the process is CPU-only; after, it is left alone."""
+    code = (
+        "import jax; from absynth import jaxenv; "
+        "first = jaxenv.host_only(1); platforms = {d.platform for d in jax.devices()}; "
+        "print(first, jax.config.jax_platforms, sorted(platforms), jaxenv.host_only(1))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.split()
+    assert out == ["True", "cpu", "['cpu']", "False"]
+    platforms = jax.config.jax_platforms  # this process has started JAX: nothing changes
+    assert not jaxenv.host_only(1) and jax.config.jax_platforms == platforms
+    assert not jaxenv.host_only(jaxenv.HOST_LANES + 1)  # lanes for the accelerator
+    with pytest.raises(ValueError, match="placement 'gpu': one of auto, host, accelerator"):
+        jaxenv.host_only(1, "gpu")

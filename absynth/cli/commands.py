@@ -292,6 +292,7 @@ def cmd_paper(args) -> int:
     from absynth import jaxenv
     from absynth.study.commands import experiment, experiment_population
 
+    jaxenv.host_only(args.subjects or 1, args.placement)
     jaxenv.enable_compilation_cache(args.cache)
     options = {
         "familiarisation": args.familiarisation,
@@ -325,6 +326,7 @@ def cmd_experiment(args) -> int:
     from absynth import jaxenv
     from absynth.study.commands import experiment, experiment_population
 
+    jaxenv.host_only(args.subjects or 1, args.placement)
     jaxenv.enable_compilation_cache(args.cache)
     try:
         if many:
