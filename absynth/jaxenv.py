@@ -51,10 +51,11 @@ def compute_platform() -> str:
     return device if isinstance(device, str) else device.platform
 
 
-# A protocol runs its trials one after another, and a step of one lane is ~170 small
-# kernels, each waiting on the last: on an H100 that is ~0.2 ms a step whatever the lanes
-# up to ~1,000 (launch latency), on one CPU core ~0.08 ms (benchmarks/NOTES.md,
-# "Sequential protocols"). Up to this many lanes, such work runs on the host's CPU.
+# A protocol runs its trials one after another, and a step of one lane is ~61 small
+# kernels, each waiting on the last: on an H100 that is ~0.12 ms a step whatever the
+# lanes up to ~1,000, on one core of the 2-core CPU ~0.04 ms (benchmarks/NOTES.md,
+# "Sequential protocols", "v6c"). Up to this many lanes, such work runs on the host's
+# CPU; 16 subjects ran level on the two (v6).
 HOST_LANES = 16
 PLACEMENTS = {
     "auto": f"the host's CPU for up to {HOST_LANES} lanes, else the accelerator",

@@ -401,7 +401,7 @@ def _add_placement(p):
         help="where the lanes run: "
         + "; ".join(f"{name}, {what}" for name, what in PLACEMENTS.items())
         + " (default auto: trials run one after another, and at that size a GPU's step "
-        "is launch-bound)",
+        "is launch-bound; a run placed on the host never starts the GPU)",
     )
 
 
