@@ -53,6 +53,28 @@ def test_the_field_changes_the_reach_and_transparent_turns_it_off(plant, engine)
 
 
 @pytest.mark.quick
+def test_a_program_is_traced_for_its_lanes_per_device(plant, engine, monkeypatch):
+    """``SimConfig.lanes`` (which form the chain's arithmetic takes on a CPU) is the
+    padded batch over the devices, whatever the config said."""
+    seen = []
+
+    class Traced(Exception):
+        pass
+
+    def spy(plant, cfg, axes, reduce):
+        seen.append(cfg.lanes)
+        raise Traced
+
+    monkeypatch.setattr(batch, "vmapped", spy)
+    sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1, 2])
+    for size in (3, 12):
+        with pytest.raises(Traced):
+            engine.compile("sweep", sc, axes, size=size)
+    expected = [engine.padded_size(s) // engine.n_devices for s in (3, 12)]
+    assert CFG.lanes is None and seen == expected
+
+
+@pytest.mark.quick
 def test_batch_size_is_checked_across_leaves(plant):
     sc, axes = _gain_batch(plant, [0.0, 1.0, 2.0], [0, 1])
     with pytest.raises(ValueError, match="disagree on the batch size"):
