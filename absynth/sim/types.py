@@ -69,6 +69,8 @@ class SimConfig:
                 f"SimConfig.dynamics {self.dynamics!r}: allowed are "
                 + "; ".join(f"{k!r} ({v})" for k, v in DYNAMICS.items())
             )
+        if self.lanes is not None and (not isinstance(self.lanes, int) or self.lanes < 1):
+            raise ValueError(f"SimConfig.lanes {self.lanes!r}: a whole number >= 1, or None")
 
     def steps(self, dt: float) -> int:
         n = round(self.duration / dt)

@@ -8,6 +8,7 @@ import pytest
 
 from absynth.sim import anthropometry, chain, dynamics, numerics
 from absynth.sim import plant as plant_lib
+from absynth.sim.types import SimConfig
 
 pytestmark = pytest.mark.quick
 
@@ -196,3 +197,12 @@ def test_a_model_outside_the_chains_scope_is_refused():
     spec = mujoco.MjSpec.from_string(f"<mujoco><worldbody>{body}</worldbody></mujoco>")
     with pytest.raises(ValueError, match="hinge joints only.*mjJNT_SLIDE"):
         chain.Topology.of(spec.compile())
+
+
+def test_a_bad_dynamics_or_lane_count_is_named():
+    with pytest.raises(ValueError, match="SimConfig.dynamics 'crba': allowed are 'chain'"):
+        SimConfig(dynamics="crba")
+    for bad in (0, 2.5):
+        with pytest.raises(ValueError, match=f"SimConfig.lanes {bad!r}: a whole number >= 1"):
+            SimConfig(lanes=bad)
+    assert SimConfig(lanes=3).lanes == 3
