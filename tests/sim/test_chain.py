@@ -153,7 +153,8 @@ def test_the_unwritten_form_computes_the_same(setup):
     to memory between them: the same arithmetic, the same numbers up to the rounding a
     different fusion may give (float64)."""
     plant, m, _, evaluate = setup
-    assert chain._materialiser(chain.WRITE_LANES) is numerics.materialise
+    with jax.default_device(jax.devices("cpu")[0]):  # the CPU's form, on any machine
+        assert chain._materialiser(chain.WRITE_LANES) is numerics.materialise
     with jax.enable_x64(True):
         qpos, qvel = (jnp.asarray(x) for x in _states(1)[0])
         written = evaluate["chain"](qpos, qvel)
@@ -175,7 +176,8 @@ def test_the_gpu_form_is_the_unwritten_one(monkeypatch):
     assert chain._materialiser()(tree) is tree
     assert chain._materialiser(chain.WRITE_LANES)(tree) is tree
     monkeypatch.undo()
-    assert chain._materialiser(chain.WRITE_LANES - 1)(tree) is tree
+    with jax.default_device(jax.devices("cpu")[0]):
+        assert chain._materialiser(chain.WRITE_LANES - 1)(tree) is tree
 
 
 def test_compute_platform_follows_the_default_device():
