@@ -37,7 +37,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from absynth.sim import subject as subj
-from absynth.sim.numerics import matvec, vdot
 from absynth.sim.params import Info, check_table
 
 # Default cap on alpha. The identity is exact while the velocity is within
@@ -124,8 +123,8 @@ def field_alpha(a, b, alpha_max):
 
 
 def _field_from_violation(qdot, violation, k, eps, alpha_max):
-    a = vdot(qdot, violation)
-    b = vdot(qdot, qdot) - a
+    a = jnp.dot(qdot, violation)
+    b = jnp.dot(qdot, qdot) - a
     alpha = field_alpha(a, b, alpha_max)
     torque = -k * (violation - eps * alpha * (qdot - violation))
     capped = (b > 0) & (a > alpha_max * b)  # the cap changed the torque
@@ -148,7 +147,7 @@ def projected_field_torque(qdot, P, k, eps, alpha_max=ALPHA_MAX):
       ``(torque, capped)``: (n,) joint torque [N m] and whether the cap changed it
       (``a > alpha_max * b`` with ``b > 0``; at ``b = 0`` the capped term vanishes).
     """
-    return _field_from_violation(qdot, matvec(P, qdot), k, eps, alpha_max)
+    return _field_from_violation(qdot, P @ qdot, k, eps, alpha_max)
 
 
 def field_torque(qdot, C, k, eps, alpha_max=ALPHA_MAX):
@@ -197,7 +196,7 @@ def nonlinear_field_torque(F: Callable[[jax.Array], jax.Array], qdot, k, eps, al
 
 def field_power(torque, qdot):
     """Mechanical power of the controller on the joints, ``tau . qdot`` [W]."""
-    return vdot(torque, qdot)
+    return jnp.dot(torque, qdot)
 
 
 def _check_constraint_shape(C):

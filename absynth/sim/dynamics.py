@@ -17,7 +17,6 @@ with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp
     from mujoco.mjx._src import smooth as mjx_smooth
 
 from absynth.sim import chain
-from absynth.sim.numerics import take, vdot, written_out
 from absynth.sim.plant import EXO_PREFIX, GRAVITY, Layout, Plant
 
 # The two ways to evaluate the plant (``SimConfig.dynamics``); they agree to float64
@@ -98,15 +97,6 @@ def initial_qpos(plant: Plant, q_exo, q_arm) -> jax.Array:
     return plant.data.qpos.at[lay.exo_qpos].set(q_exo).at[lay.arm_qpos].set(q_arm)
 
 
-def generalised(plant: Plant, exo, arm) -> jax.Array:
-    """(nv,) generalised vector of the exo's and the arm's four entries (seed order)."""
-    lay = plant.layout
-    if not written_out():
-        return jnp.zeros(lay.nv, exo.dtype).at[lay.exo_dof].set(exo).at[lay.arm_dof].set(arm)
-    order = np.argsort(np.concatenate([lay.exo_dof, lay.arm_dof]))
-    return take(jnp.concatenate([exo, arm]), order)
-
-
 def hinge_jacobian(d: chain.State, joints: np.ndarray, moves: np.ndarray, point) -> jax.Array:
     """(3, 4) translational Jacobian of a world point w.r.t. four hinges.
 
@@ -116,18 +106,9 @@ def hinge_jacobian(d: chain.State, joints: np.ndarray, moves: np.ndarray, point)
       moves: (4,) static bool, whether each joint moves the point's body.
       point: (3,) world point [m].
     """
-    if not written_out():
-        axes, anchors = d.xaxis[joints], d.xanchor[joints]
-        columns = (
-            jnp.cross(axes, point[None, :] - anchors) * jnp.asarray(moves, axes.dtype)[:, None]
-        )
-        return columns.T
-    zero = jnp.zeros_like(point)
-    columns = [
-        jnp.cross(d.xaxis[j], point - d.xanchor[j]) if move else zero
-        for j, move in zip(joints.tolist(), moves.tolist())
-    ]
-    return jnp.stack(columns, axis=-1)
+    axes, anchors = d.xaxis[joints], d.xanchor[joints]
+    columns = jnp.cross(axes, point[None, :] - anchors) * jnp.asarray(moves, axes.dtype)[:, None]
+    return columns.T
 
 
 def site_jacobian(plant: Plant, d: chain.State, site: str, point=None) -> jax.Array:
@@ -141,24 +122,13 @@ def site_jacobian(plant: Plant, d: chain.State, site: str, point=None) -> jax.Ar
 def exo_gravity_torque(m: mjx.Model, d: chain.State, layout: Layout) -> jax.Array:
     """(4,) generalised gravity force on the exo joints, seed order [N m].
 
-    The torque gravity exerts; a compensation applies its negative: for each joint,
-    its axis dotted with the moments of the weights of the bodies it moves.
+    The torque gravity exerts; a compensation applies its negative.
     """
-    g = jnp.asarray(GRAVITY, d.xipos.dtype)
-    if not written_out():
-        axes, anchors = d.xaxis[layout.exo_jnt], d.xanchor[layout.exo_jnt]
-        weight = m.body_mass[:, None] * g[None, :]  # (nbody, 3)
-        lever = d.xipos[None, :, :] - anchors[:, None, :]  # (4, nbody, 3)
-        moment = jnp.cross(lever, weight[None]) * jnp.asarray(layout.exo_gravity_mask)[..., None]
-        return jnp.einsum("jk,jk->j", axes, moment.sum(axis=1))
-    torques = []
-    for j, moved in zip(layout.exo_jnt.tolist(), layout.exo_gravity_mask):
-        moment = sum(
-            jnp.cross(d.xipos[b] - d.xanchor[j], m.body_mass[b] * g)
-            for b in np.flatnonzero(moved).tolist()
-        )
-        torques.append(vdot(d.xaxis[j], moment))
-    return jnp.stack(torques)
+    axes, anchors = d.xaxis[layout.exo_jnt], d.xanchor[layout.exo_jnt]
+    weight = m.body_mass[:, None] * jnp.asarray(GRAVITY, d.xipos.dtype)[None, :]  # (nbody, 3)
+    lever = d.xipos[None, :, :] - anchors[:, None, :]  # (4, nbody, 3)
+    moment = jnp.cross(lever, weight[None]) * jnp.asarray(layout.exo_gravity_mask)[..., None]
+    return jnp.einsum("jk,jk->j", axes, moment.sum(axis=1))
 
 
 def soft_limit_torque(q, lower, upper, stiffness, width):

@@ -47,7 +47,6 @@ import jax.numpy as jnp
 
 from absynth.sim import learning, reach_plan
 from absynth.sim import subject as subj
-from absynth.sim.numerics import matvec, rmatvec, vdot
 from absynth.sim.reach_plan import ReachPlan
 from absynth.sim.subject import SubjectParams
 
@@ -135,8 +134,8 @@ def phase_rate(plan: ReachPlan, seen_phase, seen_hand, tolerance):
     ``tolerance`` [m] and the hand running ahead does not speed it up.
     """
     delta = plan.aim - plan.start
-    length_sq = jnp.maximum(vdot(delta, delta), 1e-12)
-    progress = vdot(seen_hand - plan.start, delta) / length_sq
+    length_sq = jnp.maximum(jnp.dot(delta, delta), 1e-12)
+    progress = jnp.dot(seen_hand - plan.start, delta) / length_sq
     shape, _, _ = reach_plan.min_jerk_shape(seen_phase)
     lag = jnp.maximum(shape - progress, 0.0) * jnp.sqrt(length_sq)
     return 1.0 / (plan.duration * (1.0 + (lag / tolerance) ** 2))
@@ -172,7 +171,7 @@ def muscle_torque(
     c = learning.preferred(subject.synergy, learnt.synergy_shift)
     n = subj.null_direction(J)
     x_ref, v_ref, a_ref = reach_plan.reference(plan, state.phase, state.phase_rate)
-    hand_vel = matvec(J, arm.qdot)
+    hand_vel = J @ arm.qdot
     err, err_rate = subj.synergy_error(c, subject.start_posture, arm.q, arm.qdot)
 
     # The plan in joint space: the hand's motion, then the motion along n that holds
@@ -180,7 +179,7 @@ def muscle_torque(
     # the planned velocity (nothing in the hold; on the sensed velocity it fed a drift
     # along n in the hold: docs/synergy_map.md).
     qdot_plan = subj.synergy_resolved(J, c, n, v_ref)
-    jdot_qdot = matvec(J - state.jacobian_prev, qdot_plan) / dt
+    jdot_qdot = (J - state.jacobian_prev) @ qdot_plan / dt
     qdd_plan = subj.synergy_resolved(J, c, n, a_ref - jdot_qdot)
 
     # Delay line; delay 0 reads what was just written.
@@ -200,14 +199,14 @@ def muscle_torque(
             "jacobian": J,
         }
     )
-    feedback = jax.lax.dynamic_update_index_in_dim(state.feedback, row, step % size, 0)
+    feedback = state.feedback.at[step % size].set(row)
     lag = jnp.clip(jnp.round(subject.feedback_delay / dt), 0, size - 1).astype(step.dtype)
     back = jnp.minimum(lag, step)  # steps back the reflexes see (none before the start)
-    seen = _unpack(jax.lax.dynamic_index_in_dim(feedback, (step - back) % size, keepdims=False))
+    seen = _unpack(feedback[(step - back) % size])
 
     # Own arm: inverse dynamics along the plan (its viscosity along the plan, not at the
     # sensed velocity: cancelling it there, undelayed, would be positive feedback).
-    own = matvec(arm.inertia, qdd_plan) + arm.bias + subject.joint_damping * qdot_plan
+    own = arm.inertia @ qdd_plan + arm.bias + subject.joint_damping * qdot_plan
     tau_ff = (1.0 + subject.internal_model_error) * own
 
     # The device, as learnt: the plan resolved at the posture sensed feedback_delay ago.
@@ -217,30 +216,30 @@ def muscle_torque(
         subj.synergy_resolved(J_seen, c, n_seen, a_ref),
         subj.synergy_resolved(J_seen, c, n_seen, v_ref),
     )
-    expected = matvec(learnt.device, features)
+    expected = learnt.device @ features
 
     # Intrinsic impedance, at once, toward the plan along the hand and toward the
     # sensed-and-advanced posture along n.
     accepted = seen["q"] + (state.planned_posture - seen["planned_posture"]) - arm.q
     accepted_rate = seen["qdot"] + (qdot_plan - seen["qdot_plan"]) - arm.qdot
-    dq = subj.synergy_resolved(J, c, n, x_ref - arm.hand) + vdot(n, accepted) * n
-    dqdot = subj.synergy_resolved(J, c, n, v_ref - hand_vel) + vdot(n, accepted_rate) * n
-    tau_intrinsic = subj.intrinsic_torque(subject, dq + subject.intrinsic_damping_time * dqdot)
+    dq = subj.synergy_resolved(J, c, n, x_ref - arm.hand) + jnp.dot(n, accepted) * n
+    dqdot = subj.synergy_resolved(J, c, n, v_ref - hand_vel) + jnp.dot(n, accepted_rate) * n
+    K = subj.intrinsic_stiffness(subject)
+    tau_intrinsic = K @ (dq + subject.intrinsic_damping_time * dqdot)
 
     # Reflexes, feedback_delay late, against the reference of that moment.
     x_then, v_then, _ = reach_plan.reference(plan, seen["phase"], seen["phase_rate"])
     shape = subj.hand_shape(seen["hand"], arm.shoulder, subject.hand_stiffness_ratio)
-    f_hand = matvec(
-        shape,
+    f_hand = shape @ (
         subject.hand_stiffness * (x_then - seen["hand"])
-        + subject.hand_damping * (v_then - seen["hand_vel"]),
+        + subject.hand_damping * (v_then - seen["hand_vel"])
     )
     restoring = -(
         subject.synergy_stiffness * seen["err"] + subject.synergy_damping * seen["err_rate"]
     )
     tau_null = subj.null_torque(arm.inertia, n, restoring * subj.synergy_gain(c, n))
 
-    torque = tau_ff - expected + tau_intrinsic + rmatvec(J, f_hand) + tau_null
+    torque = tau_ff - expected + tau_intrinsic + J.T @ f_hand + tau_null
     decay = dt / subject.noise_time_constant
     w = jax.random.normal(jax.random.fold_in(noise_key, step), (4,), dtype=J.dtype)
     eta = state.noise * (1.0 - decay) + jnp.sqrt(2.0 * decay) * w

@@ -1,28 +1,14 @@
-"""Numerics of the control step: finite at singular points, and small algebra that fuses.
+"""Numerics that stay finite in value and gradient at their singular points.
 
 The "double where": ``jnp.where(c, f(x), g)`` alone still differentiates
 ``f`` at the masked points, and an infinite partial times a zero cotangent is
 NaN. Feeding ``f`` a harmless input where the branch is masked keeps both the
 value and the gradient finite.
-
-Small fixed-size algebra (``vdot``, ``sumsq``, ``matvec``, ``rmatvec``, ``matmul``,
-``take``, ``amax``, ``all_true``): the step's vectors have 3 or 4 entries, and on a
-GPU each ``dot_general``, reduction or gather of them ends a kernel (a reduction is
-the root of its fusion, a product with a matrix shared by the batch becomes a GEMM
-call). Where the code is traced for a GPU (``written_out``) they are sums of
-products over their static size, which fuse with their neighbours; the values are
-the same up to the order of float additions. On a CPU each is the array operation
-it names.
 """
-
-import functools
-import operator
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from absynth import jaxenv
 
 
 def safe_div(num, den, fill=0.0):
@@ -40,9 +26,6 @@ def safe_sqrt(x):
 
 def safe_norm(x, axis=-1, keepdims=False):
     """Euclidean norm with a zero (not NaN) gradient at ``x = 0``."""
-    if written_out() and axis in (-1, jnp.ndim(x) - 1):
-        sq = vdot(x, x)
-        return safe_sqrt(sq[..., None] if keepdims else sq)
     return safe_sqrt(jnp.sum(x * x, axis=axis, keepdims=keepdims))
 
 
@@ -53,98 +36,7 @@ def straight_through(x, x_processed):
 
 def det3(a, b, c):
     """Determinant of the 3x3 matrix with columns a, b, c (triple product)."""
-    if not written_out():
-        return jnp.dot(a, jnp.cross(b, c))
-    return (
-        a[0] * (b[1] * c[2] - b[2] * c[1])
-        + a[1] * (b[2] * c[0] - b[0] * c[2])
-        + a[2] * (b[0] * c[1] - b[1] * c[0])
-    )
-
-
-# --- small fixed-size algebra (see the module docstring) ------------------------------
-
-
-def written_out() -> bool:
-    """Whether the small algebra is written out as sums of products: where the code is
-    traced for a GPU (``jaxenv.compute_platform``).
-
-    On a CPU each helper is the array operation it stands for (``jnp.dot``, ``@``,
-    ``jnp.sum``, a gather): XLA's CPU compiler runs a dot the same way at any batch
-    size, while the written-out sums round differently with the batch (its vector
-    loops and their remainders), and a sweep's numbers must be the same bits whatever
-    its split over devices (tests/study/test_sweep.py). A GPU runs each lane's
-    arithmetic in a thread, and there a dot or reduction of 3 or 4 entries is a kernel
-    of its own: 61 kernels a step at 1,024 lanes on an H100 (benchmarks/NOTES.md, v7).
-    """
-    return jaxenv.compute_platform() != "cpu"
-
-
-def _sum(terms):
-    return functools.reduce(operator.add, terms)
-
-
-def vdot(a, b):
-    """``a . b`` over the last axis (static size): ``(..., n), (..., n) -> (...)``."""
-    if not written_out():
-        return jnp.dot(a, b)
-    return _sum(a[..., i] * b[..., i] for i in range(jnp.shape(a)[-1]))
-
-
-def sumsq(x):
-    """``sum(x**2)`` over the last axis (static size)."""
-    if not written_out():
-        return jnp.sum(x**2, axis=-1)
-    return vdot(x, x)
-
-
-def matvec(A, x):
-    """``A x``: ``(m, n), (n,) -> (m,)``."""
-    if not written_out():
-        return A @ x
-    return _sum(A[..., :, k] * x[..., None, k] for k in range(jnp.shape(A)[-1]))
-
-
-def rmatvec(A, x):
-    """``A^T x``: ``(m, n), (m,) -> (n,)``."""
-    if not written_out():
-        return A.T @ x
-    return _sum(A[..., k, :] * x[..., k, None] for k in range(jnp.shape(A)[-2]))
-
-
-def matmul(A, B):
-    """``A B``: ``(m, n), (n, p) -> (m, p)``."""
-    if not written_out():
-        return A @ B
-    return _sum(A[..., :, k, None] * B[..., None, k, :] for k in range(jnp.shape(A)[-1]))
-
-
-def take(x, index, axis=0):
-    """``x`` at static (1-D) indices along axis 0 or 1: a slice where they are a
-    contiguous run, else one entry at a time."""
-    index = np.asarray(index)
-    lead = (slice(None),) * axis
-    if not written_out():
-        return x[lead + (index,)]
-    if len(index) and np.all(np.diff(index) == 1):
-        return x[lead + (slice(int(index[0]), int(index[-1]) + 1),)]
-    return jnp.stack([x[lead + (int(i),)] for i in index], axis=axis)
-
-
-def amax(x):
-    """The largest entry of a small array (static size)."""
-    if not written_out():
-        return jnp.max(x)
-    flat = jnp.ravel(x)
-    return functools.reduce(jnp.maximum, [flat[i] for i in range(flat.size)])
-
-
-def all_true(x):
-    """Whether every entry of a small boolean array is true (static size)."""
-    if not written_out():
-        return jnp.all(x)
-    flat = jnp.ravel(x)
-    return functools.reduce(operator.and_, [flat[i] for i in range(flat.size)])
+    return jnp.dot(a, jnp.cross(b, c))
 
 
 def spd_solve(A, b):

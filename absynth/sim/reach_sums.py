@@ -7,7 +7,7 @@ window they are taken over.
 import jax.numpy as jnp
 
 from absynth.sim import controller, learning, reach_plan
-from absynth.sim.numerics import matvec, safe_norm, sumsq, take, vdot
+from absynth.sim.numerics import safe_norm
 from absynth.sim.plant import Plant
 from absynth.sim.types import (  # noqa: F401 - the rollout's types are its API
     SIM_INFO,
@@ -61,19 +61,18 @@ def accumulate(
     phi = intent.features
     surprise = felt - intent.expected
     done = (intent.phase >= 1.0) & (s.phase_end < 0)
-    violation, plan_dev, jitter = matvec(P, v_e), hand - intent.reference, tau_c - tau_c_before
     return ReachSums(
         steps=s.steps + w,
         energy=s.energy + w * power * dt,
         energy_measured=s.energy_measured + w * controller.field_power(tau_c, est_qdot) * dt,
-        violation_sq=s.violation_sq + w * sumsq(violation),
-        speed_sq=s.speed_sq + w * sumsq(v_e),
+        violation_sq=s.violation_sq + w * jnp.sum((P @ v_e) ** 2),
+        speed_sq=s.speed_sq + w * jnp.sum(v_e**2),
         qdot_sum=s.qdot_sum + w * v_e,
         qdot_outer=s.qdot_outer + w * jnp.outer(v_e, v_e),
         cuff_upper=s.cuff_upper + w * safe_norm(forces[0]),
         cuff_wrist=s.cuff_wrist + w * safe_norm(forces[1]),
-        effort=s.effort + w * sumsq(tau_h) * dt,
-        plan_dev_sq=s.plan_dev_sq + w * sumsq(plan_dev),
+        effort=s.effort + w * jnp.sum(tau_h**2) * dt,
+        plan_dev_sq=s.plan_dev_sq + w * jnp.sum((hand - intent.reference) ** 2),
         capped_steps=s.capped_steps + w * (capped & (fp.k > 0)),
         peak_speed=jnp.where(s.diverged, s.peak_speed, jnp.maximum(s.peak_speed, speed)),
         onset_time=jnp.where(moving & (s.onset_time < 0), t - rise * dt, s.onset_time),
@@ -81,19 +80,19 @@ def accumulate(
         end_position=jnp.where(reaching, hand, s.end_position),
         diverged=s.diverged | bad,
         diverged_step=jnp.where(bad & ~s.diverged, step, s.diverged_step),
-        felt=s.felt + w * psi * vdot(intent.null, felt) * dt,
-        expected=s.expected + w * psi * vdot(intent.null, intent.expected) * dt,
+        felt=s.felt + w * psi * jnp.dot(intent.null, felt) * dt,
+        expected=s.expected + w * psi * jnp.dot(intent.null, intent.expected) * dt,
         felt_basis=s.felt_basis + w * psi**2 * dt,
         device_gram=s.device_gram + w * jnp.outer(phi, phi) * dt,
         device_cross=s.device_cross + w * jnp.outer(phi, felt) * dt,
-        device_error_sq=s.device_error_sq + w * sumsq(surprise) * dt,
+        device_error_sq=s.device_error_sq + w * jnp.sum(surprise**2) * dt,
         arm_second_moment=s.arm_second_moment + w * jnp.outer(arm_qdot, arm_qdot) * dt,
         phase_end=jnp.where(done, t, s.phase_end),
         last_speed=jnp.where(s.diverged, s.last_speed, speed),
         # The field's step-to-step change against its size: a smooth field at the control
         # rate changes by ~(2 pi f dt) of itself per step, a discrete instability by ~2.
-        field_sq=s.field_sq + w * sumsq(tau_c),
-        field_jitter_sq=s.field_jitter_sq + w * (step > 0) * sumsq(jitter),
+        field_sq=s.field_sq + w * jnp.sum(tau_c**2),
+        field_jitter_sq=s.field_jitter_sq + w * (step > 0) * jnp.sum((tau_c - tau_c_before) ** 2),
     )
 
 
@@ -119,9 +118,9 @@ def initial_sums(dtype, start) -> ReachSums:
 
 def trace_sample(plant: Plant, d, arm, est, tau_c, tau_m, tau_h, forces, intent) -> Trace:
     lay = plant.layout
-    v_e = take(d.qvel, lay.exo_dof)
+    v_e = d.qvel[lay.exo_dof]
     return Trace(
-        q=take(d.qpos, lay.exo_qpos),
+        q=d.qpos[lay.exo_qpos],
         qdot=v_e,
         qdot_est=est.qdot,
         tau_c=tau_c,
@@ -129,7 +128,7 @@ def trace_sample(plant: Plant, d, arm, est, tau_c, tau_m, tau_h, forces, intent)
         tau_h=tau_h,
         arm_q=arm.q,
         arm_qdot=arm.qdot,
-        hand_vel=matvec(arm.jacobian, arm.qdot),
+        hand_vel=arm.jacobian @ arm.qdot,
         wrist=d.site_xpos[lay.site["arm_wrist"]],
         plan=intent.reference,
         phase=intent.phase,

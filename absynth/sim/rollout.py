@@ -48,7 +48,7 @@ from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.controller import FIELD_DEFAULTS
 from absynth.sim.dynamics import soft_limit_torque
-from absynth.sim.numerics import all_true, amax, matvec, rmatvec, safe_norm, take
+from absynth.sim.numerics import safe_norm
 from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.subject import SubjectParams
 from absynth.sim.types import Outcome, ReachSums, Scenario, SimConfig
@@ -139,7 +139,7 @@ def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
     and the velocity estimate.
     """
     lay, pp, fp, dt = plant.layout, sc.plant, sc.field, plant.dt
-    q_e, v_e = take(d.qpos, lay.exo_qpos), take(d.qvel, lay.exo_dof)
+    q_e, v_e = d.qpos[lay.exo_qpos], d.qvel[lay.exo_dof]
     est = exo_loop.estimate_velocity(
         estimator, q_e, pp.encoder_resolution, pp.velocity_filter_hz, dt
     )
@@ -166,19 +166,19 @@ def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
 def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
     """Cuff spring-dampers: ``(tau_arm_cuffs, tau_exo, forces)``, forces on the arm [N]."""
     lay = plant.layout
-    v_a, v_e = take(d.qvel, lay.arm_dof), take(d.qvel, lay.exo_dof)
+    v_a, v_e = d.qvel[lay.arm_dof], d.qvel[lay.exo_dof]
     tau_arm = jnp.zeros(4, d.qpos.dtype)
     forces = []
     for (exo_site, arm_site), r0 in zip(CUFFS, r.cuff_rest):
-        p_exo = d.site_xpos[lay.site[exo_site]] + matvec(d.site_xmat[lay.site[exo_site]], r0)
+        p_exo = d.site_xpos[lay.site[exo_site]] + d.site_xmat[lay.site[exo_site]] @ r0
         J_exo = dynamics.site_jacobian(plant, d, exo_site, p_exo)
         p_arm = d.site_xpos[lay.site[arm_site]]
         J_arm = dynamics.site_jacobian(plant, d, arm_site)
         f = dynamics.cuff_force(
-            p_arm, matvec(J_arm, v_a), p_exo, matvec(J_exo, v_e), pp.cuff_stiffness, pp.cuff_damping
+            p_arm, J_arm @ v_a, p_exo, J_exo @ v_e, pp.cuff_stiffness, pp.cuff_damping
         )
-        tau_arm = tau_arm + rmatvec(J_arm, f)
-        tau_exo = tau_exo - rmatvec(J_exo, f)
+        tau_arm = tau_arm + J_arm.T @ f
+        tau_exo = tau_exo - J_exo.T @ f
         forces.append(f)
     return tau_arm, tau_exo, forces
 
@@ -188,12 +188,12 @@ def _arm_state(plant: Plant, r: _Reach, d) -> motor.ArmState:
     lay = plant.layout
     M = d.qM
     return motor.ArmState(
-        q=take(d.qpos, lay.arm_qpos),
-        qdot=take(d.qvel, lay.arm_dof),
+        q=d.qpos[lay.arm_qpos],
+        qdot=d.qvel[lay.arm_dof],
         hand=d.site_xpos[lay.site["arm_pointer"]],
         jacobian=dynamics.site_jacobian(plant, d, "arm_pointer"),
-        inertia=take(take(M, lay.arm_dof, axis=0), lay.arm_dof, axis=1),
-        bias=take(d.qfrc_bias, lay.arm_dof),
+        inertia=M[lay.arm_dof][:, lay.arm_dof],
+        bias=d.qfrc_bias[lay.arm_dof],
         shoulder=d.xpos[lay.body[plant_lib.ARM_PREFIX + "upper_arm"]],
     )
 
@@ -204,10 +204,11 @@ def _integrate(plant: Plant, r: _Reach, d, c: "_Carry", tau_exo, tau_arm, cfg: S
     Returns ``(qpos, qvel, bad)``: the next state (the last finite one once
     diverged, so NaN never propagates) and whether this step diverged.
     """
-    qfrc = dynamics.generalised(plant, tau_exo, tau_arm)
+    lay = plant.layout
+    qfrc = jnp.zeros(lay.nv, d.qpos.dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
     qpos, qvel = dynamics.advance(plant, r.model, d, qfrc, cfg.lanes)
-    bad = ~(all_true(jnp.isfinite(qpos)) & all_true(jnp.isfinite(qvel))) | (
-        amax(jnp.abs(qvel)) > cfg.max_joint_speed
+    bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
+        jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
     )
     frozen = c.sums.diverged | bad
     return jnp.where(frozen, c.qpos, qpos), jnp.where(frozen, c.qvel, qvel), bad
@@ -246,7 +247,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         )
         qpos, qvel, bad = _integrate(plant, r, d, c, tau_exo, tau_arm, cfg)
 
-        v_e = take(d.qvel, lay.exo_dof)
+        v_e = d.qvel[lay.exo_dof]
         sums = reach_sums.accumulate(
             c.sums,
             w=in_reach.astype(d.qpos.dtype),
@@ -259,7 +260,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
             tau_h=tau_h,
             forces=forces,
             hand=arm.hand,
-            speed=safe_norm(matvec(arm.jacobian, arm.qdot)),
+            speed=safe_norm(arm.jacobian @ arm.qdot),
             arm_qdot=arm.qdot,
             intent=intent,
             felt=tau_arm_cuffs + tau_probe,  # what the subject feels through the cuffs

@@ -31,16 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from absynth.sim.numerics import (
-    det3,
-    matmul,
-    matvec,
-    rmatvec,
-    safe_norm,
-    spd_solve,
-    vdot,
-    written_out,
-)
+from absynth.sim.numerics import det3, safe_norm, spd_solve
 from absynth.sim.params import Info, check_table
 
 # Below this |c . n| (unit synergy row against the unit null direction) the synergy
@@ -291,17 +282,6 @@ def intrinsic_stiffness(subject: SubjectParams):
     return K.at[2, 3].add(coupling).at[3, 2].add(coupling)
 
 
-def intrinsic_torque(subject: SubjectParams, x):
-    """``intrinsic_stiffness(subject) @ x`` [N m] for a (4,) joint displacement ``x``, entry
-    by entry (no matrix is built in the control step)."""
-    if not written_out():
-        return intrinsic_stiffness(subject) @ x
-    stiffness = jnp.asarray(subject.joint_stiffness)
-    coupling = jnp.asarray(subject.joint_stiffness_coupling)
-    zero = jnp.zeros_like(x[..., 0])
-    return stiffness * x + coupling * jnp.stack([zero, zero, x[..., 3], x[..., 2]], axis=-1)
-
-
 def hand_shape(hand, shoulder, ratio):
     """(3, 3) shape of the hand's impedance ellipse: 1 across, ``ratio`` along the
     shoulder-hand line (Mussa-Ivaldi, Hogan & Bizzi 1985)."""
@@ -331,7 +311,7 @@ def synergy_gain(c, n):
     """``cn / (cn^2 + SYNERGY_REGULARISATION^2)``, ``cn = c . n``: ~1 / (c . n) where the
     arm's redundant direction moves the synergy, fading where it barely does. The one
     gain by which the subject holds its synergy, in its plan and its reflexes."""
-    cn = vdot(c, n)
+    cn = jnp.dot(c, n)
     return cn / (cn**2 + SYNERGY_REGULARISATION**2)
 
 
@@ -353,9 +333,9 @@ def synergy_resolved(J, c, n, hand):
       (4,) joint motion. Matrix-vector products only: a sweep's numbers are then
       the same bits whatever its batch's split over devices (tests/study/test_sweep.py).
     """
-    jjt = matmul(J, J.T) + JACOBIAN_REGULARISATION**2 * jnp.eye(3, dtype=J.dtype)
-    x = rmatvec(J, spd_solve(jjt, hand))
-    return x - synergy_gain(c, n) * vdot(c, x) * n
+    jjt = J @ J.T + JACOBIAN_REGULARISATION**2 * jnp.eye(3, dtype=J.dtype)
+    x = J.T @ spd_solve(jjt, hand)
+    return x - synergy_gain(c, n) * jnp.dot(c, x) * n
 
 
 def null_torque(inertia, n, magnitude):
@@ -373,13 +353,13 @@ def null_torque(inertia, n, magnitude):
       inertia: (4, 4) joint-space inertia [kg m^2]; n: (4,) unit null direction of J;
         magnitude: the torque's component along n [N m].
     """
-    mn = matvec(inertia, n)
-    return magnitude * mn / vdot(n, mn)
+    mn = inertia @ n
+    return magnitude * mn / jnp.dot(n, mn)
 
 
 def synergy_error(c, start_posture, q, qdot):
     """Violation of a unit synergy row c: ``c.(q - q0)`` [rad] and ``c.qdot`` [rad/s]."""
-    return vdot(c, q - start_posture), vdot(c, qdot)
+    return jnp.dot(c, q - start_posture), jnp.dot(c, qdot)
 
 
 def unit(c):

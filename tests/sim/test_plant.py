@@ -6,7 +6,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from absynth import jaxenv
 from absynth.sim import anthropometry, dynamics
 from absynth.sim import plant as plant_lib
 
@@ -128,11 +127,7 @@ def test_steps_like_mujoco_c(plant64, composed, dyn):
     np.testing.assert_allclose(np.asarray(x[1]), d.qvel, atol=STEP_VS_C_ATOL * 100, err_msg="qvel")
 
 
-@pytest.mark.parametrize("platform", ["cpu", "gpu"])
-def test_jacobians_and_gravity_match_mujoco_c(plant64, composed, platform, monkeypatch):
-    """In both forms of the small algebra: the CPU's array operations and the GPU's
-    sums of products (``numerics.written_out``)."""
-    monkeypatch.setattr(jaxenv, "compute_platform", lambda: platform)
+def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
     rng = np.random.default_rng(2)
     qpos = rng.uniform(-1.0, 1.0, composed.nq)
     d = mujoco.MjData(composed)
@@ -149,17 +144,13 @@ def test_jacobians_and_gravity_match_mujoco_c(plant64, composed, platform, monke
         dx = dynamics.evaluate(plant64, m, qpos, jnp.zeros_like(qpos))
         jacobians = {site: dynamics.site_jacobian(plant64, dx, site) for site in sites}
         off_site = dynamics.site_jacobian(plant64, dx, "exo_cuff_wrist", point)
-        exo, arm = jnp.arange(4.0), 10.0 + jnp.arange(4.0)
-        generalised = dynamics.generalised(plant64, exo, arm)
-        return dynamics.exo_gravity_torque(m, dx, lay), jacobians, off_site, generalised
+        return dynamics.exo_gravity_torque(m, dx, lay), jacobians, off_site
 
     with jax.enable_x64(True):
-        gravity, jacobians, off_site, generalised = kinematics(
+        gravity, jacobians, off_site = kinematics(
             _subject_model(plant64), jnp.asarray(qpos), jnp.asarray(point)
         )
     np.testing.assert_allclose(gravity, -d.qfrc_bias[lay.exo_dof], atol=1e-10)
-    np.testing.assert_array_equal(generalised[lay.exo_dof], np.arange(4.0))
-    np.testing.assert_array_equal(generalised[lay.arm_dof], 10.0 + np.arange(4.0))
     for site in sites:
         jacp = np.zeros((3, composed.nv))
         mujoco.mj_jacSite(composed, d, jacp, None, lay.site[site])

@@ -12,7 +12,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth import jaxenv
 from absynth.sim import metrics, rollout
 from absynth.sim import subject as subj
 from absynth.sim.types import ReachSums, SimConfig
@@ -111,24 +110,6 @@ def test_unrolling_the_inner_scan_changes_nothing_but_speed(plant, cfg, run_one,
         np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=name)
     np.testing.assert_allclose(one.hand, three.hand, rtol=VMAP_RTOL, atol=VMAP_ATOL)
     assert float(jnp.max(jnp.abs(one.hand[-1] - one.hand[0]))) > 1e-2  # it moved
-
-
-@pytest.mark.slow
-def test_the_gpu_form_of_the_step_computes_the_cpu_rollout(
-    plant, cfg, run_one, scenarios, monkeypatch
-):
-    """The program a GPU compiles (the small algebra written out, the chain unwritten)
-    against the CPU's, traced here for a GPU and run on the CPU: the same reaches but
-    for float rounding, in every sum and the hand path, on a field that does work."""
-    monkeypatch.setattr(jaxenv, "compute_platform", lambda: "gpu")
-    gpu = jax.jit(lambda sc: rollout.rollout(plant, cfg, sc))
-    for i in (1, 5):
-        a, b = run_one(scenarios[i]), gpu(scenarios[i])
-        for name, x, y in zip(ReachSums._fields, a.sums, b.sums):
-            rtol, atol = RTOL.get(name, VMAP_RTOL), ATOL.get(name, VMAP_ATOL)
-            np.testing.assert_allclose(x, y, rtol=rtol, atol=atol, err_msg=f"scenario {i}: {name}")
-        np.testing.assert_allclose(a.hand, b.hand, rtol=VMAP_RTOL, atol=VMAP_ATOL)
-    assert float(a.sums.energy) != 0.0
 
 
 def test_changing_any_swept_value_does_not_recompile(run_one, scenarios, plant):

@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from absynth import jaxenv
 from absynth.sim import reach_plan
 from absynth.sim import subject as subj
 
@@ -121,16 +120,6 @@ def test_intrinsic_stiffness_is_the_literature_matrix_and_not_low_along_any_dire
     np.testing.assert_allclose(K, K.T)
     np.testing.assert_allclose(K[2:, 2:], [[10.8, 2.67], [2.67, 8.67]])
     assert np.linalg.eigvalsh(K).min() > 6.5
-
-
-@pytest.mark.parametrize("platform", ["cpu", "gpu"])
-def test_the_intrinsic_torque_is_the_stiffness_matrix_applied(platform, monkeypatch):
-    """The control step's torque, in both forms (the GPU's built entry by entry)."""
-    sp = subj.healthy()._replace(joint_stiffness_coupling=2.5)
-    x = np.array([0.1, -0.2, 0.3, -0.4])
-    K = np.asarray(subj.intrinsic_stiffness(sp), float)
-    monkeypatch.setattr(jaxenv, "compute_platform", lambda: platform)
-    np.testing.assert_allclose(subj.intrinsic_torque(sp, jnp.asarray(x)), K @ x, rtol=1e-6)
 
 
 def test_the_hand_ellipse_is_stiffest_along_the_shoulder_hand_line():
