@@ -6,7 +6,8 @@ that spent most on compiling, the names one process compiled more than once with
 argument shapes (another program of that name, or a value baked in as a constant where
 it could be an argument), and
 how many distinct costly programs there were: those that took >= 1 s to compile or came
-from the persistent cache, which keeps only such (``jaxenv``'s threshold).
+from the persistent cache, which keeps only such (``jaxenv``'s threshold), told apart by
+the persistent cache's key (what the program computes, not its name and shapes).
 
 With ``--modules-entered`` it also records which of absynth's modules each test ran a
 function of, and fails when one with functions was never entered: how ``pytest -m quick
@@ -38,11 +39,12 @@ COSTLY_S = 1.0  # jaxenv.enable_compilation_cache's jax_persistent_cache_min_com
 REPEAT_S = 0.25  # a repeat cheaper than this is not reported
 _COMPILE = "/jax/core/compile/backend_compile_duration"
 _HIT = "/jax/compilation_cache/cache_hits"
+_CACHE_LOOKUPS = ("PERSISTENT COMPILATION CACHE MISS for ", "Persistent compilation cache hit for ")
 
 PACKAGE = Path(absynth.__file__).parent
 _entered = set()  # co_filenames of absynth functions run in this test
 
-_now = {"test": "(collection)", "key": None, "name": None, "hit": False}
+_now = {"test": "(collection)", "key": None, "name": None, "hit": False, "cache_key": None}
 _records = []  # one dict per backend compile
 
 
@@ -60,6 +62,20 @@ class _Compiling(logging.Handler):
             _now["key"] = hashlib.sha1(f"{name} {shapes}".encode()).hexdigest()[:12]
 
 
+class _CacheKey(logging.Handler):
+    """compiler's 'PERSISTENT COMPILATION CACHE MISS for NAME with key K' (or its hit):
+    the persistent cache's key, a hash of the program itself (its IR without locations,
+    the devices, the compile options). Two programs of one name and argument shapes that
+    compute different things (two lambdas, a value baked in) have different keys."""
+
+    def emit(self, record):
+        if record.levelno >= logging.WARNING:
+            logging.getLogger("jax").handle(record)
+        message = record.getMessage()
+        if message.startswith(_CACHE_LOOKUPS) and " with key " in message:
+            _now["cache_key"] = message.rsplit(" with key ", 1)[1].strip("'\"")
+
+
 def _on_event(event, **_kwargs):
     if event == _HIT:
         _now["hit"] = True
@@ -71,9 +87,16 @@ def _on_duration(event, seconds, **kwargs):
     name = kwargs.get("fun_name", "?")
     key = _now["key"] if _now["name"] == name else hashlib.sha1(name.encode()).hexdigest()[:12]
     _records.append(
-        dict(test=_now["test"], name=name, key=key, seconds=round(seconds, 3), hit=_now["hit"])
+        dict(
+            test=_now["test"],
+            name=name,
+            key=key,
+            program=_now["cache_key"] or key,
+            seconds=round(seconds, 3),
+            hit=_now["hit"],
+        )
     )
-    _now.update(key=None, name=None, hit=False)
+    _now.update(key=None, name=None, hit=False, cache_key=None)
 
 
 def _ledger_dir(config) -> Path:
@@ -90,6 +113,10 @@ def pytest_configure(config):
     logger.setLevel(logging.DEBUG)
     logger.propagate = False
     logger.addHandler(_Compiling())
+    compiler = logging.getLogger("jax._src.compiler")
+    compiler.setLevel(logging.DEBUG)
+    compiler.propagate = False
+    compiler.addHandler(_CacheKey())
     jax.monitoring.register_event_listener(_on_event)
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
     if config.getoption("--modules-entered"):  # from here: collection's imports count too
@@ -143,7 +170,13 @@ def _whole_suite(config) -> bool:
 
 
 def _summary(records):
-    costly = {r["key"]: r["name"] for r in records if r["hit"] or r["seconds"] >= COSTLY_S}
+    # Distinct by what the program computes (the persistent cache's key, where the cache
+    # is on; else by name and argument shapes, which merges programs that share both).
+    costly = {
+        r.get("program", r["key"]): r["name"]
+        for r in records
+        if r["hit"] or r["seconds"] >= COSTLY_S
+    }
     per_test = defaultdict(float)
     for r in records:
         per_test[r["test"]] += r["seconds"]
