@@ -48,13 +48,27 @@ _now = {"test": "(collection)", "key": None, "name": None, "hit": False, "cache_
 _records = []  # one dict per backend compile
 
 
-class _Compiling(logging.Handler):
-    """pxla's 'Compiling NAME with global shapes and types [...]' (DEBUG): the program's key."""
+class _JaxLog(logging.Handler):
+    """Reads one of JAX's DEBUG log lines (``read``); its warnings are still seen as they
+    would be without us."""
+
+    logger = ""
 
     def emit(self, record):
-        if record.levelno >= logging.WARNING:  # still seen as it would be without us
+        if record.levelno >= logging.WARNING:
             logging.getLogger("jax").handle(record)
-        message = record.getMessage()
+        self.read(record.getMessage())
+
+    def read(self, message):
+        raise NotImplementedError
+
+
+class _Compiling(_JaxLog):
+    """pxla's 'Compiling NAME with global shapes and types [...]' (DEBUG): the program's key."""
+
+    logger = "jax._src.interpreters.pxla"
+
+    def read(self, message):
         if message.startswith("Compiling ") and " with global shapes and types " in message:
             name, rest = message[len("Compiling ") :].split(" with global shapes and types ", 1)
             shapes = rest.split(". Argument mapping", 1)[0]
@@ -62,16 +76,15 @@ class _Compiling(logging.Handler):
             _now["key"] = hashlib.sha1(f"{name} {shapes}".encode()).hexdigest()[:12]
 
 
-class _CacheKey(logging.Handler):
+class _CacheKey(_JaxLog):
     """compiler's 'PERSISTENT COMPILATION CACHE MISS for NAME with key K' (or its hit):
     the persistent cache's key, a hash of the program itself (its IR without locations,
     the devices, the compile options). Two programs of one name and argument shapes that
     compute different things (two lambdas, a value baked in) have different keys."""
 
-    def emit(self, record):
-        if record.levelno >= logging.WARNING:
-            logging.getLogger("jax").handle(record)
-        message = record.getMessage()
+    logger = "jax._src.compiler"
+
+    def read(self, message):
         if message.startswith(_CACHE_LOOKUPS) and " with key " in message:
             _now["cache_key"] = message.rsplit(" with key ", 1)[1].strip("'\"")
 
@@ -109,14 +122,11 @@ def _ledger_dir(config) -> Path:
 
 
 def pytest_configure(config):
-    logger = logging.getLogger("jax._src.interpreters.pxla")
-    logger.setLevel(logging.DEBUG)
-    logger.propagate = False
-    logger.addHandler(_Compiling())
-    compiler = logging.getLogger("jax._src.compiler")
-    compiler.setLevel(logging.DEBUG)
-    compiler.propagate = False
-    compiler.addHandler(_CacheKey())
+    for handler in (_Compiling(), _CacheKey()):
+        logger = logging.getLogger(handler.logger)
+        logger.setLevel(logging.DEBUG)
+        logger.propagate = False
+        logger.addHandler(handler)
     jax.monitoring.register_event_listener(_on_event)
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
     if config.getoption("--modules-entered"):  # from here: collection's imports count too
