@@ -69,14 +69,15 @@ def materialise(tree):
     joint-space inertia's entries from one set of frames) is recomputed in each;
     ``lax.optimization_barrier`` does not stop that, since XLA removes barriers
     before fusing. A reduction ends a fusion: the leaves, stacked, are summed with
-    a zero XLA cannot fold (``0 * x`` is NaN for an infinite ``x``), so they are
-    written once. The values are those of ``tree`` for every finite leaf.
+    a zero XLA cannot fold, ``-min(|x|, 0)``, so they are written once. That zero is
+    -0 for every number, infinities included (``0 * x`` would make them NaN), so the
+    values are those of ``tree``, signed zeros and infinities too.
     """
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     traced = [i for i, x in enumerate(leaves) if not isinstance(x, float)]  # floats: constants
     out = list(leaves)
     flat = jnp.concatenate([jnp.ravel(leaves[i]) for i in traced])
-    flat = jnp.stack([flat, 0.0 * flat]).sum(axis=0)
+    flat = jnp.stack([flat, -jnp.minimum(jnp.abs(flat), 0.0)]).sum(axis=0)
     start = 0
     for i in traced:
         size = int(np.prod(np.shape(leaves[i])))

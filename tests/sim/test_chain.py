@@ -192,6 +192,10 @@ def test_materialise_keeps_values_and_constants():
     np.testing.assert_array_equal(out["a"], tree["a"])
     np.testing.assert_array_equal(out["c"], tree["c"])
     assert float(out["b"][0]) == 2.5 and out["b"][1] == 0.0 and isinstance(out["b"][1], float)
+    edges = jnp.array([-0.0, jnp.inf, -jnp.inf, jnp.nan, -1e-30])  # kept as they are
+    kept = np.asarray(jax.jit(numerics.materialise)(edges))
+    np.testing.assert_array_equal(kept, np.asarray(edges))
+    assert np.array_equal(np.signbit(kept), np.signbit(np.asarray(edges)))
 
 
 def test_a_model_outside_the_chains_scope_is_refused():
