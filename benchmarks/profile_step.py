@@ -60,7 +60,7 @@ def _top(table, n):
     return [{"name": k[:160], "count": c, "time_s": t} for k, (c, t) in rows]
 
 
-def profile(fn, steps, top=25):
+def profile(fn, steps, top=40):
     """Device activity of one run of ``fn``: kernels, busy time, costliest names.
 
     ``kernels`` is None where the trace has no device stream (a CPU); the names

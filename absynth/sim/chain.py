@@ -14,7 +14,7 @@ body's Jacobians from its ancestors' hinge axes, then
 
 with ``a_b``, ``alpha_b`` the accelerations at ``qacc = 0`` (the Jacobians' time
 derivatives times ``qdot``), and one small Cholesky per tree. It is written as
-scalar arithmetic with the tree's static zeros dropped while tracing, so XLA fuses
+scalar arithmetic (``sim.scalars``) with the tree's static zeros dropped while tracing, so XLA fuses
 it into few kernels: 61 a control step on an H100 for the whole rollout against
 MJX's 171, 2.6-3.2x the steps/s (benchmarks/NOTES.md, v6). ``tests/sim/test_chain.py``
 holds it to MJX and to MuJoCo C in float64: the same positions, frames, inertia,
@@ -36,6 +36,24 @@ import numpy as np
 from absynth import jaxenv
 from absynth.sim import numerics
 from absynth.sim.numerics import spd_solve
+from absynth.sim.scalars import (
+    add,
+    apply,
+    constant_rotation,
+    constant_vector,
+    cross,
+    dot,
+    mul,
+    mul_diag,
+    plus,
+    rotation,
+    scale,
+    sub,
+    times,
+    transpose,
+    vec,
+    vsum,
+)
 
 
 @dataclass(frozen=True)
@@ -118,12 +136,12 @@ class Topology:
             frame_moves=frame_moves.astype(float),
             site_body=m.site_bodyid.copy(),
             trees=trees,
-            jnt_axis=tuple(_constant_vector(x) for x in m.jnt_axis),
-            jnt_pos=tuple(_constant_vector(x) for x in m.jnt_pos),
-            qpos0=_constant_vector(m.qpos0),
-            body_rot=tuple(_constant_rotation(x) for x in m.body_quat),
-            inertia_rot=tuple(_constant_rotation(x) for x in m.body_iquat),
-            site_rot=tuple(_constant_rotation(x) for x in m.site_quat),
+            jnt_axis=tuple(constant_vector(x) for x in m.jnt_axis),
+            jnt_pos=tuple(constant_vector(x) for x in m.jnt_pos),
+            qpos0=constant_vector(m.qpos0),
+            body_rot=tuple(constant_rotation(x) for x in m.body_quat),
+            inertia_rot=tuple(constant_rotation(x) for x in m.body_iquat),
+            site_rot=tuple(constant_rotation(x) for x in m.site_quat),
         )
 
 
@@ -147,136 +165,6 @@ class State(NamedTuple):
     def floats(m: mujoco.MjModel) -> int:
         """How many numbers the arrays above hold for ``m`` (without ``data``)."""
         return m.nq + 3 * m.nv + m.nv * m.nv + 6 * m.nbody + 6 * m.njnt + 12 * m.nsite
-
-
-# --- small vectors and rotations, written out --------------------------------
-# A 3-vector is a tuple of three scalars and a rotation a tuple of three rows:
-# every operation is then elementwise on (batch,) arrays, with no reduction, no
-# stacking or slicing of tiny axes (which a batch turns into transposes). A scalar
-# is a JAX array or, for the model's constant geometry (hinge axes, frame
-# rotations), a Python float: products with a constant 0 or 1 are dropped while
-# tracing, so the program holds only the tree's non-zero terms.
-
-
-def _is(x, value):
-    return isinstance(x, float) and x == value
-
-
-def _times(a, b):
-    if _is(a, 0.0) or _is(b, 0.0):
-        return 0.0
-    if _is(a, 1.0):
-        return b
-    if _is(b, 1.0):
-        return a
-    if _is(a, -1.0):
-        return -b
-    if _is(b, -1.0):
-        return -a
-    return a * b
-
-
-def _plus(a, b):
-    if _is(a, 0.0):
-        return b
-    if _is(b, 0.0):
-        return a
-    return a + b
-
-
-def _minus(a, b):
-    if _is(b, 0.0):
-        return a
-    if _is(a, 0.0):
-        return -b
-    return a - b
-
-
-def _vec(x):
-    return (x[0], x[1], x[2])
-
-
-def _add(a, b):
-    return tuple(_plus(x, y) for x, y in zip(a, b))
-
-
-def _sub(a, b):
-    return tuple(_minus(x, y) for x, y in zip(a, b))
-
-
-def _scale(a, s):
-    return tuple(_times(x, s) for x in a)
-
-
-def _dot(a, b):
-    return _plus(_plus(_times(a[0], b[0]), _times(a[1], b[1])), _times(a[2], b[2]))
-
-
-def _cross(a, b):
-    return (
-        _minus(_times(a[1], b[2]), _times(a[2], b[1])),
-        _minus(_times(a[2], b[0]), _times(a[0], b[2])),
-        _minus(_times(a[0], b[1]), _times(a[1], b[0])),
-    )
-
-
-def _sum(vectors):
-    out = (0.0, 0.0, 0.0)
-    for v in vectors:
-        out = _add(out, v)
-    return out
-
-
-def _mul_diag(a, d):
-    return tuple(_times(x, y) for x, y in zip(a, d))
-
-
-def _apply(R, v):
-    return (_dot(R[0], v), _dot(R[1], v), _dot(R[2], v))
-
-
-def _transpose(R):
-    return tuple(zip(*R))
-
-
-def _mul(A, B):
-    Bt = _transpose(B)
-    return tuple(tuple(_dot(row, col) for col in Bt) for row in A)
-
-
-def _constant_rotation(quat):
-    """A unit quaternion's rotation as Python floats (exact 0 and 1 where they are)."""
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, np.asarray(quat, float) / np.linalg.norm(quat))
-    R[np.abs(R) < 1e-15] = 0.0
-    return tuple(tuple(float(e) for e in row) for row in R.reshape(3, 3))
-
-
-def _constant_vector(x):
-    return tuple(float(e) for e in x)
-
-
-def _rotation(axis, c, s):
-    """Rodrigues: the rotation about the unit ``axis`` by the angle of cosine ``c``, sine ``s``."""
-    x, y, z = axis
-    t = 1.0 - c
-    return (
-        (
-            _plus(c, _times(t, x * x)),
-            _minus(_times(t, x * y), _times(s, z)),
-            _plus(_times(t, x * z), _times(s, y)),
-        ),
-        (
-            _plus(_times(t, x * y), _times(s, z)),
-            _plus(c, _times(t, y * y)),
-            _minus(_times(t, y * z), _times(s, x)),
-        ),
-        (
-            _minus(_times(t, x * z), _times(s, y)),
-            _plus(_times(t, y * z), _times(s, x)),
-            _plus(c, _times(t, z * z)),
-        ),
-    )
 
 
 # Fewer lanes than this per device and XLA's CPU code runs faster without the
@@ -339,65 +227,65 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
         frames = {}
         for b in level:
             p = topo.parent[b]
-            pos = _add(xpos[p], _apply(xmat[p], _vec(m.body_pos[b])))
-            R = _mul(xmat[p], topo.body_rot[b])
+            pos = add(xpos[p], apply(xmat[p], vec(m.body_pos[b])))
+            R = mul(xmat[p], topo.body_rot[b])
             joints = {}
             for j in topo.body_joints[b]:
                 axis, offset = topo.jnt_axis[j], topo.jnt_pos[j]
-                anchor = _add(pos, _apply(R, offset))
-                joints[j] = (_apply(R, axis), anchor)
-                R = _mul(R, _rotation(axis, cos[j], sin[j]))
-                pos = _sub(anchor, _apply(R, offset))
+                anchor = add(pos, apply(R, offset))
+                joints[j] = (apply(R, axis), anchor)
+                R = mul(R, rotation(axis, cos[j], sin[j]))
+                pos = sub(anchor, apply(R, offset))
             frames[b] = (pos, R, joints)
         for b, (pos, R, joints) in materialise(frames).items():
             xpos[b], xmat[b] = pos, R
             for j, (axis, anchor) in joints.items():
                 xaxis[j], xanchor[j] = axis, anchor
-    xipos = {b: _add(xpos[b], _apply(xmat[b], _vec(m.body_ipos[b]))) for b in xpos}
+    xipos = {b: add(xpos[b], apply(xmat[b], vec(m.body_ipos[b]))) for b in xpos}
     site_xpos, site_xmat = [], []
     for i, b in enumerate(topo.site_body):
-        site_xpos.append(_add(xpos[b], _apply(xmat[b], _vec(m.site_pos[i]))))
-        site_xmat.append(_mul(xmat[b], topo.site_rot[i]))
+        site_xpos.append(add(xpos[b], apply(xmat[b], vec(m.site_pos[i]))))
+        site_xmat.append(mul(xmat[b], topo.site_rot[i]))
 
     # Each hinge's frame: its angular velocity (the dofs before it), the axis's rate
     # and the anchor's velocity.
     axis_dot, anchor_vel = [], []
     for j in range(nv):
         before = [i for i in range(nv) if topo.frame_moves[j, i]]
-        w_frame = _sum([_scale(xaxis[i], qd[i]) for i in before])
-        axis_dot.append(_cross(w_frame, xaxis[j]))
+        w_frame = vsum([scale(xaxis[i], qd[i]) for i in before])
+        axis_dot.append(cross(w_frame, xaxis[j]))
         anchor_vel.append(
-            _sum([_scale(_cross(xaxis[i], _sub(xanchor[j], xanchor[i])), qd[i]) for i in before])
+            vsum([scale(cross(xaxis[i], sub(xanchor[j], xanchor[i])), qd[i]) for i in before])
         )
 
     # Body by body: Jacobians at the centre of mass, velocities, accelerations at
     # qacc = 0, the world inertia, the Newton-Euler force and torque at qacc = 0.
-    gravity = _vec(jnp.asarray(m.opt.gravity, dtype))
+    gravity = vec(jnp.asarray(m.opt.gravity, dtype))
     bodies = {}
     for b in range(1, nbody):
         dofs = [j for j in range(nv) if topo.moves[b, j]]
         if not dofs:
             continue
-        lever = {j: _sub(xipos[b], xanchor[j]) for j in dofs}
-        Jv = {j: _cross(xaxis[j], lever[j]) for j in dofs}
-        v = _sum([_scale(Jv[j], qd[j]) for j in dofs])
-        w = _sum([_scale(xaxis[j], qd[j]) for j in dofs])
-        a = _sum(
+        lever = {j: sub(xipos[b], xanchor[j]) for j in dofs}
+        Jv = {j: cross(xaxis[j], lever[j]) for j in dofs}
+        v = vsum([scale(Jv[j], qd[j]) for j in dofs])
+        w = vsum([scale(xaxis[j], qd[j]) for j in dofs])
+        a = vsum(
             [
-                _scale(
-                    _add(_cross(axis_dot[j], lever[j]), _cross(xaxis[j], _sub(v, anchor_vel[j]))),
+                scale(
+                    add(cross(axis_dot[j], lever[j]), cross(xaxis[j], sub(v, anchor_vel[j]))),
                     qd[j],
                 )
                 for j in dofs
             ]
         )
-        alpha = _sum([_scale(axis_dot[j], qd[j]) for j in dofs])
-        Ri = _mul(xmat[b], topo.inertia_rot[b])
-        diag = _vec(m.body_inertia[b])
-        inertia = _mul(tuple(_mul_diag(r, diag) for r in Ri), _transpose(Ri))
-        force = _scale(_sub(a, gravity), m.body_mass[b])
-        torque = _add(_apply(inertia, alpha), _cross(w, _apply(inertia, w)))
-        I_axis = {j: _apply(inertia, xaxis[j]) for j in dofs}
+        alpha = vsum([scale(axis_dot[j], qd[j]) for j in dofs])
+        Ri = mul(xmat[b], topo.inertia_rot[b])
+        diag = vec(m.body_inertia[b])
+        inertia = mul(tuple(mul_diag(r, diag) for r in Ri), transpose(Ri))
+        force = scale(sub(a, gravity), m.body_mass[b])
+        torque = add(apply(inertia, alpha), cross(w, apply(inertia, w)))
+        I_axis = {j: apply(inertia, xaxis[j]) for j in dofs}
         bodies[b] = (Jv, I_axis, force, torque)
     bodies = materialise(bodies)
 
@@ -407,11 +295,11 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
     for b, (Jv, I_axis, force, torque) in bodies.items():
         mass = m.body_mass[b]
         for j in Jv:
-            bias[j] = _plus(bias[j], _plus(_dot(Jv[j], force), _dot(xaxis[j], torque)))
+            bias[j] = plus(bias[j], plus(dot(Jv[j], force), dot(xaxis[j], torque)))
             for i in Jv:
                 if i <= j:
-                    term = _plus(_times(mass, _dot(Jv[i], Jv[j])), _dot(xaxis[i], I_axis[j]))
-                    M[i, j] = _plus(M[i, j], term) if (i, j) in M else term
+                    term = plus(times(mass, dot(Jv[i], Jv[j])), dot(xaxis[i], I_axis[j]))
+                    M[i, j] = plus(M[i, j], term) if (i, j) in M else term
     qM = jnp.stack(
         [_array([M.get((min(i, j), max(i, j)), 0.0) for j in range(nv)], dtype) for i in range(nv)]
     )
