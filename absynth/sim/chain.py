@@ -5,7 +5,7 @@ stages handle any MuJoCo model: they walk the tree level by level with gathers,
 in 6-D spatial algebra, and they are ~60 % of the compiled rollout and most of a
 GPU step's ~170 kernels (benchmarks/NOTES.md). Here the same quantities come from
 the tree's static structure (numpy masks, read once from the ``mujoco.MjModel``)
-and the model's traced fields (``mjx.Model``: per-subject lengths, masses,
+and the model's traced fields (``plant.Model``: per-subject lengths, masses,
 inertias): forward kinematics as a product of rotations down each chain, each
 body's Jacobians from its ancestors' hinge axes, then
 
@@ -74,6 +74,7 @@ class Topology:
     body_rot: tuple  # per body: the rotation of its frame in its parent's
     inertia_rot: tuple  # per body: the rotation of its principal axes of inertia
     site_rot: tuple  # per site: the rotation of its frame in its body's
+    gravity: tuple  # the model's gravity [m/s^2]
 
     @staticmethod
     def of(m: mujoco.MjModel) -> "Topology":
@@ -142,6 +143,7 @@ class Topology:
             body_rot=tuple(constant_rotation(x) for x in m.body_quat),
             inertia_rot=tuple(constant_rotation(x) for x in m.body_iquat),
             site_rot=tuple(constant_rotation(x) for x in m.site_quat),
+            gravity=constant_vector(m.opt.gravity),
         )
 
 
@@ -207,9 +209,9 @@ def _matrix(R, dtype):
 def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
     """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
 
-    ``m`` is the (per-subject) ``mjx.Model``: its lengths, masses, inertias, sites,
-    armature, damping and gravity are read from it (traced, so a batch of subjects is
-    a batch of fields); the constant geometry (axes, frame rotations) from ``topo``.
+    ``m`` is the (per-subject) ``plant.Model``: its lengths, masses, inertias, sites,
+    armature and damping are read from it (traced, so a batch of subjects is a batch
+    of fields); the constant geometry (axes, frame rotations, gravity) from ``topo``.
     ``lanes``: the lanes per device the program runs (speed only, ``_materialiser``).
     """
     nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
@@ -260,7 +262,7 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
 
     # Body by body: Jacobians at the centre of mass, velocities, accelerations at
     # qacc = 0, the world inertia, the Newton-Euler force and torque at qacc = 0.
-    gravity = vec(jnp.asarray(m.opt.gravity, dtype))
+    gravity = topo.gravity
     bodies = {}
     for b in range(1, nbody):
         dofs = [j for j in range(nv) if topo.moves[b, j]]

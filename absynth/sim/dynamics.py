@@ -1,23 +1,15 @@
 """The coupled plant's dynamics, step by step: the kinematics and dynamics of ABLE and
 the arm (closed form for their hinge chains, ``absynth.sim.chain``, or MJX's general
 stages), one explicit step, Jacobians, ABLE's gravity, the joint stops, dry friction
-and the cuffs' spring-dampers. Pure JAX on an ``mjx.Model`` (the subject's fields)
+and the cuffs' spring-dampers. Pure JAX on a ``plant.Model`` (the subject's fields)
 and an evaluated ``chain.State``; the model itself is built by ``plant``."""
-
-import contextlib
-import io
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp is absent
-    from mujoco import mjx
-    from mujoco.mjx._src import forward as mjx_forward
-    from mujoco.mjx._src import smooth as mjx_smooth
-
 from absynth.sim import chain
-from absynth.sim.plant import EXO_PREFIX, GRAVITY, Layout, Plant
+from absynth.sim.plant import EXO_PREFIX, GRAVITY, Layout, Model, Plant
 
 # The two ways to evaluate the plant (``SimConfig.dynamics``); they agree to float64
 # rounding (tests/sim/test_chain.py).
@@ -34,8 +26,15 @@ def _mjx_shapes():
     return jax.numpy_rank_promotion("allow")
 
 
+def _mjx_stages():
+    """MJX's stage modules, imported on first use (``Plant.mjx`` says why)."""
+    from mujoco.mjx._src import forward, smooth, support
+
+    return forward, smooth, support
+
+
 def evaluate(
-    plant: Plant, m: mjx.Model, qpos, qvel, dynamics: str = "chain", lanes=None
+    plant: Plant, m: Model, qpos, qvel, dynamics: str = "chain", lanes=None
 ) -> chain.State:
     """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
 
@@ -47,10 +46,12 @@ def evaluate(
         return chain.evaluate(m, plant.topology, qpos, qvel, lanes)
     if dynamics != "mjx":
         raise ValueError(f"dynamics {dynamics!r}: allowed are {', '.join(DYNAMICS)}")
+    mjx_forward, _, mjx_support = _mjx_stages()
+    mm = plant.mjx_model(m)
     with _mjx_shapes():
-        d = mjx_forward.fwd_position(m, plant.data.replace(qpos=qpos, qvel=qvel))
-        d = mjx_forward.fwd_velocity(m, d)
-        M = mjx.full_m(m, d)
+        d = mjx_forward.fwd_position(mm, plant.mjx()[1].replace(qpos=qpos, qvel=qvel))
+        d = mjx_forward.fwd_velocity(mm, d)
+        M = mjx_support.full_m(mm, d)
     return chain.State(
         qpos=d.qpos,
         qvel=d.qvel,
@@ -67,7 +68,7 @@ def evaluate(
     )
 
 
-def advance(plant: Plant, m: mjx.Model, s: chain.State, qfrc_applied, lanes=None):
+def advance(plant: Plant, m: Model, s: chain.State, qfrc_applied, lanes=None):
     """One semi-implicit Euler step from an evaluated state: ``(qpos, qvel)`` next.
 
     Equivalent to ``mujoco.mj_step`` with ``qfrc_applied`` set, for a model with no
@@ -79,22 +80,24 @@ def advance(plant: Plant, m: mjx.Model, s: chain.State, qfrc_applied, lanes=None
     """
     if s.data is None:
         qacc = chain.acceleration(plant.topology, s, qfrc_applied, lanes)
-        return chain.euler(s, qacc, m.opt.timestep)
+        return chain.euler(s, qacc, plant.dt)
+    mjx_forward, mjx_smooth, _ = _mjx_stages()
+    mm = plant.mjx_model(m)
     d = s.data
     qfrc_smooth = d.qfrc_passive - d.qfrc_bias + qfrc_applied
     with _mjx_shapes():
-        qacc = mjx_smooth.solve_m(m, d, qfrc_smooth)
+        qacc = mjx_smooth.solve_m(mm, d, qfrc_smooth)
         d = d.replace(
             qfrc_applied=qfrc_applied, qfrc_smooth=qfrc_smooth, qacc_smooth=qacc, qacc=qacc
         )
-        d = mjx_forward.euler(m, d)
+        d = mjx_forward.euler(mm, d)
     return d.qpos, d.qvel
 
 
 def initial_qpos(plant: Plant, q_exo, q_arm) -> jax.Array:
     """(nq,) joint positions with the exo at ``q_exo`` and the arm at ``q_arm`` (seed order)."""
     lay = plant.layout
-    return plant.data.qpos.at[lay.exo_qpos].set(q_exo).at[lay.arm_qpos].set(q_arm)
+    return plant.qpos0.at[lay.exo_qpos].set(q_exo).at[lay.arm_qpos].set(q_arm)
 
 
 def hinge_jacobian(d: chain.State, joints: np.ndarray, moves: np.ndarray, point) -> jax.Array:
@@ -119,7 +122,7 @@ def site_jacobian(plant: Plant, d: chain.State, site: str, point=None) -> jax.Ar
     return hinge_jacobian(d, joints, lay.site_joints[site], p)
 
 
-def exo_gravity_torque(m: mjx.Model, d: chain.State, layout: Layout) -> jax.Array:
+def exo_gravity_torque(m: Model, d: chain.State, layout: Layout) -> jax.Array:
     """(4,) generalised gravity force on the exo joints, seed order [N m].
 
     The torque gravity exerts; a compensation applies its negative.

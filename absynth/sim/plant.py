@@ -11,8 +11,9 @@ passive fixation DOFs make them). The cuff force is the simulated F/T reading.
 The rollout steps it with ``absynth.sim.chain`` (closed form for its two hinge
 chains, from the static ``Topology`` read here) or with MJX's general stages
 (``SimConfig.dynamics``). Sweeping a subject does not recompile: ``subject_model`` writes the same
-per-subject numbers into the fields of the template ``mjx.Model`` inside the
-traced rollout, so a vmapped batch of subjects is a batch of model fields.
+per-subject numbers into the traced fields of the template (``Model``) inside the
+traced rollout, so a vmapped batch of subjects is a batch of model fields. MJX's copy
+of the model is made, and MJX imported, only where its stages run (``Plant.mjx``).
 
 Everything indexed by joint here is in the seed's order (q1 abduction, q2
 internal rotation, q3 flexion, q4 elbow), whatever MuJoCo's tree order is.
@@ -20,7 +21,7 @@ internal rotation, q3 flexion, q4 elbow), whatever MuJoCo's tree order is.
 
 import contextlib
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
@@ -29,9 +30,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-
-with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp is absent
-    from mujoco import mjx
 
 from absynth.sim import anthropometry, chain
 from absynth.sim.params import Info, check_table
@@ -244,22 +242,70 @@ def _scale_capsule(geom, length):
     geom.fromto = [x0, y0, z0, geom.fromto[3], geom.fromto[4], z0 - length]
 
 
+class Model(NamedTuple):
+    """The model's fields a rollout reads as arrays (MuJoCo's names and units): what
+    ``subject_model`` writes per subject, and the passive-force constants. Traced, so a
+    batch of subjects is a batch of these; everything else about the model is static
+    (``chain.Topology``, ``Layout``)."""
+
+    body_pos: jax.Array  # (nbody, 3) [m]
+    body_ipos: jax.Array  # (nbody, 3) centres of mass in the body frames [m]
+    body_mass: jax.Array  # (nbody,) [kg]
+    body_inertia: jax.Array  # (nbody, 3) principal moments [kg m^2]
+    body_subtreemass: jax.Array  # (nbody,) [kg] (MJX's stages read it)
+    site_pos: jax.Array  # (nsite, 3) [m]
+    dof_damping: jax.Array  # (nv,) [N m s/rad]
+    dof_armature: jax.Array  # (nv,) [kg m^2]
+    jnt_stiffness: jax.Array  # (njnt,) [N m/rad]
+    qpos_spring: jax.Array  # (nq,) [rad]
+
+    @staticmethod
+    def of(m: mujoco.MjModel, device=None) -> "Model":
+        return Model(*(jax.device_put(getattr(m, name), device) for name in Model._fields))
+
+
+def _import_mjx():
+    with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when warp is absent
+        from mujoco import mjx
+    return mjx
+
+
 @dataclass(frozen=True)
 class Plant:
-    """A composed template model, its MJX copy, indices and default parameters."""
+    """A composed template model, its traced fields, indices and default parameters."""
 
     mj_model: mujoco.MjModel
-    model: mjx.Model
-    data: mjx.Data  # at rest at q = 0, the template every rollout starts from
+    model: Model  # the template's fields (the nominal subject's)
+    qpos0: jax.Array  # (nq,) the template's reference posture, every rollout's start [rad]
     layout: Layout
     topology: chain.Topology  # the static tree the closed-form dynamics walks
     exo_range: np.ndarray  # (4, 2) mechanical stops, seed order [rad]
     arm_range: np.ndarray  # (4, 2) anatomical range, seed order [rad]
     defaults: PlantParams
+    _mjx: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def dt(self) -> float:
         return float(self.mj_model.opt.timestep)
+
+    def mjx(self):
+        """MJX's copy of the template, ``(mjx.Model, mjx.Data at rest)``, made on first
+        use. Only ``SimConfig.dynamics = "mjx"`` reads it, and importing MJX costs 0.6 s
+        on a 2-core CPU and 2.9 s on an H100 host (its collision modules import
+        trimesh; benchmarks/NOTES.md, v7), so the chain's commands never import it."""
+        if not self._mjx:
+            mjx = _import_mjx()
+            # This process's own device: under jax.distributed, jax.devices()[0] may
+            # be another host's. Made eagerly even when first asked for inside a trace.
+            device = jax.local_devices()[0]
+            with jax.ensure_compile_time_eval():
+                self._mjx["model"] = mjx.put_model(self.mj_model, device=device, impl="jax")
+                self._mjx["data"] = mjx.make_data(self.mj_model, device=device, impl="jax")
+        return self._mjx["model"], self._mjx["data"]
+
+    def mjx_model(self, m: Model):
+        """MJX's model with one subject's fields ``m`` (``subject_model``) in it."""
+        return self.mjx()[0].replace(**m._asdict())
 
 
 def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
@@ -309,8 +355,8 @@ def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
     device = jax.local_devices()[0]
     return Plant(
         mj_model=mj_model,
-        model=mjx.put_model(mj_model, device=device, impl="jax"),
-        data=mjx.make_data(mj_model, device=device, impl="jax"),
+        model=Model.of(mj_model, device),
+        qpos0=jax.device_put(mj_model.qpos0, device),
         layout=layout,
         topology=chain.Topology.of(mj_model),
         exo_range=mj_model.jnt_range[layout.exo_jnt].copy(),
@@ -326,8 +372,8 @@ def subject_model(
     pointer_length,
     exo_damping,
     arm_damping,
-) -> mjx.Model:
-    """The template ``mjx.Model`` with one subject's numbers in its fields.
+) -> Model:
+    """The template's fields with one subject's numbers in them.
 
     The same numbers ``compose`` writes through MjSpec, written here into the
     traced fields (body_pos, body_ipos, body_mass, body_inertia, site_pos,
@@ -369,20 +415,19 @@ def subject_model(
 
     dof_damping = m.dof_damping.at[lay.exo_dof].set(exo_damping)
     dof_damping = dof_damping.at[lay.arm_dof].set(arm_damping)
-    return m.replace(
+    return m._replace(
         body_pos=body_pos,
         body_ipos=body_ipos,
         body_mass=body_mass,
         body_inertia=body_inertia,
-        body_subtreemass=_subtree_mass(m, body_mass),
+        body_subtreemass=_subtree_mass(plant.topology.parent, body_mass),
         site_pos=site_pos,
         dof_damping=dof_damping,
     )
 
 
-def _subtree_mass(m: mjx.Model, body_mass):
-    parent = np.asarray(m.body_parentid)
+def _subtree_mass(parent: np.ndarray, body_mass):
     total = body_mass
-    for child in range(m.nbody - 1, 0, -1):  # children have larger ids than parents
+    for child in range(len(parent) - 1, 0, -1):  # children have larger ids than parents
         total = total.at[parent[child]].add(total[child])
     return total

@@ -83,7 +83,7 @@ CUFFS = (("exo_cuff_upper", "arm_cuff_upper"), ("exo_cuff_wrist", "arm_cuff_wris
 class _Reach(NamedTuple):
     """Per-rollout constants, computed once before the scan."""
 
-    model: object  # the subject's mjx.Model
+    model: object  # the subject's plant.Model
     d0: object  # the evaluated chain.State at the start posture
     P: jax.Array  # (4, 4) projector of the field's C
     cuff_rest: tuple  # per cuff: (3,) arm site offset in the exo site's frame at the start [m]
@@ -108,7 +108,12 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
     )
     q0 = sp.start_posture
     d0 = dynamics.evaluate(
-        plant, m, dynamics.initial_qpos(plant, q0, q0), plant.data.qvel, cfg.dynamics, cfg.lanes
+        plant,
+        m,
+        dynamics.initial_qpos(plant, q0, q0),
+        jnp.zeros_like(plant.qpos0),
+        cfg.dynamics,
+        cfg.lanes,
     )
     # Cuffs are strapped at the start posture, so a misaligned shoulder pre-loads nothing.
     rest = tuple(

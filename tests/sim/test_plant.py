@@ -1,5 +1,9 @@
 """The plant: composition per subject, its step against MuJoCo C, kinematic helpers."""
 
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -171,3 +175,20 @@ def test_cuff_force_is_a_spring_damper():
         20.0,
     )
     np.testing.assert_allclose(f, [-20.0, 2.0, 0.0], rtol=1e-6)
+
+
+def test_the_chain_dynamics_never_imports_mjx():
+    """A rollout with the default dynamics traces without MJX in the process (importing
+    it takes seconds on a GPU host); asking for MJX's copy imports it, and only then."""
+    code = (
+        "import sys, jax; from absynth.sim import plant, rollout, types; "
+        "p = plant.build_plant(); sc = rollout.make_scenario(p); "
+        "out = jax.eval_shape(lambda: rollout.rollout(p, types.SimConfig(duration=0.01), sc)); "
+        "before = 'mujoco.mjx' in sys.modules; p.mjx(); "
+        "print(before, 'mujoco.mjx' in sys.modules, out.hand.shape[-1])"
+    )
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert done.stdout.split() == ["False", "True", "3"], done.stderr[-2000:]

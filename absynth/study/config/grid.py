@@ -94,7 +94,7 @@ class Plan:
         """Host arrays for the given points, and the vmap ``in_axes`` of each leaf.
 
         Leaves that no axis varies stay unbatched (``in_axes`` None), so the
-        compiled batch carries, and batches into the ``mjx.Model``, only what the
+        compiled batch carries, and batches into the ``plant.Model``, only what the
         sweep varies.
 
         Args:
