@@ -296,9 +296,11 @@ class Plant:
         if not self._mjx:
             mjx = _import_mjx()
             # This process's own device: under jax.distributed, jax.devices()[0] may
-            # be another host's. Made eagerly even when first asked for inside a trace.
+            # be another host's. Made eagerly even when first asked for inside a
+            # trace, in the float type the plant was built in.
             device = jax.local_devices()[0]
-            with jax.ensure_compile_time_eval():
+            wide = self.qpos0.dtype == np.float64
+            with jax.ensure_compile_time_eval(), jax.enable_x64(wide):
                 self._mjx["model"] = mjx.put_model(self.mj_model, device=device, impl="jax")
                 self._mjx["data"] = mjx.make_data(self.mj_model, device=device, impl="jax")
         return self._mjx["model"], self._mjx["data"]

@@ -179,16 +179,20 @@ def test_cuff_force_is_a_spring_damper():
 
 def test_the_chain_dynamics_never_imports_mjx():
     """A rollout with the default dynamics traces without MJX in the process (importing
-    it takes seconds on a GPU host); asking for MJX's copy imports it, and only then."""
+    it takes seconds on a GPU host); asking for MJX's copy imports it, and only then,
+    in the float type the plant was built in."""
     code = (
         "import sys, jax; from absynth.sim import plant, rollout, types; "
         "p = plant.build_plant(); sc = rollout.make_scenario(p); "
         "out = jax.eval_shape(lambda: rollout.rollout(p, types.SimConfig(duration=0.01), sc)); "
         "before = 'mujoco.mjx' in sys.modules; p.mjx(); "
-        "print(before, 'mujoco.mjx' in sys.modules, out.hand.shape[-1])"
+        "jax.config.update('jax_enable_x64', True); wide = plant.build_plant(); "
+        "jax.config.update('jax_enable_x64', False); "
+        "print(before, 'mujoco.mjx' in sys.modules, out.hand.shape[-1], "
+        "wide.mjx()[0].body_mass.dtype, wide.mjx()[1].qpos.dtype)"
     )
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     done = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
     )
-    assert done.stdout.split() == ["False", "True", "3"], done.stderr[-2000:]
+    assert done.stdout.split() == ["False", "True", "3", "float64", "float64"], done.stderr[-2000:]
