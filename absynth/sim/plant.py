@@ -276,7 +276,7 @@ class Plant:
 
     mj_model: mujoco.MjModel
     model: Model  # the template's fields (the nominal subject's)
-    qpos0: jax.Array  # (nq,) the template's reference posture, every rollout's start [rad]
+    qpos0: jax.Array  # (nq,) MuJoCo's qpos0, which initial_qpos writes a start posture into [rad]
     layout: Layout
     topology: chain.Topology  # the static tree the closed-form dynamics walks
     exo_range: np.ndarray  # (4, 2) mechanical stops, seed order [rad]
