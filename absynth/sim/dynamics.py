@@ -49,7 +49,7 @@ def evaluate(
     mjx_forward, _, mjx_support = _mjx_stages()
     mm = plant.mjx_model(m)
     with _mjx_shapes():
-        d = mjx_forward.fwd_position(mm, plant.mjx()[1].replace(qpos=qpos, qvel=qvel))
+        d = mjx_forward.fwd_position(mm, plant.mjx[1].replace(qpos=qpos, qvel=qvel))
         d = mjx_forward.fwd_velocity(mm, d)
         M = mjx_support.full_m(mm, d)
     return chain.State(

@@ -20,8 +20,9 @@ internal rotation, q3 flexion, q4 elbow), whatever MuJoCo's tree order is.
 """
 
 import contextlib
+import functools
 import io
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
@@ -282,32 +283,32 @@ class Plant:
     exo_range: np.ndarray  # (4, 2) mechanical stops, seed order [rad]
     arm_range: np.ndarray  # (4, 2) anatomical range, seed order [rad]
     defaults: PlantParams
-    _mjx: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def dt(self) -> float:
         return float(self.mj_model.opt.timestep)
 
+    @functools.cached_property
     def mjx(self):
         """MJX's copy of the template, ``(mjx.Model, mjx.Data at rest)``, made on first
         use. Only ``SimConfig.dynamics = "mjx"`` reads it, and importing MJX costs 0.6 s
         on a 2-core CPU and 2.9 s on an H100 host (its collision modules import
         trimesh; benchmarks/NOTES.md, v7), so the chain's commands never import it."""
-        if not self._mjx:
-            mjx = _import_mjx()
-            # This process's own device: under jax.distributed, jax.devices()[0] may
-            # be another host's. Made eagerly even when first asked for inside a
-            # trace, in the float type the plant was built in.
-            device = jax.local_devices()[0]
-            wide = self.qpos0.dtype == np.float64
-            with jax.ensure_compile_time_eval(), jax.enable_x64(wide):
-                self._mjx["model"] = mjx.put_model(self.mj_model, device=device, impl="jax")
-                self._mjx["data"] = mjx.make_data(self.mj_model, device=device, impl="jax")
-        return self._mjx["model"], self._mjx["data"]
+        mjx = _import_mjx()
+        # This process's own device: under jax.distributed, jax.devices()[0] may be
+        # another host's. Made eagerly even when first asked for inside a trace, in
+        # the float type the plant was built in.
+        device = jax.local_devices()[0]
+        wide = self.qpos0.dtype == np.float64
+        with jax.ensure_compile_time_eval(), jax.enable_x64(wide):
+            return (
+                mjx.put_model(self.mj_model, device=device, impl="jax"),
+                mjx.make_data(self.mj_model, device=device, impl="jax"),
+            )
 
     def mjx_model(self, m: Model):
         """MJX's model with one subject's fields ``m`` (``subject_model``) in it."""
-        return self.mjx()[0].replace(**m._asdict())
+        return self.mjx[0].replace(**m._asdict())
 
 
 def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:

@@ -185,11 +185,11 @@ def test_the_chain_dynamics_never_imports_mjx():
         "import sys, jax; from absynth.sim import plant, rollout, types; "
         "p = plant.build_plant(); sc = rollout.make_scenario(p); "
         "out = jax.eval_shape(lambda: rollout.rollout(p, types.SimConfig(duration=0.01), sc)); "
-        "before = 'mujoco.mjx' in sys.modules; p.mjx(); "
+        "before = 'mujoco.mjx' in sys.modules; p.mjx; "
         "jax.config.update('jax_enable_x64', True); wide = plant.build_plant(); "
         "jax.config.update('jax_enable_x64', False); "
         "print(before, 'mujoco.mjx' in sys.modules, out.hand.shape[-1], "
-        "wide.mjx()[0].body_mass.dtype, wide.mjx()[1].qpos.dtype)"
+        "wide.mjx[0].body_mass.dtype, wide.mjx[1].qpos.dtype)"
     )
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     done = subprocess.run(

@@ -195,7 +195,7 @@ def estimate_bytes_per_rollout(plant, cfg, traced=False) -> int:
     """Rough device memory of one rollout in a batch (carry, paths, traces, temporaries)."""
     carry = chain.State.floats(plant.mj_model) * plant.qpos0.dtype.itemsize
     if cfg.dynamics == "mjx":  # the state keeps MJX's Data too
-        carry += sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(plant.mjx()[1]))
+        carry += sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(plant.mjx[1]))
     samples = cfg.steps(plant.dt) // cfg.decimation
     per_sample = 3 + (TRACE_FLOATS if traced else 0)
     return int(4 * carry + 3 * samples * per_sample * 4)
