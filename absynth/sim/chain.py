@@ -4,21 +4,28 @@ ABLE and the arm are two trees of eight hinges and seven bodies. MJX's smooth
 stages handle any MuJoCo model: they walk the tree level by level with gathers,
 in 6-D spatial algebra, and they are ~60 % of the compiled rollout and most of a
 GPU step's ~170 kernels (benchmarks/NOTES.md). Here the same quantities come from
-the tree's static structure (numpy masks, read once from the ``mujoco.MjModel``)
-and the model's traced fields (``plant.Model``: per-subject lengths, masses,
-inertias): forward kinematics as a product of rotations down each chain, each
-body's Jacobians from its ancestors' hinge axes, then
+the tree's static structure (read once from the ``mujoco.MjModel``) and the
+model's traced fields (``plant.Model``: per-subject lengths, masses, inertias).
+
+Each tree is read as links, one per hinge (``Group``): a body of several hinges
+is that many links, and a body without one is folded into the link it is fixed
+to. Trees of the same shape form a group and are evaluated together, each scalar
+of the arithmetic a (trees,) row: ABLE and the arm are one group of four links,
+so the program holds one chain's arithmetic, not two (benchmarks/NOTES.md, v10).
+Per link: forward kinematics as a product of rotations down the chain, its
+Jacobians from its ancestors' hinge axes, then
 
 * ``M = sum_b m_b Jv_b' Jv_b + Jw_b' I_b Jw_b + diag(armature)``,
 * ``qfrc_bias = sum_b Jv_b' m_b (a_b - g) + Jw_b' (I_b alpha_b + w_b x I_b w_b)``,
 
 with ``a_b``, ``alpha_b`` the accelerations at ``qacc = 0`` (the Jacobians' time
 derivatives times ``qdot``), and one small Cholesky per tree. It is written as
-scalar arithmetic (``sim.scalars``) with the tree's static zeros dropped while tracing, so XLA fuses
-it into few kernels: 61 a control step on an H100 for the whole rollout against
-MJX's 171, 2.6-3.2x the steps/s (benchmarks/NOTES.md, v6). ``tests/sim/test_chain.py``
-holds it to MJX and to MuJoCo C in float64: the same positions, frames, inertia,
-bias forces and steps.
+scalar arithmetic (``sim.scalars``) with the tree's static zeros dropped while
+tracing, so XLA fuses it into few kernels: 61 a control step on an H100 for the
+whole rollout against MJX's 171, 2.6-3.2x the steps/s (benchmarks/NOTES.md, v6).
+``tests/sim/test_chain.py`` holds it to MJX and to MuJoCo C in float64: the same
+positions, frames, inertia, bias forces and steps, for the plant and for a model
+of other shapes.
 
 Only what such a plant has is supported (``Topology.of`` says so otherwise):
 hinge joints, no actuators, constraints or tendons; joint springs and damping are
@@ -44,7 +51,6 @@ from absynth.sim.scalars import (
     cross,
     dot,
     mul,
-    mul_diag,
     plus,
     rotation,
     scale,
@@ -55,23 +61,53 @@ from absynth.sim.scalars import (
     vsum,
 )
 
+_ORIGIN = (0.0, 0.0, 0.0)
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class Group:
+    """Kinematic trees of one shape, evaluated together: each scalar of the
+    arithmetic below is then a (trees,) array, so a program holds one tree's
+    arithmetic for all of them (ABLE and the arm are one group of two).
+
+    A tree is read as links, one per hinge, in MuJoCo's dof order: a body with
+    several hinges is that many links, the first carrying the body's position
+    and rotation, the others none (MuJoCo applies a body's joints one after
+    another); a body without a hinge is folded into the link it is fixed to
+    (its position in that link's frame, its mass into the link's)."""
+
+    dofs: tuple  # per tree: the dof of each link
+    parent: tuple  # per link: its parent link, -1 where it hangs from the world
+    rot: tuple  # per link: its frame's constant rotation in the parent link's, before its hinge
+    axis: tuple  # per link: the hinge axis in its frame
+    jnt_pos: tuple  # per link: the hinge anchor in its frame [m]
+    offset: tuple  # per link: whether any tree's link is displaced from its parent's frame
+    massive: tuple  # per link: whether any tree's link carries mass
+    diagonal: tuple  # per link: whether its inertia is diagonal in its frame in every tree
+    levels: tuple  # the links by depth: roots first
+    # Per tree, per link: the bodies whose positions (in turn, each after the constant
+    # rotation before it) displace the link from its parent, and the bodies it carries,
+    # each with the same kind of path from the link's frame.
+    offset_path: tuple
+    parts: tuple
+
 
 @dataclass(frozen=True)
 class Topology:
     """The static tree of a hinge-only model and its constant geometry (never traced)."""
 
     parent: np.ndarray  # (nbody,) parent body id
-    body_joints: tuple  # per body: its joint ids, in MuJoCo's order
-    moves: np.ndarray  # (nbody, nv) float: dof j moves body b (j in b or an ancestor)
-    frame_moves: np.ndarray  # (nv, nv) float: dof i moves dof j's axis and anchor
-    levels: tuple  # the moving bodies by depth in the tree: level 1 first
-    site_body: np.ndarray  # (nsite,) body of each site
     trees: tuple  # per kinematic tree: its dofs (M is block diagonal over trees)
+    groups: tuple  # the trees as links, grouped by shape (``Group``)
+    dof_link: tuple  # per dof: (group, tree in the group, link)
+    # per body: ("world",), ("link", group, tree, link) of its last hinge, or
+    # ("fixed", anchor body, path) for a body without a hinge, fixed to the anchor's frame
+    body_frame: tuple
+    site_body: np.ndarray  # (nsite,) body of each site
     # The constant geometry (what plant.subject_model never writes), as Python floats:
     jnt_axis: tuple  # per joint: its axis in its body's frame
-    jnt_pos: tuple  # per joint: its anchor in its body's frame [m]
     qpos0: tuple  # per joint: the reference position [rad]
-    body_rot: tuple  # per body: the rotation of its frame in its parent's
     inertia_rot: tuple  # per body: the rotation of its principal axes of inertia
     site_rot: tuple  # per site: the rotation of its frame in its body's
     gravity: tuple  # the model's gravity [m/s^2]
@@ -92,56 +128,122 @@ class Topology:
             raise ValueError("chain dynamics steps as MuJoCo's Euler with eulerdamp disabled")
         if m.jnt_limited.any() or m.dof_frictionloss.any():
             raise ValueError("chain dynamics has no constraint rows: no limits, no frictionloss")
-        dof_body = m.jnt_bodyid[np.argsort(m.jnt_dofadr)]
+        if (m.jnt_dofadr != np.arange(m.njnt)).any():
+            raise ValueError("chain dynamics needs joint j to be dof j")
+        body_rot = [constant_rotation(x) for x in m.body_quat]
+        inertia_rot = tuple(constant_rotation(x) for x in m.body_iquat)
+        jointed = m.body_jntnum > 0
 
-        def ancestors_or_self(b):
-            out = []
-            while b > 0:
-                out.append(b)
+        def anchor(b):  # the nearest strict ancestor with a hinge, or the world
+            a = m.body_parentid[b]
+            while a > 0 and not jointed[a]:
+                a = m.body_parentid[a]
+            return int(a)
+
+        def path(a, b):
+            """(body, rotation before it) from body a's frame down to b's, and b's rotation."""
+            chain_ = []
+            while b != a:
+                chain_.append(int(b))
                 b = m.body_parentid[b]
-            return set(out)
+            steps, R = [], _IDENTITY
+            for k in reversed(chain_):
+                steps.append((k, R))
+                R = mul(R, body_rot[k])
+            return tuple(steps), R
 
-        moves = np.array(
-            [[dof_body[j] in ancestors_or_self(b) for j in range(m.nv)] for b in range(m.nbody)]
-        )
-        # Dof i moves dof j's frame when i's body is a strict ancestor of j's, or i comes
-        # earlier in the same body (MuJoCo applies a body's joints in order).
-        frame_moves = np.array(
-            [
-                [
-                    (dof_body[i] in ancestors_or_self(m.body_parentid[dof_body[j]]))
-                    or (dof_body[i] == dof_body[j] and i < j)
-                    for i in range(m.nv)
-                ]
-                for j in range(m.nv)
-            ]
-        )
-        depth = [0] * m.nbody
-        for b in range(1, m.nbody):  # MuJoCo numbers a parent before its children
-            depth[b] = depth[m.body_parentid[b]] + 1
-        levels = tuple(
-            tuple(b for b in range(1, m.nbody) if depth[b] == d) for d in range(1, max(depth) + 1)
-        )
         trees = tuple(
             tuple(int(i) for i in np.flatnonzero(m.dof_treeid == t))
             for t in np.unique(m.dof_treeid)
         )
+        link_of = {}  # dof -> (tree index, link index)
+        shapes = []
+        for t, dofs in enumerate(trees):
+            parent, rot, offset_path, parts = [], [], [], []
+            for link, j in enumerate(dofs):
+                link_of[j] = (t, link)
+                b = int(m.jnt_bodyid[j])
+                first = j == m.body_jntadr[b]
+                last = j == m.body_jntadr[b] + m.body_jntnum[b] - 1
+                if first:
+                    a = anchor(b)
+                    steps, R = path(a, b)
+                    parent.append(link_of[m.body_jntadr[a] + m.body_jntnum[a] - 1][1] if a else -1)
+                    rot.append(R)
+                    offset_path.append(steps)
+                else:
+                    parent.append(link - 1)
+                    rot.append(_IDENTITY)
+                    offset_path.append(())
+                carried = []
+                if last:
+                    carried.append((b, (), _IDENTITY))
+                    carried += [
+                        (d, *path(b, d))
+                        for d in range(1, m.nbody)
+                        if not jointed[d] and anchor(d) == b
+                    ]
+                parts.append(tuple(carried))
+            key = (
+                tuple(parent),
+                tuple(rot),
+                tuple(constant_vector(m.jnt_axis[j]) for j in dofs),
+                tuple(constant_vector(m.jnt_pos[j]) for j in dofs),
+            )
+            shapes.append((key, dofs, tuple(offset_path), tuple(parts)))
+        groups, dof_link = [], {}
+        for key in dict.fromkeys(s[0] for s in shapes):
+            members = [s for s in shapes if s[0] == key]
+            parent = key[0]
+            depth = []
+            for p in parent:
+                depth.append(0 if p < 0 else depth[p] + 1)
+            g = len(groups)
+            for i, (_, dofs, _, _) in enumerate(members):
+                for link, j in enumerate(dofs):
+                    dof_link[j] = (g, i, link)
+            groups.append(
+                Group(
+                    dofs=tuple(s[1] for s in members),
+                    parent=parent,
+                    rot=key[1],
+                    axis=key[2],
+                    jnt_pos=key[3],
+                    offset=tuple(any(s[2][k] for s in members) for k in range(len(parent))),
+                    massive=tuple(any(s[3][k] for s in members) for k in range(len(parent))),
+                    diagonal=tuple(
+                        all(
+                            not s[3][k]
+                            or (len(s[3][k]) == 1 and inertia_rot[s[3][k][0][0]] == _IDENTITY)
+                            for s in members
+                        )
+                        for k in range(len(parent))
+                    ),
+                    levels=tuple(
+                        tuple(k for k, d in enumerate(depth) if d == level)
+                        for level in range(max(depth) + 1)
+                    ),
+                    offset_path=tuple(s[2] for s in members),
+                    parts=tuple(s[3] for s in members),
+                )
+            )
+        body_frame = [("world",)]
+        for b in range(1, m.nbody):
+            if jointed[b]:
+                body_frame.append(("link", *dof_link[m.body_jntadr[b] + m.body_jntnum[b] - 1]))
+            else:
+                a = anchor(b)
+                body_frame.append(("fixed", a, *path(a, b)))
         return Topology(
             parent=m.body_parentid.copy(),
-            body_joints=tuple(
-                tuple(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]))
-                for b in range(m.nbody)
-            ),
-            levels=levels,
-            moves=moves.astype(float),
-            frame_moves=frame_moves.astype(float),
-            site_body=m.site_bodyid.copy(),
             trees=trees,
+            groups=tuple(groups),
+            dof_link=tuple(dof_link[j] for j in range(m.nv)),
+            body_frame=tuple(body_frame),
+            site_body=m.site_bodyid.copy(),
             jnt_axis=tuple(constant_vector(x) for x in m.jnt_axis),
-            jnt_pos=tuple(constant_vector(x) for x in m.jnt_pos),
             qpos0=constant_vector(m.qpos0),
-            body_rot=tuple(constant_rotation(x) for x in m.body_quat),
-            inertia_rot=tuple(constant_rotation(x) for x in m.body_iquat),
+            inertia_rot=inertia_rot,
             site_rot=tuple(constant_rotation(x) for x in m.site_quat),
             gravity=constant_vector(m.opt.gravity),
         )
@@ -206,102 +308,238 @@ def _matrix(R, dtype):
 # --- the stages -------------------------------------------------------------
 
 
-def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
-    """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
+class Links(NamedTuple):
+    """One subject's links, group by group (``Topology.groups``): what the step reads
+    of the model besides the sites. Made once a rollout (``link_fields``), outside its loop."""
 
-    ``m`` is the (per-subject) ``plant.Model``: its lengths, masses, inertias, sites,
-    armature and damping are read from it (traced, so a batch of subjects is a batch
-    of fields); the constant geometry (axes, frame rotations, gravity) from ``topo``.
-    ``lanes``: the lanes per device the program runs (speed only, ``_materialiser``).
-    """
-    nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
-    qd = [qvel[j] for j in range(nv)]
-    materialise = _materialiser(lanes)
-    q = jnp.stack([qpos[j] - topo.qpos0[j] for j in range(nv)])
+    offset: tuple  # per group: (links, 3, trees) link origins in their parents' frames [m]
+    mass: tuple  # per group: (links, trees) [kg]
+    com: tuple  # per group: (links, 3, trees) centres of mass in the link frames [m]
+    inertia: tuple  # per group: (links, 6, trees) about the com, link frame: xx yy zz xy xz yz
+    armature: tuple  # per group: (links, trees) [kg m^2]
+    fixed: tuple  # per body without a hinge: its origin in its anchor's frame [m]; else None
+
+
+def _path_position(m, steps, dtype):
+    p = jnp.zeros(3, dtype)
+    for k, R in steps:
+        p = p + jnp.asarray(R, dtype) @ m.body_pos[k]
+    return p
+
+
+def _part(m, topo, body, steps, R_end, dtype):
+    """A body's mass, centre of mass and inertia about it, in the frame its path starts at."""
+    R = jnp.asarray(R_end, dtype)
+    Ri = R @ jnp.asarray(topo.inertia_rot[body], dtype)
+    com = _path_position(m, steps, dtype) + R @ m.body_ipos[body]
+    return m.body_mass[body], com, (Ri * m.body_inertia[body][None, :]) @ Ri.T
+
+
+def link_fields(m, topo: Topology) -> Links:
+    """The links' fields from a subject's model ``m`` (``plant.Model``): each hinge-less
+    body's mass folded into the link it is fixed to, by the parallel-axis theorem."""
+    dtype = m.body_pos.dtype
+    offset, mass, com, inertia, armature = [], [], [], [], []
+    for g in topo.groups:
+        per_tree = []
+        for t, dofs in enumerate(g.dofs):
+            rows = []
+            for k, j in enumerate(dofs):
+                parts = [_part(m, topo, *part, dtype) for part in g.parts[t][k]]
+                if not parts:
+                    mk, ck, Ik = jnp.zeros((), dtype), jnp.zeros(3, dtype), jnp.zeros((3, 3), dtype)
+                elif len(parts) == 1:
+                    mk, ck, Ik = parts[0]
+                else:
+                    mk = sum(p[0] for p in parts)
+                    ck = numerics.safe_div(sum(p[0] * p[1] for p in parts), mk)
+                    Ik = sum(
+                        p[2]
+                        + p[0]
+                        * (
+                            jnp.dot(p[1] - ck, p[1] - ck) * jnp.eye(3, dtype=dtype)
+                            - jnp.outer(p[1] - ck, p[1] - ck)
+                        )
+                        for p in parts
+                    )
+                I6 = jnp.stack([Ik[0, 0], Ik[1, 1], Ik[2, 2], Ik[0, 1], Ik[0, 2], Ik[1, 2]])
+                rows.append(
+                    (_path_position(m, g.offset_path[t][k], dtype), mk, ck, I6, m.dof_armature[j])
+                )
+            per_tree.append(rows)
+
+        # (links, ..., trees): the tree axis last, so that a link's scalar is a (trees,) row
+        fields = [
+            jnp.stack(
+                [
+                    jnp.stack([rows[k][f] for rows in per_tree], axis=-1)
+                    for k in range(len(g.parent))
+                ]
+            )
+            for f in range(5)
+        ]
+        for out, value in zip((offset, mass, com, inertia, armature), fields, strict=True):
+            out.append(value)
+    fixed = tuple(
+        _path_position(m, f[2], dtype) if f[0] == "fixed" else None for f in topo.body_frame
+    )
+    return Links(tuple(offset), tuple(mass), tuple(com), tuple(inertia), tuple(armature), fixed)
+
+
+def _rows(x, dofs):
+    """``x[dofs]`` for a (trees, links) table of static dofs, as (links, trees): a
+    transpose of a reshape where the trees' dofs are consecutive (no gather)."""
+    dofs = np.asarray(dofs)
+    if (dofs.ravel() == np.arange(dofs.size) + dofs.flat[0]).all():
+        lo = int(dofs.flat[0])
+        return x[lo : lo + dofs.size].reshape(dofs.shape).T
+    return x[dofs.T]
+
+
+def _sym(I6, diagonal):
+    """A symmetric 3x3 from its six entries (xx yy zz xy xz yz); off-diagonals 0 if ``diagonal``."""
+    xx, yy, zz, xy, xz, yz = I6
+    if diagonal:
+        xy = xz = yz = 0.0
+    return ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))
+
+
+def _links_of(g: Group, L: Links, i: int, qpos, qvel, topo, materialise):
+    """One group's frames, hinges, inertia and bias forces; every scalar a (trees,) row."""
+    nl = len(g.parent)
+    q = _rows(qpos - jnp.asarray(topo.qpos0, qpos.dtype), g.dofs)
+    qd = list(_rows(qvel, g.dofs))
     cos, sin = materialise((jnp.cos(q), jnp.sin(q)))
-    # Forward kinematics down each chain, a tree level at a time: frames, hinge axes
-    # and anchors (MuJoCo's order: a body's joints rotate its frame one after another
-    # about their anchors).
-    xpos = {0: (0.0, 0.0, 0.0)}
-    xmat = {0: ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))}
-    xaxis, xanchor = {}, {}
-    for level in topo.levels:
+    offset, mass, com, inertia, armature = (
+        L.offset[i],
+        L.mass[i],
+        L.com[i],
+        L.inertia[i],
+        L.armature[i],
+    )
+    pos, xmat, axis, anchor = {}, {}, {}, {}
+    for level in g.levels:
         frames = {}
-        for b in level:
-            p = topo.parent[b]
-            pos = add(xpos[p], apply(xmat[p], vec(m.body_pos[b])))
-            R = mul(xmat[p], topo.body_rot[b])
-            joints = {}
-            for j in topo.body_joints[b]:
-                axis, offset = topo.jnt_axis[j], topo.jnt_pos[j]
-                anchor = add(pos, apply(R, offset))
-                joints[j] = (apply(R, axis), anchor)
-                R = mul(R, rotation(axis, cos[j], sin[j]))
-                pos = sub(anchor, apply(R, offset))
-            frames[b] = (pos, R, joints)
-        for b, (pos, R, joints) in materialise(frames).items():
-            xpos[b], xmat[b] = pos, R
-            for j, (axis, anchor) in joints.items():
-                xaxis[j], xanchor[j] = axis, anchor
-    xipos = {b: add(xpos[b], apply(xmat[b], vec(m.body_ipos[b]))) for b in xpos}
-    site_xpos, site_xmat = [], []
-    for i, b in enumerate(topo.site_body):
-        site_xpos.append(add(xpos[b], apply(xmat[b], vec(m.site_pos[i]))))
-        site_xmat.append(mul(xmat[b], topo.site_rot[i]))
+        for k in level:
+            p = g.parent[k]
+            base_pos, base_R = (_ORIGIN, _IDENTITY) if p < 0 else (pos[p], xmat[p])
+            x = add(base_pos, apply(base_R, tuple(offset[k]))) if g.offset[k] else base_pos
+            R = mul(base_R, g.rot[k])
+            a = add(x, apply(R, g.jnt_pos[k]))
+            w = apply(R, g.axis[k])
+            R = mul(R, rotation(g.axis[k], cos[k], sin[k]))
+            frames[k] = (sub(a, apply(R, g.jnt_pos[k])), R, w, a)
+        for k, (x, R, w, a) in materialise(frames).items():
+            pos[k], xmat[k], axis[k], anchor[k] = x, R, w, a
+    ancestors = []  # per link: its ancestors and itself, roots first
+    for k in range(nl):
+        ancestors.append((ancestors[g.parent[k]] if g.parent[k] >= 0 else ()) + (k,))
 
-    # Each hinge's frame: its angular velocity (the dofs before it), the axis's rate
+    # Each hinge's frame: its angular velocity (the links above it), the axis's rate
     # and the anchor's velocity.
     axis_dot, anchor_vel = [], []
-    for j in range(nv):
-        before = [i for i in range(nv) if topo.frame_moves[j, i]]
-        w_frame = vsum([scale(xaxis[i], qd[i]) for i in before])
-        axis_dot.append(cross(w_frame, xaxis[j]))
+    for k in range(nl):
+        above = ancestors[k][:-1]
+        w_frame = vsum([scale(axis[i], qd[i]) for i in above])
+        axis_dot.append(cross(w_frame, axis[k]))
         anchor_vel.append(
-            vsum([scale(cross(xaxis[i], sub(xanchor[j], xanchor[i])), qd[i]) for i in before])
+            vsum([scale(cross(axis[i], sub(anchor[k], anchor[i])), qd[i]) for i in above])
         )
 
-    # Body by body: Jacobians at the centre of mass, velocities, accelerations at
+    # Link by link: Jacobians at the centre of mass, velocities, accelerations at
     # qacc = 0, the world inertia, the Newton-Euler force and torque at qacc = 0.
-    gravity = topo.gravity
     bodies = {}
-    for b in range(1, nbody):
-        dofs = [j for j in range(nv) if topo.moves[b, j]]
-        if not dofs:
+    for b in range(nl):
+        if not g.massive[b]:
             continue
-        lever = {j: sub(xipos[b], xanchor[j]) for j in dofs}
-        Jv = {j: cross(xaxis[j], lever[j]) for j in dofs}
+        dofs = ancestors[b]
+        xc = add(pos[b], apply(xmat[b], tuple(com[b])))
+        lever = {j: sub(xc, anchor[j]) for j in dofs}
+        Jv = {j: cross(axis[j], lever[j]) for j in dofs}
         v = vsum([scale(Jv[j], qd[j]) for j in dofs])
-        w = vsum([scale(xaxis[j], qd[j]) for j in dofs])
+        w = vsum([scale(axis[j], qd[j]) for j in dofs])
         a = vsum(
             [
                 scale(
-                    add(cross(axis_dot[j], lever[j]), cross(xaxis[j], sub(v, anchor_vel[j]))),
+                    add(cross(axis_dot[j], lever[j]), cross(axis[j], sub(v, anchor_vel[j]))),
                     qd[j],
                 )
                 for j in dofs
             ]
         )
         alpha = vsum([scale(axis_dot[j], qd[j]) for j in dofs])
-        Ri = mul(xmat[b], topo.inertia_rot[b])
-        diag = vec(m.body_inertia[b])
-        inertia = mul(tuple(mul_diag(r, diag) for r in Ri), transpose(Ri))
-        force = scale(sub(a, gravity), m.body_mass[b])
-        torque = add(apply(inertia, alpha), cross(w, apply(inertia, w)))
-        I_axis = {j: apply(inertia, xaxis[j]) for j in dofs}
+        R = xmat[b]
+        RI = mul(R, _sym(tuple(inertia[b]), g.diagonal[b]))
+        world = mul(RI, transpose(R))
+        force = scale(sub(a, topo.gravity), mass[b])
+        torque = add(apply(world, alpha), cross(w, apply(world, w)))
+        I_axis = {j: apply(world, axis[j]) for j in dofs}
         bodies[b] = (Jv, I_axis, force, torque)
     bodies = materialise(bodies)
 
-    # What each body adds to M and to the bias forces.
-    M = {(i, i): m.dof_armature[i] for i in range(nv)}
-    bias = [0.0] * nv
+    # What each link adds to M and to the bias forces.
+    M = {(k, k): armature[k] for k in range(nl)}
+    bias = [0.0] * nl
     for b, (Jv, I_axis, force, torque) in bodies.items():
-        mass = m.body_mass[b]
         for j in Jv:
-            bias[j] = plus(bias[j], plus(dot(Jv[j], force), dot(xaxis[j], torque)))
+            bias[j] = plus(bias[j], plus(dot(Jv[j], force), dot(axis[j], torque)))
             for i in Jv:
                 if i <= j:
-                    term = plus(times(mass, dot(Jv[i], Jv[j])), dot(xaxis[i], I_axis[j]))
+                    term = plus(times(mass[b], dot(Jv[i], Jv[j])), dot(axis[i], I_axis[j]))
                     M[i, j] = plus(M[i, j], term) if (i, j) in M else term
+    return pos, xmat, axis, anchor, M, bias
+
+
+def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
+    """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
+
+    ``m`` is the (per-subject) ``plant.Model``: its lengths, masses, inertias, sites,
+    armature and damping are read from it (traced, so a batch of subjects is a batch
+    of fields); the constant geometry (axes, frame rotations, gravity) from ``topo``.
+    ``links``: ``link_fields(m, topo)``, made once outside a rollout's loop (made here
+    if None). ``lanes``: the lanes per device the program runs (speed only, ``_materialiser``).
+    """
+    L = link_fields(m, topo) if links is None else links
+    nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
+    materialise = _materialiser(lanes)
+    per_group = [
+        _links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(topo.groups)
+    ]
+
+    def pick(value, t):  # one tree's entry of a (trees,) row; constants as they are
+        return value if isinstance(value, float) else value[t]
+
+    # The bodies' frames: a hinged body's is its last link's, a body without a hinge
+    # is fixed to its anchor's.
+    xpos, xmat = {}, {}
+    for b, how in enumerate(topo.body_frame):
+        if how[0] == "world":
+            xpos[b], xmat[b] = _ORIGIN, _IDENTITY
+        elif how[0] == "link":
+            _, gi, t, k = how
+            pos, R = per_group[gi][0][k], per_group[gi][1][k]
+            xpos[b] = tuple(pick(x, t) for x in pos)
+            xmat[b] = tuple(tuple(pick(x, t) for x in row) for row in R)
+        else:
+            _, a, _, R_rel = how
+            xpos[b] = add(xpos[a], apply(xmat[a], vec(L.fixed[b])))
+            xmat[b] = mul(xmat[a], R_rel)
+    xipos = {b: add(xpos[b], apply(xmat[b], vec(m.body_ipos[b]))) for b in xpos}
+    site_xpos, site_xmat = [], []
+    for i, b in enumerate(topo.site_body):
+        site_xpos.append(add(xpos[b], apply(xmat[b], vec(m.site_pos[i]))))
+        site_xmat.append(mul(xmat[b], topo.site_rot[i]))
+    xaxis, xanchor, bias = [], [], []
+    M = {}
+    for gi, t, k in topo.dof_link:
+        _, _, axis, anchor, _, bg = per_group[gi]
+        xaxis.append(tuple(pick(x, t) for x in axis[k]))
+        xanchor.append(tuple(pick(x, t) for x in anchor[k]))
+        bias.append(pick(bg[k], t))
+    for gi, g in enumerate(topo.groups):
+        for (a, c), value in per_group[gi][4].items():
+            for t, dofs in enumerate(g.dofs):
+                M[dofs[a], dofs[c]] = pick(value, t)
     qM = jnp.stack(
         [_array([M.get((min(i, j), max(i, j)), 0.0) for j in range(nv)], dtype) for i in range(nv)]
     )
@@ -311,8 +549,8 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
         qvel=qvel,
         xpos=jnp.stack([_array(xpos[b], dtype) for b in range(nbody)]),
         xipos=jnp.stack([_array(xipos[b], dtype) for b in range(nbody)]),
-        xaxis=jnp.stack([_array(xaxis[j], dtype) for j in range(nv)]),
-        xanchor=jnp.stack([_array(xanchor[j], dtype) for j in range(nv)]),
+        xaxis=jnp.stack([_array(x, dtype) for x in xaxis]),
+        xanchor=jnp.stack([_array(x, dtype) for x in xanchor]),
         site_xpos=jnp.stack([_array(x, dtype) for x in site_xpos]),
         site_xmat=jnp.stack([_matrix(R, dtype) for R in site_xmat]),
         qM=qM,
@@ -322,25 +560,29 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None) -> State:
 
 
 class _Block:
-    """``M[dofs][:, dofs]`` read entry by entry (no gather in the program)."""
+    """A group's blocks of M, ``M[dofs_t][:, dofs_t]`` for each of its trees, read
+    entry by entry as (trees,) rows (no gather in the program)."""
 
     def __init__(self, M, dofs):
         self.M, self.dofs = M, dofs
 
     def __getitem__(self, ij):
-        return self.M[self.dofs[ij[0]], self.dofs[ij[1]]]
+        i, j = ij
+        return jnp.stack([self.M[d[i], d[j]] for d in self.dofs])
 
 
 def acceleration(topo: Topology, s: State, qfrc_applied, lanes=None) -> jax.Array:
-    """``qacc = M^-1 (passive - bias + applied)``, one small Cholesky per tree."""
+    """``qacc = M^-1 (passive - bias + applied)``, one small Cholesky per tree, the
+    trees of a group together."""
     # Materialised first (on a CPU): fused into the factorisation, each entry of M
     # would be recomputed in every term that reads it.
     M, f = _materialiser(lanes)((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
     qacc = [None] * len(f)
-    for dofs in topo.trees:
-        x = spd_solve(_Block(M, dofs), [f[i] for i in dofs])
-        for k, i in enumerate(dofs):
-            qacc[i] = x[k]
+    for g in topo.groups:
+        x = spd_solve(_Block(M, g.dofs), list(_rows(f, g.dofs)))  # (links, trees)
+        for t, dofs in enumerate(g.dofs):
+            for k, j in enumerate(dofs):
+                qacc[j] = x[k, t]
     return jnp.stack(qacc)
 
 

@@ -33,17 +33,23 @@ def _mjx_stages():
     return forward, smooth, support
 
 
+def prepare(plant: Plant, m: Model, dynamics: str = "chain"):
+    """What ``evaluate`` reads of ``m`` besides its fields, made once a rollout outside
+    its loop: the chain's ``link_fields`` (None for MJX)."""
+    return chain.link_fields(m, plant.topology) if dynamics == "chain" else None
+
+
 def evaluate(
-    plant: Plant, m: Model, qpos, qvel, dynamics: str = "chain", lanes=None
+    plant: Plant, m: Model, qpos, qvel, dynamics: str = "chain", lanes=None, links=None
 ) -> chain.State:
     """Kinematics, joint-space inertia, bias and passive forces at ``(qpos, qvel)``.
 
     ``m`` is the subject's model (``plant.subject_model``). With ``"mjx"`` the
     state also keeps MJX's ``Data`` (``State.data``), which ``advance`` factorises.
-    ``lanes``: ``SimConfig.lanes`` (speed only).
+    ``lanes``: ``SimConfig.lanes`` (speed only). ``links``: ``prepare``'s (made here if None).
     """
     if dynamics == "chain":
-        return chain.evaluate(m, plant.topology, qpos, qvel, lanes)
+        return chain.evaluate(m, plant.topology, qpos, qvel, lanes, links)
     if dynamics != "mjx":
         raise ValueError(f"dynamics {dynamics!r}: allowed are {', '.join(DYNAMICS)}")
     mjx_forward, _, mjx_support = _mjx_stages()

@@ -84,6 +84,7 @@ class _Reach(NamedTuple):
     """Per-rollout constants, computed once before the scan."""
 
     model: object  # the subject's plant.Model
+    links: object  # what the dynamics reads of it besides its fields (dynamics.prepare)
     d0: object  # the evaluated chain.State at the start posture
     P: jax.Array  # (4, 4) projector of the field's C
     cuff_rest: tuple  # per cuff: (3,) arm site offset in the exo site's frame at the start [m]
@@ -107,6 +108,7 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
         sp.joint_damping * jnp.ones(4),
     )
     q0 = sp.start_posture
+    links = dynamics.prepare(plant, m, cfg.dynamics)
     d0 = dynamics.evaluate(
         plant,
         m,
@@ -114,6 +116,7 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
         jnp.zeros_like(plant.qpos0),
         cfg.dynamics,
         cfg.lanes,
+        links,
     )
     # Cuffs are strapped at the start posture, so a misaligned shoulder pre-loads nothing.
     rest = tuple(
@@ -126,6 +129,7 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
     plan = reach_plan.draw_plan(sp, start, target, plan_key)
     return _Reach(
         model=m,
+        links=links,
         d0=d0,
         P=controller.projector(sc.field.C),
         cuff_rest=rest,
@@ -227,7 +231,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
     r = _reach(plant, cfg, sc)
 
     def control_step(c: _Carry, _):
-        d = dynamics.evaluate(plant, r.model, c.qpos, c.qvel, cfg.dynamics, cfg.lanes)
+        d = dynamics.evaluate(plant, r.model, c.qpos, c.qvel, cfg.dynamics, cfg.lanes, r.links)
         t = c.step * dt
         ended = (c.sums.phase_end >= 0) & (t >= c.sums.phase_end + cfg.reach_margin)
         in_reach = ~ended & ~c.sums.diverged

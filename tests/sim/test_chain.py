@@ -100,6 +100,66 @@ def test_chain_evaluates_like_mujoco_c_and_like_mjx(setup):
             np.testing.assert_allclose(np.asarray(qacc), want["qacc"], atol=1e-10)
 
 
+# Beyond the plant's shape: a hinge offset from its body, a body of two hinges, bodies
+# without a hinge between and below hinged ones and one fixed to the world, rotated
+# frames and principal axes, and two trees of different shapes (two groups).
+OTHER_SHAPES = """
+<mujoco>
+  <option integrator="Euler"><flag eulerdamp="disable"/></option>
+  <worldbody>
+    <body pos="0.1 0 0" quat="0.9 0.1 0.2 0.3">
+      <joint axis="0 1 0" pos="0.01 0.02 0" damping="0.3" stiffness="2" springref="0.2"/>
+      <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.04"/>
+      <body pos="0 0 -0.3" quat="0.7 0.7 0 0">
+        <geom type="box" size="0.05 0.02 0.03" pos="0.02 0 0" euler="10 20 30"/>
+        <body pos="0.05 0 0.1">
+          <joint axis="1 0 0" pos="0 0.03 0" armature="0.01"/>
+          <joint axis="0 0.6 0.8"/>
+          <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.03"/>
+          <body pos="0.2 0 0" quat="0.5 0.5 0.5 0.5">
+            <geom type="box" size="0.04 0.01 0.02" pos="0 0.01 0" euler="0 30 0"/>
+            <site pos="0.01 0 0" quat="0 1 0 0"/>
+          </body>
+        </body>
+      </body>
+    </body>
+    <body pos="0 0.5 0">
+      <joint axis="0 0 1" damping="0.1"/>
+      <geom type="box" size="0.1 0.02 0.02" pos="0.1 0 0"/>
+      <site pos="0.2 0 0"/>
+    </body>
+    <body pos="0 -0.5 0"><geom type="sphere" size="0.05"/><site pos="0 0 0.1"/></body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_other_shapes_evaluate_like_mujoco_c():
+    """The links' reading of a tree (groups, folded bodies, several hinges a body)
+    holds for shapes the plant does not have, against MuJoCo C in float64."""
+    mj = mujoco.MjModel.from_xml_string(OTHER_SHAPES)
+    topo = chain.Topology.of(mj)
+    assert [len(g.dofs) for g in topo.groups] == [1, 1]  # two trees of two shapes
+    rng = np.random.default_rng(3)
+    with jax.enable_x64(True):
+        m = plant_lib.Model.of(mj)
+
+        @jax.jit
+        def step(q, v):
+            s = chain.evaluate(m, topo, q, v)
+            return s, chain.acceleration(topo, s, jnp.zeros(mj.nv))
+
+        for _ in range(2):
+            qpos, qvel = rng.uniform(-2.0, 2.0, mj.nq), rng.normal(scale=2.0, size=mj.nv)
+            want = _c_fields(mj, qpos, qvel)
+            got, qacc = step(jnp.asarray(qpos), jnp.asarray(qvel))
+            for field in FIELDS:
+                np.testing.assert_allclose(
+                    np.asarray(getattr(got, field)), want[field], atol=ATOL, err_msg=field
+                )
+            np.testing.assert_allclose(np.asarray(qacc), want["qacc"], atol=1e-10)
+
+
 def test_the_state_counts_its_own_numbers(setup):
     """``State.floats`` (the sweep's memory estimate) is the size of an evaluated state."""
     plant, _, _, evaluate = setup
