@@ -22,7 +22,6 @@ from mujoco import batch as mj_batch
 from absynth.sim import anthropometry, learning, motor
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
-from absynth.sim.plant import GRAVITY
 
 
 class NumpyLoop:
@@ -80,6 +79,7 @@ class NumpyLoop:
         self.qpos, self.qvel = qpos, self.batch.bind("qvel")
         self.qfrc = self.batch.bind("qfrc_applied")
         self.mass = m.body_mass.copy()
+        self.gravity = m.opt.gravity.copy()
         self.M_index = _mass_index(m)
         site = lambda name: lay.site[name]  # noqa: E731
         self.cuffs = [
@@ -156,7 +156,7 @@ class NumpyLoop:
         tau_c = -self.k[:, None] * (viol - self.eps[:, None] * alpha[:, None] * (v - viol))
 
         axes, anchors = f["xaxis"][:, lay.exo_jnt], f["xanchor"][:, lay.exo_jnt]
-        weight = self.mass[:, None] * GRAVITY
+        weight = self.mass[:, None] * self.gravity
         lever = f["xipos"][:, None, :, :] - anchors[:, :, None, :]
         moment = np.cross(lever, weight[None, None]) * lay.exo_gravity_mask[None, :, :, None]
         gravity = np.einsum("njk,njk->nj", axes, moment.sum(axis=2))

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from absynth.sim import chain
-from absynth.sim.plant import EXO_PREFIX, GRAVITY, Layout, Model, Plant
+from absynth.sim.plant import EXO_PREFIX, Model, Plant
 
 # The two ways to evaluate the plant (``SimConfig.dynamics``); they agree to float64
 # rounding (tests/sim/test_chain.py).
@@ -128,13 +128,15 @@ def site_jacobian(plant: Plant, d: chain.State, site: str, point=None) -> jax.Ar
     return hinge_jacobian(d, joints, lay.site_joints[site], p)
 
 
-def exo_gravity_torque(m: Model, d: chain.State, layout: Layout) -> jax.Array:
+def exo_gravity_torque(plant: Plant, m: Model, d: chain.State) -> jax.Array:
     """(4,) generalised gravity force on the exo joints, seed order [N m].
 
-    The torque gravity exerts; a compensation applies its negative.
+    The torque the model's gravity exerts; a compensation applies its negative.
     """
+    layout = plant.layout
     axes, anchors = d.xaxis[layout.exo_jnt], d.xanchor[layout.exo_jnt]
-    weight = m.body_mass[:, None] * jnp.asarray(GRAVITY, d.xipos.dtype)[None, :]  # (nbody, 3)
+    gravity = jnp.asarray(plant.topology.gravity, d.xipos.dtype)
+    weight = m.body_mass[:, None] * gravity[None, :]  # (nbody, 3)
     lever = d.xipos[None, :, :] - anchors[:, None, :]  # (4, nbody, 3)
     moment = jnp.cross(lever, weight[None]) * jnp.asarray(layout.exo_gravity_mask)[..., None]
     return jnp.einsum("jk,jk->j", axes, moment.sum(axis=1))

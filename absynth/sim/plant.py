@@ -37,7 +37,6 @@ from absynth.sim.params import Info, check_table
 
 PAPER_JOINTS = ("abduction", "rotation", "flexion", "elbow")
 EXO_PREFIX, ARM_PREFIX = "exo_", "arm_"
-GRAVITY = np.array([0.0, 0.0, -9.81])
 
 # Where the cuffs sit, as fractions of the subject's segment lengths from the
 # proximal joint: upper-arm cuff above the elbow, wrist cuff at the wrist.

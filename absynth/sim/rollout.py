@@ -154,7 +154,7 @@ def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
     )
     tau_c, capped = controller.projected_field_torque(est.qdot, r.P, fp.k, fp.eps, fp.alpha_max)
     tau_g, tau_f = exo_loop.compensation(
-        dynamics.exo_gravity_torque(r.model, d, lay),
+        dynamics.exo_gravity_torque(plant, r.model, d),
         est.qdot,
         pp.exo_damping,
         pp.gravity_id_error,

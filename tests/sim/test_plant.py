@@ -148,7 +148,7 @@ def test_jacobians_and_gravity_match_mujoco_c(plant64, composed):
         dx = dynamics.evaluate(plant64, m, qpos, jnp.zeros_like(qpos))
         jacobians = {site: dynamics.site_jacobian(plant64, dx, site) for site in sites}
         off_site = dynamics.site_jacobian(plant64, dx, "exo_cuff_wrist", point)
-        return dynamics.exo_gravity_torque(m, dx, lay), jacobians, off_site
+        return dynamics.exo_gravity_torque(plant64, m, dx), jacobians, off_site
 
     with jax.enable_x64(True):
         gravity, jacobians, off_site = kinematics(
