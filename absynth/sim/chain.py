@@ -94,15 +94,67 @@ class Group:
 
 
 @dataclass(frozen=True)
+class Reading:
+    """The trees as groups of links (``Group``), and where each dof's link is."""
+
+    groups: tuple
+    dof_link: tuple  # per dof: (group, tree in the group, link)
+
+
+def _reading(shapes, together: bool, inertia_rot) -> Reading:
+    """Trees of one shape in one group (``together``), or each tree in its own."""
+    groups, dof_link = [], {}
+    keys = [s[0] for s in shapes] if together else list(range(len(shapes)))
+    for key in dict.fromkeys(keys):
+        members = [s for s, k in zip(shapes, keys, strict=True) if k == key]
+        shape = members[0][0]
+        parent = shape[0]
+        depth = []
+        for p in parent:
+            depth.append(0 if p < 0 else depth[p] + 1)
+        g = len(groups)
+        for i, (_, dofs, _, _) in enumerate(members):
+            for link, j in enumerate(dofs):
+                dof_link[j] = (g, i, link)
+        links = range(len(parent))
+        groups.append(
+            Group(
+                dofs=tuple(s[1] for s in members),
+                parent=parent,
+                rot=shape[1],
+                axis=shape[2],
+                jnt_pos=shape[3],
+                offset=tuple(any(s[2][k] for s in members) for k in links),
+                massive=tuple(any(s[3][k] for s in members) for k in links),
+                diagonal=tuple(
+                    all(
+                        not s[3][k]
+                        or (len(s[3][k]) == 1 and inertia_rot[s[3][k][0][0]] == _IDENTITY)
+                        for s in members
+                    )
+                    for k in links
+                ),
+                levels=tuple(
+                    tuple(k for k, d in enumerate(depth) if d == level)
+                    for level in range(max(depth) + 1)
+                ),
+                offset_path=tuple(s[2] for s in members),
+                parts=tuple(s[3] for s in members),
+            )
+        )
+    return Reading(tuple(groups), tuple(dof_link[j] for j in sorted(dof_link)))
+
+
+@dataclass(frozen=True)
 class Topology:
     """The static tree of a hinge-only model and its constant geometry (never traced)."""
 
     parent: np.ndarray  # (nbody,) parent body id
     trees: tuple  # per kinematic tree: its dofs (M is block diagonal over trees)
-    groups: tuple  # the trees as links, grouped by shape (``Group``)
-    dof_link: tuple  # per dof: (group, tree in the group, link)
-    # per body: ("world",), ("link", group, tree, link) of its last hinge, or
-    # ("fixed", anchor body, path) for a body without a hinge, fixed to the anchor's frame
+    by_shape: "Reading"  # the trees as links, trees of one shape together
+    by_tree: "Reading"  # the same, a tree at a time
+    # per body: ("world",), ("link", the dof of its last hinge), or ("fixed", anchor
+    # body, path, rotation) for a body without a hinge, fixed to the anchor's frame
     body_frame: tuple
     site_body: np.ndarray  # (nsite,) body of each site
     # The constant geometry (what plant.subject_model never writes), as Python floats:
@@ -191,54 +243,21 @@ class Topology:
                 tuple(constant_vector(m.jnt_pos[j]) for j in dofs),
             )
             shapes.append((key, dofs, tuple(offset_path), tuple(parts)))
-        groups, dof_link = [], {}
-        for key in dict.fromkeys(s[0] for s in shapes):
-            members = [s for s in shapes if s[0] == key]
-            parent = key[0]
-            depth = []
-            for p in parent:
-                depth.append(0 if p < 0 else depth[p] + 1)
-            g = len(groups)
-            for i, (_, dofs, _, _) in enumerate(members):
-                for link, j in enumerate(dofs):
-                    dof_link[j] = (g, i, link)
-            groups.append(
-                Group(
-                    dofs=tuple(s[1] for s in members),
-                    parent=parent,
-                    rot=key[1],
-                    axis=key[2],
-                    jnt_pos=key[3],
-                    offset=tuple(any(s[2][k] for s in members) for k in range(len(parent))),
-                    massive=tuple(any(s[3][k] for s in members) for k in range(len(parent))),
-                    diagonal=tuple(
-                        all(
-                            not s[3][k]
-                            or (len(s[3][k]) == 1 and inertia_rot[s[3][k][0][0]] == _IDENTITY)
-                            for s in members
-                        )
-                        for k in range(len(parent))
-                    ),
-                    levels=tuple(
-                        tuple(k for k, d in enumerate(depth) if d == level)
-                        for level in range(max(depth) + 1)
-                    ),
-                    offset_path=tuple(s[2] for s in members),
-                    parts=tuple(s[3] for s in members),
-                )
-            )
+        readings = {
+            together: _reading(shapes, together, inertia_rot) for together in (True, False)
+        }
         body_frame = [("world",)]
         for b in range(1, m.nbody):
             if jointed[b]:
-                body_frame.append(("link", *dof_link[m.body_jntadr[b] + m.body_jntnum[b] - 1]))
+                body_frame.append(("link", int(m.body_jntadr[b] + m.body_jntnum[b] - 1)))
             else:
                 a = anchor(b)
                 body_frame.append(("fixed", a, *path(a, b)))
         return Topology(
             parent=m.body_parentid.copy(),
             trees=trees,
-            groups=tuple(groups),
-            dof_link=tuple(dof_link[j] for j in range(m.nv)),
+            by_shape=readings[True],
+            by_tree=readings[False],
             body_frame=tuple(body_frame),
             site_body=m.site_bodyid.copy(),
             jnt_axis=tuple(constant_vector(x) for x in m.jnt_axis),
@@ -297,6 +316,15 @@ def _materialiser(lanes=None):
     return lambda tree: tree
 
 
+def reading(topo: Topology) -> Reading:
+    """How a program reads the trees, by the compiler that will run it: on a CPU,
+    trees of one shape together (one chain's arithmetic in the program, a quarter
+    less of XLA's compile); elsewhere a tree at a time, since on a GPU the (trees,)
+    rows made the step slower (H200: 32,768 lanes -22 %, 1,024 lanes -6 %;
+    benchmarks/NOTES.md, v10)."""
+    return topo.by_shape if jaxenv.compute_platform() == "cpu" else topo.by_tree
+
+
 def _array(v, dtype):
     return jnp.stack([jnp.asarray(e, dtype) for e in v])
 
@@ -309,7 +337,7 @@ def _matrix(R, dtype):
 
 
 class Links(NamedTuple):
-    """One subject's links, group by group (``Topology.groups``): what the step reads
+    """One subject's links, group by group (``reading``): what the step reads
     of the model besides the sites. Made once a rollout (``link_fields``), outside its loop."""
 
     offset: tuple  # per group: (links, 3, trees) link origins in their parents' frames [m]
@@ -340,7 +368,7 @@ def link_fields(m, topo: Topology) -> Links:
     body's mass folded into the link it is fixed to, by the parallel-axis theorem."""
     dtype = m.body_pos.dtype
     offset, mass, com, inertia, armature = [], [], [], [], []
-    for g in topo.groups:
+    for g in reading(topo).groups:
         per_tree = []
         for t, dofs in enumerate(g.dofs):
             rows = []
@@ -369,13 +397,11 @@ def link_fields(m, topo: Topology) -> Links:
             per_tree.append(rows)
 
         # (links, ..., trees): the tree axis last, so that a link's scalar is a (trees,) row
+        def row(values):  # a group of one tree has no tree axis
+            return values[0] if len(values) == 1 else jnp.stack(values, axis=-1)
+
         fields = [
-            jnp.stack(
-                [
-                    jnp.stack([rows[k][f] for rows in per_tree], axis=-1)
-                    for k in range(len(g.parent))
-                ]
-            )
+            jnp.stack([row([rows[k][f] for rows in per_tree]) for k in range(len(g.parent))])
             for f in range(5)
         ]
         for out, value in zip((offset, mass, com, inertia, armature), fields, strict=True):
@@ -388,8 +414,11 @@ def link_fields(m, topo: Topology) -> Links:
 
 def _rows(x, dofs):
     """``x[dofs]`` for a (trees, links) table of static dofs, as (links, trees): a
-    transpose of a reshape where the trees' dofs are consecutive (no gather)."""
+    transpose of a reshape where the trees' dofs are consecutive (no gather). A
+    group of one tree has no tree axis: (links,)."""
     dofs = np.asarray(dofs)
+    if len(dofs) == 1:
+        return x[dofs[0]] if (np.diff(dofs[0]) != 1).any() else x[dofs[0, 0] : dofs[0, -1] + 1]
     if (dofs.ravel() == np.arange(dofs.size) + dofs.flat[0]).all():
         lo = int(dofs.flat[0])
         return x[lo : lo + dofs.size].reshape(dofs.shape).T
@@ -502,12 +531,13 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
     L = link_fields(m, topo) if links is None else links
     nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
     materialise = _materialiser(lanes)
+    groups, dof_link = reading(topo).groups, reading(topo).dof_link
     per_group = [
-        _links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(topo.groups)
+        _links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(groups)
     ]
 
-    def pick(value, t):  # one tree's entry of a (trees,) row; constants as they are
-        return value if isinstance(value, float) else value[t]
+    def pick(value, t):  # one tree's entry of a (trees,) row; constants, scalars as they are
+        return value if isinstance(value, float) or value.ndim == 0 else value[t]
 
     # The bodies' frames: a hinged body's is its last link's, a body without a hinge
     # is fixed to its anchor's.
@@ -516,7 +546,7 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
         if how[0] == "world":
             xpos[b], xmat[b] = _ORIGIN, _IDENTITY
         elif how[0] == "link":
-            _, gi, t, k = how
+            gi, t, k = dof_link[how[1]]
             pos, R = per_group[gi][0][k], per_group[gi][1][k]
             xpos[b] = tuple(pick(x, t) for x in pos)
             xmat[b] = tuple(tuple(pick(x, t) for x in row) for row in R)
@@ -531,12 +561,12 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
         site_xmat.append(mul(xmat[b], topo.site_rot[i]))
     xaxis, xanchor, bias = [], [], []
     M = {}
-    for gi, t, k in topo.dof_link:
+    for gi, t, k in dof_link:
         _, _, axis, anchor, _, bg = per_group[gi]
         xaxis.append(tuple(pick(x, t) for x in axis[k]))
         xanchor.append(tuple(pick(x, t) for x in anchor[k]))
         bias.append(pick(bg[k], t))
-    for gi, g in enumerate(topo.groups):
+    for gi, g in enumerate(groups):
         for (a, c), value in per_group[gi][4].items():
             for t, dofs in enumerate(g.dofs):
                 M[dofs[a], dofs[c]] = pick(value, t)
@@ -568,6 +598,8 @@ class _Block:
 
     def __getitem__(self, ij):
         i, j = ij
+        if len(self.dofs) == 1:
+            return self.M[self.dofs[0][i], self.dofs[0][j]]
         return jnp.stack([self.M[d[i], d[j]] for d in self.dofs])
 
 
@@ -578,11 +610,11 @@ def acceleration(topo: Topology, s: State, qfrc_applied, lanes=None) -> jax.Arra
     # would be recomputed in every term that reads it.
     M, f = _materialiser(lanes)((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
     qacc = [None] * len(f)
-    for g in topo.groups:
+    for g in reading(topo).groups:
         x = spd_solve(_Block(M, g.dofs), list(_rows(f, g.dofs)))  # (links, trees)
         for t, dofs in enumerate(g.dofs):
             for k, j in enumerate(dofs):
-                qacc[j] = x[k, t]
+                qacc[j] = x[k] if x.ndim == 1 else x[k, t]
     return jnp.stack(qacc)
 
 

@@ -139,7 +139,7 @@ def test_other_shapes_evaluate_like_mujoco_c():
     holds for shapes the plant does not have, against MuJoCo C in float64."""
     mj = mujoco.MjModel.from_xml_string(OTHER_SHAPES)
     topo = chain.Topology.of(mj)
-    assert [len(g.dofs) for g in topo.groups] == [1, 1]  # two trees of two shapes
+    assert [len(g.dofs) for g in topo.by_shape.groups] == [1, 1]  # two trees of two shapes
     rng = np.random.default_rng(3)
     with jax.enable_x64(True):
         m = plant_lib.Model.of(mj)
@@ -228,6 +228,33 @@ def test_the_unwritten_form_computes_the_same(setup):
             np.asarray(getattr(few, field)), np.asarray(getattr(written, field)), atol=ATOL
         )
     np.testing.assert_allclose(np.asarray(acc), np.asarray(acc_written), atol=1e-10)
+
+
+def test_a_gpu_reads_the_trees_one_at_a_time_with_the_same_numbers(setup, monkeypatch):
+    """On a CPU ABLE and the arm are one group of two rows; a GPU's program reads them
+    a tree at a time (``chain.reading``). Both against MuJoCo C, float64."""
+    plant, m, composed, evaluate = setup
+    topo = plant.topology
+    assert [g.dofs for g in topo.by_shape.groups] == [topo.trees]
+    assert [g.dofs for g in topo.by_tree.groups] == [(t,) for t in topo.trees]
+    assert chain.reading(topo) is topo.by_shape  # this CPU
+    monkeypatch.setattr(chain.jaxenv, "compute_platform", lambda: "gpu")
+    assert chain.reading(topo) is topo.by_tree
+    with jax.enable_x64(True):
+        qpos, qvel = _states(1)[0]
+        want = _c_fields(composed, qpos, qvel)
+
+        @jax.jit
+        def step(q, v):
+            s = chain.evaluate(m, topo, q, v)
+            return s, chain.acceleration(topo, s, jnp.zeros(8))
+
+        got, qacc = step(jnp.asarray(qpos), jnp.asarray(qvel))
+    for field in FIELDS:
+        np.testing.assert_allclose(
+            np.asarray(getattr(got, field)), want[field], atol=ATOL, err_msg=field
+        )
+    np.testing.assert_allclose(np.asarray(qacc), want["qacc"], atol=1e-10)
 
 
 def test_the_gpu_form_is_the_unwritten_one(monkeypatch):
