@@ -101,36 +101,44 @@ class Reading:
     dof_link: tuple  # per dof: (group, tree in the group, link)
 
 
-def _reading(shapes, together: bool, inertia_rot) -> Reading:
+class _Tree(NamedTuple):
+    """One tree read as links (``Topology.of``), before grouping."""
+
+    shape: tuple  # (parent, rot, axis, jnt_pos) per link: what trees of a group share
+    dofs: tuple  # the dof of each link
+    offset_path: tuple  # per link: the bodies that displace it from its parent
+    parts: tuple  # per link: the bodies it carries
+
+
+def _reading(trees, together: bool, inertia_rot) -> Reading:
     """Trees of one shape in one group (``together``), or each tree in its own."""
     groups, dof_link = [], {}
-    keys = [s[0] for s in shapes] if together else list(range(len(shapes)))
+    keys = [t.shape for t in trees] if together else list(range(len(trees)))
     for key in dict.fromkeys(keys):
-        members = [s for s, k in zip(shapes, keys, strict=True) if k == key]
-        shape = members[0][0]
-        parent = shape[0]
+        members = [t for t, k in zip(trees, keys, strict=True) if k == key]
+        parent, rot, axis, jnt_pos = members[0].shape
         depth = []
         for p in parent:
             depth.append(0 if p < 0 else depth[p] + 1)
         g = len(groups)
-        for i, (_, dofs, _, _) in enumerate(members):
-            for link, j in enumerate(dofs):
+        for i, tree in enumerate(members):
+            for link, j in enumerate(tree.dofs):
                 dof_link[j] = (g, i, link)
         links = range(len(parent))
         groups.append(
             Group(
-                dofs=tuple(s[1] for s in members),
+                dofs=tuple(t.dofs for t in members),
                 parent=parent,
-                rot=shape[1],
-                axis=shape[2],
-                jnt_pos=shape[3],
-                offset=tuple(any(s[2][k] for s in members) for k in links),
-                massive=tuple(any(s[3][k] for s in members) for k in links),
+                rot=rot,
+                axis=axis,
+                jnt_pos=jnt_pos,
+                offset=tuple(any(t.offset_path[k] for t in members) for k in links),
+                massive=tuple(any(t.parts[k] for t in members) for k in links),
                 diagonal=tuple(
                     all(
-                        not s[3][k]
-                        or (len(s[3][k]) == 1 and inertia_rot[s[3][k][0][0]] == _IDENTITY)
-                        for s in members
+                        not t.parts[k]
+                        or (len(t.parts[k]) == 1 and inertia_rot[t.parts[k][0][0]] == _IDENTITY)
+                        for t in members
                     )
                     for k in links
                 ),
@@ -138,8 +146,8 @@ def _reading(shapes, together: bool, inertia_rot) -> Reading:
                     tuple(k for k, d in enumerate(depth) if d == level)
                     for level in range(max(depth) + 1)
                 ),
-                offset_path=tuple(s[2] for s in members),
-                parts=tuple(s[3] for s in members),
+                offset_path=tuple(t.offset_path for t in members),
+                parts=tuple(t.parts for t in members),
             )
         )
     return Reading(tuple(groups), tuple(dof_link[j] for j in sorted(dof_link)))
@@ -151,14 +159,13 @@ class Topology:
 
     parent: np.ndarray  # (nbody,) parent body id
     trees: tuple  # per kinematic tree: its dofs (M is block diagonal over trees)
-    by_shape: "Reading"  # the trees as links, trees of one shape together
-    by_tree: "Reading"  # the same, a tree at a time
+    by_shape: Reading  # the trees as links, trees of one shape together
+    by_tree: Reading  # the same, a tree at a time
     # per body: ("world",), ("link", the dof of its last hinge), or ("fixed", anchor
     # body, path, rotation) for a body without a hinge, fixed to the anchor's frame
     body_frame: tuple
     site_body: np.ndarray  # (nsite,) body of each site
     # The constant geometry (what plant.subject_model never writes), as Python floats:
-    jnt_axis: tuple  # per joint: its axis in its body's frame
     qpos0: tuple  # per joint: the reference position [rad]
     inertia_rot: tuple  # per body: the rotation of its principal axes of inertia
     site_rot: tuple  # per site: the rotation of its frame in its body's
@@ -209,7 +216,7 @@ class Topology:
             for t in np.unique(m.dof_treeid)
         )
         link_of = {}  # dof -> (tree index, link index)
-        shapes = []
+        read = []
         for t, dofs in enumerate(trees):
             parent, rot, offset_path, parts = [], [], [], []
             for link, j in enumerate(dofs):
@@ -236,16 +243,14 @@ class Topology:
                         if not jointed[d] and anchor(d) == b
                     ]
                 parts.append(tuple(carried))
-            key = (
+            shape = (
                 tuple(parent),
                 tuple(rot),
                 tuple(constant_vector(m.jnt_axis[j]) for j in dofs),
                 tuple(constant_vector(m.jnt_pos[j]) for j in dofs),
             )
-            shapes.append((key, dofs, tuple(offset_path), tuple(parts)))
-        readings = {
-            together: _reading(shapes, together, inertia_rot) for together in (True, False)
-        }
+            read.append(_Tree(shape, dofs, tuple(offset_path), tuple(parts)))
+        readings = {together: _reading(read, together, inertia_rot) for together in (True, False)}
         body_frame = [("world",)]
         for b in range(1, m.nbody):
             if jointed[b]:
@@ -260,7 +265,6 @@ class Topology:
             by_tree=readings[False],
             body_frame=tuple(body_frame),
             site_body=m.site_bodyid.copy(),
-            jnt_axis=tuple(constant_vector(x) for x in m.jnt_axis),
             qpos0=constant_vector(m.qpos0),
             inertia_rot=inertia_rot,
             site_rot=tuple(constant_rotation(x) for x in m.site_quat),
@@ -536,9 +540,7 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
     nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
     materialise = _materialiser(lanes)
     groups, dof_link = reading(topo, lanes).groups, reading(topo, lanes).dof_link
-    per_group = [
-        _links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(groups)
-    ]
+    per_group = [_links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(groups)]
 
     def pick(value, t):  # one tree's entry of a (trees,) row; constants, scalars as they are
         return value if isinstance(value, float) or value.ndim == 0 else value[t]
