@@ -320,17 +320,15 @@ def _materialiser(lanes=None):
     return lambda tree: tree
 
 
-def reading(topo: Topology, lanes=None) -> Reading:
-    """How a program reads the trees, by the compiler that will run it and its lanes
-    per device (None: many): trees of one shape together where a CPU's program
-    writes its stages (``_materialiser``), one chain's arithmetic in the program and
-    a quarter less of XLA's compile; a tree at a time elsewhere. On a GPU the
-    (trees,) rows made the step slower (H200: 32,768 lanes -22 %, 1,024 lanes -6 %),
-    and at one lane on a 16-core host's CPU `absynth paper`'s run 1.2-1.7 s longer
-    (benchmarks/NOTES.md, v10)."""
-    if _materialiser(lanes) is numerics.materialise:
-        return topo.by_shape
-    return topo.by_tree
+def reading(topo: Topology) -> Reading:
+    """How a program reads the trees, by the compiler that will run it: on a CPU,
+    trees of one shape together (one chain's arithmetic in the program, a quarter
+    less of XLA's compile); elsewhere a tree at a time, since on a GPU the (trees,)
+    rows made the step slower (H200: 32,768 lanes -22 %, 1,024 lanes -6 %;
+    benchmarks/NOTES.md, v10). Not by the lanes a device, as the stage writes are:
+    the two readings round differently, and a sweep's numbers must not depend on
+    its split over devices (tests/study/test_sweep.py)."""
+    return topo.by_shape if jaxenv.compute_platform() == "cpu" else topo.by_tree
 
 
 def _array(v, dtype):
@@ -371,12 +369,12 @@ def _part(m, topo, body, steps, R_end, dtype):
     return m.body_mass[body], com, (Ri * m.body_inertia[body][None, :]) @ Ri.T
 
 
-def link_fields(m, topo: Topology, lanes=None) -> Links:
+def link_fields(m, topo: Topology) -> Links:
     """The links' fields from a subject's model ``m`` (``plant.Model``): each hinge-less
     body's mass folded into the link it is fixed to, by the parallel-axis theorem."""
     dtype = m.body_pos.dtype
     offset, mass, com, inertia, armature = [], [], [], [], []
-    for g in reading(topo, lanes).groups:
+    for g in reading(topo).groups:
         per_tree = []
         for t, dofs in enumerate(g.dofs):
             rows = []
@@ -533,13 +531,13 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
     ``m`` is the (per-subject) ``plant.Model``: its lengths, masses, inertias, sites,
     armature and damping are read from it (traced, so a batch of subjects is a batch
     of fields); the constant geometry (axes, frame rotations, gravity) from ``topo``.
-    ``links``: ``link_fields(m, topo, lanes)``, made once outside a rollout's loop (made here
+    ``links``: ``link_fields(m, topo)``, made once outside a rollout's loop (made here
     if None). ``lanes``: the lanes per device the program runs (speed only, ``_materialiser``).
     """
-    L = link_fields(m, topo, lanes) if links is None else links
+    L = link_fields(m, topo) if links is None else links
     nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
     materialise = _materialiser(lanes)
-    groups, dof_link = reading(topo, lanes).groups, reading(topo, lanes).dof_link
+    groups, dof_link = reading(topo).groups, reading(topo).dof_link
     per_group = [_links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(groups)]
 
     def pick(value, t):  # one tree's entry of a (trees,) row; constants, scalars as they are
@@ -616,7 +614,7 @@ def acceleration(topo: Topology, s: State, qfrc_applied, lanes=None) -> jax.Arra
     # would be recomputed in every term that reads it.
     M, f = _materialiser(lanes)((s.qM, s.qfrc_passive - s.qfrc_bias + qfrc_applied))
     qacc = [None] * len(f)
-    for g in reading(topo, lanes).groups:
+    for g in reading(topo).groups:
         x = spd_solve(_Block(M, g.dofs), list(_rows(f, g.dofs)))  # (links, trees)
         for t, dofs in enumerate(g.dofs):
             for k, j in enumerate(dofs):

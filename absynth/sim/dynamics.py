@@ -33,10 +33,10 @@ def _mjx_stages():
     return forward, smooth, support
 
 
-def prepare(plant: Plant, m: Model, dynamics: str = "chain", lanes=None):
+def prepare(plant: Plant, m: Model, dynamics: str = "chain"):
     """What ``evaluate`` reads of ``m`` besides its fields, made once a rollout outside
     its loop: the chain's ``link_fields`` (None for MJX)."""
-    return chain.link_fields(m, plant.topology, lanes) if dynamics == "chain" else None
+    return chain.link_fields(m, plant.topology) if dynamics == "chain" else None
 
 
 def evaluate(

@@ -108,7 +108,7 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
         sp.joint_damping * jnp.ones(4),
     )
     q0 = sp.start_posture
-    links = dynamics.prepare(plant, m, cfg.dynamics, cfg.lanes)
+    links = dynamics.prepare(plant, m, cfg.dynamics)
     d0 = dynamics.evaluate(
         plant,
         m,

@@ -231,15 +231,14 @@ def test_the_unwritten_form_computes_the_same(setup):
 
 
 def test_a_gpu_reads_the_trees_one_at_a_time_with_the_same_numbers(setup, monkeypatch):
-    """Where a CPU's program writes its stages, ABLE and the arm are one group of two
-    rows; a GPU's program, and a CPU's below ``WRITE_LANES`` lanes, read them a tree
-    at a time (``chain.reading``). Both against MuJoCo C, float64."""
+    """On a CPU ABLE and the arm are one group of two rows, at any lane count; a GPU's
+    program reads them a tree at a time (``chain.reading``). Both against MuJoCo C,
+    float64."""
     plant, m, composed, evaluate = setup
     topo = plant.topology
     assert [g.dofs for g in topo.by_shape.groups] == [topo.trees]
     assert [g.dofs for g in topo.by_tree.groups] == [(t,) for t in topo.trees]
     assert chain.reading(topo) is topo.by_shape  # this CPU
-    assert chain.reading(topo, chain.WRITE_LANES - 1) is topo.by_tree
     monkeypatch.setattr(chain.jaxenv, "compute_platform", lambda: "gpu")
     assert chain.reading(topo) is topo.by_tree
     with jax.enable_x64(True):
