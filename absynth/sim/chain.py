@@ -335,6 +335,17 @@ def _array(v, dtype):
     return jnp.stack([jnp.asarray(e, dtype) for e in v])
 
 
+# A group's scalars are (trees,) rows; a group of one tree has no tree axis.
+def _per_tree(values):
+    """One row from each tree's value (the tree axis last)."""
+    return values[0] if len(values) == 1 else jnp.stack(values, axis=-1)
+
+
+def _of_tree(value, t):
+    """Tree ``t``'s entry of a row; constants and a lone tree's scalars as they are."""
+    return value if isinstance(value, float) or value.ndim == 0 else value[t]
+
+
 def _matrix(R, dtype):
     return jnp.stack([_array(row, dtype) for row in R])
 
@@ -346,11 +357,12 @@ class Links(NamedTuple):
     """One subject's links, group by group (``reading``): what the step reads
     of the model besides the sites. Made once a rollout (``link_fields``), outside its loop."""
 
-    offset: tuple  # per group: (links, 3, trees) link origins in their parents' frames [m]
-    mass: tuple  # per group: (links, trees) [kg]
-    com: tuple  # per group: (links, 3, trees) centres of mass in the link frames [m]
-    inertia: tuple  # per group: (links, 6, trees) about the com, link frame: xx yy zz xy xz yz
-    armature: tuple  # per group: (links, trees) [kg m^2]
+    # Per group, the tree axis last (none for a group of one tree, ``_per_tree``):
+    offset: tuple  # (links, 3, trees) link origins in their parents' frames [m]
+    mass: tuple  # (links, trees) [kg]
+    com: tuple  # (links, 3, trees) centres of mass in the link frames [m]
+    inertia: tuple  # (links, 6, trees) about the com, link frame: xx yy zz xy xz yz
+    armature: tuple  # (links, trees) [kg m^2]
     fixed: tuple  # per body without a hinge: its origin in its anchor's frame [m]; else None
 
 
@@ -401,13 +413,8 @@ def link_fields(m, topo: Topology) -> Links:
                     (_path_position(m, g.offset_path[t][k], dtype), mk, ck, I6, m.dof_armature[j])
                 )
             per_tree.append(rows)
-
-        # (links, ..., trees): the tree axis last, so that a link's scalar is a (trees,) row
-        def row(values):  # a group of one tree has no tree axis
-            return values[0] if len(values) == 1 else jnp.stack(values, axis=-1)
-
         fields = [
-            jnp.stack([row([rows[k][f] for rows in per_tree]) for k in range(len(g.parent))])
+            jnp.stack([_per_tree([rows[k][f] for rows in per_tree]) for k in range(len(g.parent))])
             for f in range(5)
         ]
         for out, value in zip((offset, mass, com, inertia, armature), fields, strict=True):
@@ -423,12 +430,12 @@ def _rows(x, dofs):
     transpose of a reshape where the trees' dofs are consecutive (no gather). A
     group of one tree has no tree axis: (links,)."""
     dofs = np.asarray(dofs)
-    if len(dofs) == 1:
-        return x[dofs[0]] if (np.diff(dofs[0]) != 1).any() else x[dofs[0, 0] : dofs[0, -1] + 1]
-    if (dofs.ravel() == np.arange(dofs.size) + dofs.flat[0]).all():
-        lo = int(dofs.flat[0])
-        return x[lo : lo + dofs.size].reshape(dofs.shape).T
-    return x[dofs.T]
+    lo = int(dofs.flat[0])
+    if (dofs.ravel() == np.arange(lo, lo + dofs.size)).all():
+        flat = x[lo : lo + dofs.size]
+        return flat if len(dofs) == 1 else flat.reshape(dofs.shape).T
+    table = x[dofs]
+    return table[0] if len(dofs) == 1 else table.T
 
 
 def _sym(I6, diagonal):
@@ -540,9 +547,6 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
     groups, dof_link = reading(topo).groups, reading(topo).dof_link
     per_group = [_links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(groups)]
 
-    def pick(value, t):  # one tree's entry of a (trees,) row; constants, scalars as they are
-        return value if isinstance(value, float) or value.ndim == 0 else value[t]
-
     # The bodies' frames: a hinged body's is its last link's, a body without a hinge
     # is fixed to its anchor's.
     xpos, xmat = {}, {}
@@ -552,8 +556,8 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
         elif how[0] == "link":
             gi, t, k = dof_link[how[1]]
             pos, R = per_group[gi][0][k], per_group[gi][1][k]
-            xpos[b] = tuple(pick(x, t) for x in pos)
-            xmat[b] = tuple(tuple(pick(x, t) for x in row) for row in R)
+            xpos[b] = tuple(_of_tree(x, t) for x in pos)
+            xmat[b] = tuple(tuple(_of_tree(x, t) for x in row) for row in R)
         else:
             _, a, _, R_rel = how
             xpos[b] = add(xpos[a], apply(xmat[a], vec(L.fixed[b])))
@@ -567,13 +571,13 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
     M = {}
     for gi, t, k in dof_link:
         _, _, axis, anchor, _, bg = per_group[gi]
-        xaxis.append(tuple(pick(x, t) for x in axis[k]))
-        xanchor.append(tuple(pick(x, t) for x in anchor[k]))
-        bias.append(pick(bg[k], t))
+        xaxis.append(tuple(_of_tree(x, t) for x in axis[k]))
+        xanchor.append(tuple(_of_tree(x, t) for x in anchor[k]))
+        bias.append(_of_tree(bg[k], t))
     for gi, g in enumerate(groups):
         for (a, c), value in per_group[gi][4].items():
             for t, dofs in enumerate(g.dofs):
-                M[dofs[a], dofs[c]] = pick(value, t)
+                M[dofs[a], dofs[c]] = _of_tree(value, t)
     qM = jnp.stack(
         [_array([M.get((min(i, j), max(i, j)), 0.0) for j in range(nv)], dtype) for i in range(nv)]
     )
@@ -602,9 +606,7 @@ class _Block:
 
     def __getitem__(self, ij):
         i, j = ij
-        if len(self.dofs) == 1:
-            return self.M[self.dofs[0][i], self.dofs[0][j]]
-        return jnp.stack([self.M[d[i], d[j]] for d in self.dofs])
+        return _per_tree([self.M[d[i], d[j]] for d in self.dofs])
 
 
 def acceleration(topo: Topology, s: State, qfrc_applied, lanes=None) -> jax.Array:
@@ -618,7 +620,7 @@ def acceleration(topo: Topology, s: State, qfrc_applied, lanes=None) -> jax.Arra
         x = spd_solve(_Block(M, g.dofs), list(_rows(f, g.dofs)))  # (links, trees)
         for t, dofs in enumerate(g.dofs):
             for k, j in enumerate(dofs):
-                qacc[j] = x[k] if x.ndim == 1 else x[k, t]
+                qacc[j] = x[k] if x.ndim == 1 else x[k, t]  # one slice, not two
     return jnp.stack(qacc)
 
 
