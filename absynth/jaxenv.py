@@ -35,6 +35,21 @@ def enable_compilation_cache(path=None) -> Path | None:
     return cache
 
 
+def compiler_options(platform: str | None = None) -> dict | None:
+    """XLA's options for a program compiled for ``platform`` (default: ``compute_platform()``).
+
+    XLA's GPU compiler generates a program's kernels as one LLVM module, on one
+    thread, unless told to split it: split, LLVM and ptxas compile the kernels on
+    the compiling client's threads. The kernels are the same either way, so are
+    the numbers (benchmarks/NOTES.md, "v11"). The options are part of the
+    persistent cache's key, so nothing here depends on the host. None (XLA's
+    defaults) for other platforms.
+    """
+    if (platform or compute_platform()) != "gpu":
+        return None
+    return {"xla_gpu_enable_llvm_module_compilation_parallelism": True}
+
+
 def device_summary() -> str:
     """E.g. ``'cpu x2'`` or ``'NVIDIA H100 80GB HBM3 x1'``."""
     devices = jax.devices()
@@ -118,8 +133,9 @@ def cache_can_tell() -> bool:
     )
 
 
-def in_persistent_cache(lowered) -> bool | None:
-    """Whether the persistent compilation cache holds ``lowered`` (a ``jax.stages.Lowered``).
+def in_persistent_cache(lowered, options: dict | None = None) -> bool | None:
+    """Whether the persistent compilation cache holds ``lowered`` (a ``jax.stages.Lowered``)
+    compiled with ``options`` (``compiler_options``: they are part of the cache's key).
 
     Found by compiling it with XLA's compile step refused: a hit loads from the cache,
     a miss would compile and is stopped there. None where that cannot be told (the
@@ -140,7 +156,7 @@ def in_persistent_cache(lowered) -> bool | None:
     original = compiler.backend_compile_and_load
     compiler.backend_compile_and_load = refuse  # a miss would compile: stop it there
     try:
-        lowered.compile()
+        lowered.compile(options)
     except Missing:
         return False
     finally:
