@@ -38,16 +38,14 @@ def enable_compilation_cache(path=None) -> Path | None:
 def compiler_options(platform: str | None = None) -> dict | None:
     """XLA's options for a program compiled for ``platform`` (default: ``compute_platform()``).
 
-    XLA's GPU compiler generates a program's kernels as one LLVM module, on one
-    thread, unless told to split it: split, LLVM and ptxas compile the kernels on
-    the compiling client's threads. The kernels are the same either way, so are
-    the numbers (benchmarks/NOTES.md, "v11"). The options are part of the
-    persistent cache's key, so nothing here depends on the host. None (XLA's
-    defaults) for other platforms.
+    On a GPU, LLVM's costliest optimisation passes are skipped: a rollout's kernels
+    are long straight-line arithmetic that they do not speed up, and they cost the
+    cold compile seconds (benchmarks/NOTES.md, "v11"). They are part of the
+    persistent cache's key. None (XLA's defaults) for other platforms.
     """
     if (platform or compute_platform()) != "gpu":
         return None
-    return {"xla_gpu_enable_llvm_module_compilation_parallelism": True}
+    return {"xla_llvm_disable_expensive_passes": True}
 
 
 def device_summary() -> str:

@@ -140,6 +140,7 @@ def main(argv=None):
         help="how the plant is evaluated (SimConfig.dynamics)",
     )
     ap.add_argument("--hlo", type=Path, default=None, help="folder for the compiled program's text")
+    ap.add_argument("--top", type=int, default=40, help="kernels and operations kept by name")
     ap.add_argument("--out", type=Path, default=None, help="JSON file for every number")
     a = ap.parse_args(argv)
 
@@ -187,7 +188,7 @@ def _cost_and_profile(a, plant, out):
         (a.hlo / "sweep_chunk.hlo.txt").write_text(mp.fn.as_text())
     if not a.no_profile:
         steps = mp.cfg.steps(plant.dt)
-        p = out["profile"] = profile(partial(mp.fn, *mp.args), steps)
+        p = out["profile"] = profile(partial(mp.fn, *mp.args), steps, top=a.top)
         if p["kernels"] is None:
             tp._say("profile: no device kernels in the trace (a CPU run)")
         else:
