@@ -35,19 +35,6 @@ def enable_compilation_cache(path=None) -> Path | None:
     return cache
 
 
-def compiler_options(platform: str | None = None) -> dict | None:
-    """XLA's options for a program compiled for ``platform`` (default: ``compute_platform()``).
-
-    On a GPU, LLVM's costliest optimisation passes are skipped: a rollout's kernels
-    are long straight-line arithmetic that they do not speed up, and they cost the
-    cold compile seconds (benchmarks/NOTES.md, "v11"). They are part of the
-    persistent cache's key. None (XLA's defaults) for other platforms.
-    """
-    if (platform or compute_platform()) != "gpu":
-        return None
-    return {"xla_llvm_disable_expensive_passes": True}
-
-
 def device_summary() -> str:
     """E.g. ``'cpu x2'`` or ``'NVIDIA H100 80GB HBM3 x1'``."""
     devices = jax.devices()
@@ -131,9 +118,8 @@ def cache_can_tell() -> bool:
     )
 
 
-def in_persistent_cache(lowered, options: dict | None = None) -> bool | None:
-    """Whether the persistent compilation cache holds ``lowered`` (a ``jax.stages.Lowered``)
-    compiled with ``options`` (``compiler_options``: they are part of the cache's key).
+def in_persistent_cache(lowered) -> bool | None:
+    """Whether the persistent compilation cache holds ``lowered`` (a ``jax.stages.Lowered``).
 
     Found by compiling it with XLA's compile step refused: a hit loads from the cache,
     a miss would compile and is stopped there. None where that cannot be told (the
@@ -154,7 +140,7 @@ def in_persistent_cache(lowered, options: dict | None = None) -> bool | None:
     original = compiler.backend_compile_and_load
     compiler.backend_compile_and_load = refuse  # a miss would compile: stop it there
     try:
-        lowered.compile(options)
+        lowered.compile()
     except Missing:
         return False
     finally:

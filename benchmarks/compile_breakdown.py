@@ -8,9 +8,9 @@ program of the quickstart's axes, at ``--batch`` lanes, no persistent cache;
 rematerialisation reverse mode needs):
 
 phases   seconds spent tracing the Python into a jaxpr, lowering it to StableHLO,
-         and in XLA's compiler (optimisation and code generation), with the
-         options the engine compiles with (``jaxenv.compiler_options``), or
-         ``--xla-defaults`` without them, and ``--xla-option NAME=VALUE`` added;
+         and in XLA's compiler (optimisation and code generation), with any
+         ``--xla-option NAME=VALUE`` given (a field of XLA's DebugOptions, set by
+         name as compile options are: also those that are no ``XLA_FLAGS`` flag);
 source   the lowered program's operations counted by where they come from: the
          innermost absynth module on their call stack and, inside MJX, the
          MJX stage (``smooth.py`` is kinematics, com, inertia, factorisation,
@@ -82,9 +82,6 @@ def main(argv=None):
         "--record", action="store_true", help="compile with traces recorded (the traced program)"
     )
     ap.add_argument(
-        "--xla-defaults", action="store_true", help="compile without absynth's compiler options"
-    )
-    ap.add_argument(
         "--xla-option",
         action="append",
         default=[],
@@ -94,19 +91,18 @@ def main(argv=None):
     )
     ap.add_argument("--out", type=Path, help="JSON file")
     args = ap.parse_args(argv)
-    added = {}
+    options = {}  # --xla-option, by name
     for item in args.xla_option:
         name, sep, value = item.partition("=")
         if not sep or not name:
             ap.error(f"--xla-option {item!r}: expected NAME=VALUE")
-        added[name] = {"true": True, "false": False}.get(
+        options[name] = {"true": True, "false": False}.get(
             value.lower(), int(value) if value.isdigit() else value
         )
 
     import jax
     import numpy as np
 
-    from absynth import jaxenv
     from absynth.sim import batch
     from absynth.sim import plant as plant_lib
     from absynth.study.config import grid, sweep_file
@@ -129,8 +125,6 @@ def main(argv=None):
     t1 = time.perf_counter()
     lowered = traced.lower()
     t2 = time.perf_counter()
-    options = {} if args.xla_defaults else dict(jaxenv.compiler_options() or {})
-    options.update(added)
     lowered.compile(options or None)
     t3 = time.perf_counter()
     counts = sources(lowered.as_text(debug_info=True))

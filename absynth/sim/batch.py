@@ -151,7 +151,6 @@ class Engine:
         self.mesh = Mesh(np.array(self.devices), ("batch",))
         self._batched = NamedSharding(self.mesh, PartitionSpec("batch"))
         self._replicated = NamedSharding(self.mesh, PartitionSpec())
-        self._options = jaxenv.compiler_options(self.devices[0].platform)
         self._compiled = {}
         self.compile_s = {}  # program name -> seconds spent compiling it
         self.log = log
@@ -328,7 +327,7 @@ class Engine:
         key = self._key(name, axes, args) + (trials,)
         if key not in self._compiled:
             t0 = time.perf_counter()  # tracing and lowering count as compiling
-            self._compiled[key] = self._lower(name, axes, args, trials).compile(self._options)
+            self._compiled[key] = self._lower(name, axes, args, trials).compile()
             seconds = time.perf_counter() - t0
             self.compile_s[name] = self.compile_s.get(name, 0.0) + seconds
             if self.log is not None:
@@ -366,8 +365,7 @@ class Engine:
             args, _ = self._args(sc, axes, extras, size)
         else:
             args, _ = self._trial_args(sc, axes, *trials, size)
-        lowered = self._lower(program, axes, args, trials is not None)
-        return jaxenv.in_persistent_cache(lowered, self._options)
+        return jaxenv.in_persistent_cache(self._lower(program, axes, args, trials is not None))
 
     def _put(self, tree, axes):
         def put(ax, x):
