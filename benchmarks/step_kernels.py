@@ -14,7 +14,7 @@ program's stack-frame table; the chain's scalar arithmetic, ``sim/scalars.py``,
 is counted as ``chain``). Then the step's time by module, and the copies XLA
 inserts between the step's carried values (``memcpy`` kernels in the profile).
 
-No JAX: it reads text, so it runs anywhere on a GPU machine's files.
+It imports no JAX: run it wherever the two files are (they come back from a GPU call).
 """
 
 import argparse
