@@ -4,8 +4,8 @@
     python benchmarks/step_kernels.py DIR/sweep_chunk.hlo.txt P.json [--rows 40]
 
 Reads the compiled program ``profile_step.py --hlo`` writes and the kernel profile
-of its ``--out``, finds the control step's loop body (the while loop that runs a
-sample's ``decimation`` steps with the subject's delay line in its carry), and
+of its ``--out``, finds the control step's loop body (the largest while loop
+body: the one that runs a sample's ``decimation`` steps), and
 prints, for every instruction of that body that launches a kernel (a fusion, a
 copy, a custom call), its profiled time a step (the profile names a fusion's
 kernel as the program names it, with "_" for "."), its kind, how many HLO
@@ -41,17 +41,17 @@ def computations(text: str) -> dict:
 
 
 def step_body(comps: dict) -> str:
-    """The largest body of a while loop that carries the delay line (…,101,38)."""
-    best = None
-    for lines in comps.values():
-        for line in lines:
-            if " while(" in line and re.search(r",\d+,38\]", line):
-                body = re.search(r"body=%([\w.\-]+)", line).group(1)
-                if best is None or len(comps.get(body, ())) > len(comps[best]):
-                    best = body
-    if best is None:
-        raise SystemExit("no while loop carrying the delay line in this program")
-    return best
+    """The largest body of a while loop: the control step's (the loop around it, a
+    sample's, and the random bits' loops are a fraction of its size)."""
+    bodies = [
+        re.search(r"body=%([\w.\-]+)", line).group(1)
+        for lines in comps.values()
+        for line in lines
+        if " while(" in line
+    ]
+    if not bodies:
+        raise SystemExit("no while loop in this program")
+    return max(bodies, key=lambda b: len(comps.get(b, ())))
 
 
 class Sources:

@@ -544,7 +544,8 @@ def evaluate(m, topo: Topology, qpos, qvel, lanes=None, links=None) -> State:
     L = link_fields(m, topo) if links is None else links
     nbody, nv, dtype = len(topo.parent), len(qpos), qpos.dtype
     materialise = _materialiser(lanes)
-    groups, dof_link = reading(topo).groups, reading(topo).dof_link
+    read = reading(topo)
+    groups, dof_link = read.groups, read.dof_link
     per_group = [_links_of(g, L, i, qpos, qvel, topo, materialise) for i, g in enumerate(groups)]
 
     # The bodies' frames: a hinged body's is its last link's, a body without a hinge
