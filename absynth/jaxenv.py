@@ -35,6 +35,21 @@ def enable_compilation_cache(path=None) -> Path | None:
     return cache
 
 
+def compiler_options(platform: str | None = None) -> dict | None:
+    """XLA's options for a program compiled for ``platform`` (default: ``compute_platform()``).
+
+    On a GPU, the kernels of a loop body that XLA records as one CUDA graph run as
+    their data allow (``CONCURRENT``), not one after another in XLA's schedule (its
+    default, ``LHS``). A control step is ~62 small kernels whose data dependencies
+    form a path of ~half their summed time (benchmarks/NOTES.md, "v12"); the kernels
+    and so the numbers are the same either way. Options are part of the persistent
+    cache's key. None (XLA's defaults) for other platforms.
+    """
+    if (platform or compute_platform()) != "gpu":
+        return None
+    return {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
+
+
 def device_summary() -> str:
     """E.g. ``'cpu x2'`` or ``'NVIDIA H100 80GB HBM3 x1'``."""
     devices = jax.devices()
@@ -118,8 +133,9 @@ def cache_can_tell() -> bool:
     )
 
 
-def in_persistent_cache(lowered) -> bool | None:
-    """Whether the persistent compilation cache holds ``lowered`` (a ``jax.stages.Lowered``).
+def in_persistent_cache(lowered, options: dict | None = None) -> bool | None:
+    """Whether the persistent compilation cache holds ``lowered`` (a ``jax.stages.Lowered``)
+    compiled with ``options`` (``compiler_options``: they are part of the cache's key).
 
     Found by compiling it with XLA's compile step refused: a hit loads from the cache,
     a miss would compile and is stopped there. None where that cannot be told (the
@@ -140,7 +156,7 @@ def in_persistent_cache(lowered) -> bool | None:
     original = compiler.backend_compile_and_load
     compiler.backend_compile_and_load = refuse  # a miss would compile: stop it there
     try:
-        lowered.compile()
+        lowered.compile(options)
     except Missing:
         return False
     finally:

@@ -11,8 +11,12 @@ copy, a custom call), its profiled time a step (the profile names a fusion's
 kernel as the program names it, with "_" for "."), its kind, how many HLO
 instructions it fuses, and the absynth source lines most of them come from (the
 program's stack-frame table; the chain's scalar arithmetic, ``sim/scalars.py``,
-is counted as ``chain``). Then the step's time by module, and the copies XLA
-inserts between the step's carried values (``memcpy`` kernels in the profile).
+is counted as ``chain``). Then the step's time by module, the copies XLA
+inserts between the step's carried values (``memcpy`` kernels in the profile), and
+the step's critical path: the longest chain of kernels through the body's data
+dependencies at their profiled times (a kernel below the profile's named ones at
+the mean time of those; a copy at the profile's mean copy), the least a step could
+take if every kernel ran as soon as its inputs were written.
 
 It imports no JAX: run it wherever the two files are (they come back from a GPU call).
 """
@@ -136,6 +140,38 @@ def kernels(text: str, profile: dict | None):
     return body, rows
 
 
+def critical_path(text: str, rows: list, rest_us: float, copy_us: float):
+    """``(us, [(instruction, us), ...])``: the longest path through the step body's
+    data dependencies, each kernel at its time in ``rows`` (``rest_us`` where the
+    profile does not name it, ``copy_us`` for a copy)."""
+    comps = computations(text)
+    times = {r["name"]: r["us"] for r in rows}
+    finish, back = {}, {}
+    for line in comps[step_body(comps)]:
+        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = .+? ([a-z][\w\-]*)\((.*)", line)
+        if not m:
+            continue
+        name, op, rest = m.groups()
+        operands = re.findall(r"%([\w.\-]+)", rest.split("calls=")[0].split(", metadata")[0])
+        before = max(operands, key=lambda o: finish.get(o, 0.0), default=None)
+        if op in SKIP:
+            us = 0.0
+        elif op == "copy":
+            us = copy_us
+        else:
+            us = times.get(name) if times.get(name) is not None else rest_us
+        finish[name] = finish.get(before, 0.0) + us
+        back[name] = (before, us)
+    node, path = max(finish, key=finish.get), []
+    total = finish[node]
+    while node is not None and node in back:
+        before, us = back[node]
+        if us:
+            path.append((node, us))
+        node = before
+    return total, path[::-1]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -180,6 +216,18 @@ def main(argv=None):
         )
         busy = prof["device_busy_s"] / prof["steps"] * 1e6
         print(f"  {busy - listed:6.1f} us  in kernels below the profile's named ones")
+        unnamed = [r for r in rows if r["us"] is None and r["op"] != "copy"]
+        rest_us = (busy - listed) / max(len(unnamed), 1)
+        n_copies = sum(k["count"] for k in copies) / prof["steps"]
+        copy_us = sum(k["time_s"] for k in copies) / prof["steps"] * 1e6 / max(n_copies, 1e-9)
+        total, path = critical_path(a.hlo.read_text(), rows, rest_us, copy_us)
+        print(
+            f"\ncritical path through the body's data dependencies: {total:.1f} us, "
+            f"{len(path)} kernels (unnamed kernels at {rest_us:.2f} us, copies at "
+            f"{copy_us:.2f} us)"
+        )
+        for name, us in path:
+            print(f"  {us:6.2f}  {name}")
 
 
 if __name__ == "__main__":

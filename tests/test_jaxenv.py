@@ -51,3 +51,16 @@ def test_a_process_placed_on_the_host_never_starts_an_accelerator():
     assert not jaxenv.host_only(jaxenv.HOST_LANES + 1)  # lanes for the accelerator
     with pytest.raises(ValueError, match="placement 'gpu': one of auto, host, accelerator"):
         jaxenv.host_only(1, "gpu")
+
+
+def test_gpu_compiler_options_are_fields_this_xla_knows_and_cpu_programs_get_none():
+    """The GPU's options go to XLA as compile options, which a CPU's compiler parses
+    too (DebugOptions is shared): a misspelt name or value fails here, not on a GPU."""
+    assert jaxenv.compiler_options("cpu") is None
+    options = jaxenv.compiler_options("gpu")
+    assert options
+    jax.jit(lambda x: x + 1).lower(1.0).compile(options)  # raises on an unknown field
+    with pytest.raises(Exception, match="not a valid enum value"):
+        jax.jit(lambda x: x + 1).lower(1.0).compile(
+            {"xla_gpu_command_buffer_scheduling_mode": "AT_ONCE"}
+        )

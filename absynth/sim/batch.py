@@ -151,6 +151,7 @@ class Engine:
         self.mesh = Mesh(np.array(self.devices), ("batch",))
         self._batched = NamedSharding(self.mesh, PartitionSpec("batch"))
         self._replicated = NamedSharding(self.mesh, PartitionSpec())
+        self._options = jaxenv.compiler_options(self.devices[0].platform)
         self._compiled = {}
         self.compile_s = {}  # program name -> seconds spent compiling it
         self.log = log
@@ -327,7 +328,7 @@ class Engine:
         key = self._key(name, axes, args) + (trials,)
         if key not in self._compiled:
             t0 = time.perf_counter()  # tracing and lowering count as compiling
-            self._compiled[key] = self._lower(name, axes, args, trials).compile()
+            self._compiled[key] = self._lower(name, axes, args, trials).compile(self._options)
             seconds = time.perf_counter() - t0
             self.compile_s[name] = self.compile_s.get(name, 0.0) + seconds
             if self.log is not None:
@@ -365,7 +366,8 @@ class Engine:
             args, _ = self._args(sc, axes, extras, size)
         else:
             args, _ = self._trial_args(sc, axes, *trials, size)
-        return jaxenv.in_persistent_cache(self._lower(program, axes, args, trials is not None))
+        lowered = self._lower(program, axes, args, trials is not None)
+        return jaxenv.in_persistent_cache(lowered, self._options)
 
     def _put(self, tree, axes):
         def put(ax, x):

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from absynth import jaxenv
 from absynth.sim import batch, metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim.controller import FIELD_INFO, FieldParams
@@ -224,7 +225,7 @@ def derivative_function(plant, cfg, sc, axes, outputs, chosen, mode):
         y, bad = f(x)
         return y, (y, bad)
 
-    return jax.jit(jac(y_and_aux, has_aux=True))
+    return jax.jit(jac(y_and_aux, has_aux=True), compiler_options=jaxenv.compiler_options())
 
 
 def dataset(J, y, x0, chosen, outputs, attrs):

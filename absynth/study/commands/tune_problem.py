@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from absynth import jaxenv
 from absynth.sim import batch, controller, metrics, protocol, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
@@ -277,14 +278,17 @@ class Problem:
                     jac, (total, terms) = jax.jacfwd(f, has_aux=True)(flat)
                     return total, terms, unravel(jac)
 
-            self._fns[key] = jax.jit(fn)
+            self._fns[key] = jax.jit(fn, compiler_options=jaxenv.compiler_options())
         weights = self.loss_weights() if weights is None else weights
         return self._fns[key](theta, trees.host_floats(sc), refs, weights)
 
     def evaluate(self, theta, sc, axes, refs, weights=None):
         key = ("eval", trees.axes_key(axes))
         if key not in self._fns:
-            self._fns[key] = jax.jit(lambda t, s, r, w: self.loss(t, s, axes, r, w))
+            self._fns[key] = jax.jit(
+                lambda t, s, r, w: self.loss(t, s, axes, r, w),
+                compiler_options=jaxenv.compiler_options(),
+            )
         weights = self.loss_weights() if weights is None else weights
         return self._fns[key](theta, trees.host_floats(sc), refs, weights)
 
