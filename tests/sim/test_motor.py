@@ -29,7 +29,8 @@ def _on_synergy(J, c, v):
 @pytest.fixture(scope="module")
 def step():
     def one(sp, learnt, plan, state, arm, k):
-        return motor.muscle_torque(sp, learnt, plan, state, arm, k, jax.random.PRNGKey(0), DT)
+        noise = motor.noise_draws(jax.random.PRNGKey(0), k[None], arm.q.dtype)[0]
+        return motor.muscle_torque(sp, learnt, plan, state, arm, k, noise, DT)
 
     return jax.jit(one)
 
