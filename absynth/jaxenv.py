@@ -47,7 +47,12 @@ def compiler_options(platform: str | None = None) -> dict | None:
     """
     if (platform or compute_platform()) != "gpu":
         return None
-    return {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
+    return {
+        "xla_gpu_command_buffer_scheduling_mode": "CONCURRENT",
+        # The programs' GEMMs multiply 3- and 4-vectors by 3x3 and 4x4 matrices: XLA's
+        # default tiling for them, not ~0.8 s of timing candidates in each cold compile.
+        "xla_gpu_autotune_level": 0,
+    }
 
 
 def device_summary() -> str:

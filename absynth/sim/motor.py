@@ -141,15 +141,6 @@ def phase_rate(plan: ReachPlan, seen_phase, seen_hand, tolerance):
     return 1.0 / (plan.duration * (1.0 + (lag / tolerance) ** 2))
 
 
-def noise_draws(noise_key, steps, dtype) -> jax.Array:
-    """(len(steps), 4) the unit normal draws of the motor noise at control ``steps``: a
-    step's draw depends on the trial's key and the step alone, so a rollout draws a
-    sample's steps together, off the control step's path (benchmarks/NOTES.md, v12)."""
-    return jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(noise_key, k), (4,), dtype))(
-        steps
-    )
-
-
 def muscle_torque(
     subject: SubjectParams,
     learnt: learning.LearnerState,
@@ -157,7 +148,7 @@ def muscle_torque(
     state: SubjectState,
     arm: ArmState,
     step,
-    noise,
+    noise_key,
     dt: float,
 ):
     """The subject's joint torques at one control step.
@@ -168,8 +159,8 @@ def muscle_torque(
       plan: this trial's plan.
       state: the subject's internal state (noise, phase, delay line).
       arm: the arm's current state.
-      step: integer control step (indexes the delay line).
-      noise: (4,) this step's unit normal draws of the motor noise (``noise_draws``).
+      step: integer control step (indexes the delay line and the noise draws).
+      noise_key: this trial's motor-noise key.
       dt: control period [s].
 
     Returns:
@@ -250,7 +241,8 @@ def muscle_torque(
 
     torque = tau_ff - expected + tau_intrinsic + J.T @ f_hand + tau_null
     decay = dt / subject.noise_time_constant
-    eta = state.noise * (1.0 - decay) + jnp.sqrt(2.0 * decay) * noise
+    w = jax.random.normal(jax.random.fold_in(noise_key, step), (4,), dtype=J.dtype)
+    eta = state.noise * (1.0 - decay) + jnp.sqrt(2.0 * decay) * w
     torque = torque + (subject.noise_floor + subject.noise_sd * jnp.abs(torque)) * eta
 
     rate = phase_rate(plan, seen["phase"], seen["hand"], subject.phase_lag_tolerance)

@@ -230,7 +230,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
     pp, sp = sc.plant, sc.subject
     r = _reach(plant, cfg, sc)
 
-    def control_step(c: _Carry, noise):
+    def control_step(c: _Carry, _):
         d = dynamics.evaluate(plant, r.model, c.qpos, c.qvel, cfg.dynamics, cfg.lanes, r.links)
         t = c.step * dt
         ended = (c.sums.phase_end >= 0) & (t >= c.sums.phase_end + cfg.reach_margin)
@@ -239,7 +239,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         tau_arm_cuffs, tau_exo, forces = _cuffs(plant, r, d, tau_exo, pp)
         arm = _arm_state(plant, r, d)
         tau_h, subject_state, intent = motor.muscle_torque(
-            sp, sc.learnt, r.plan, c.subject, arm, c.step, noise, dt
+            sp, sc.learnt, r.plan, c.subject, arm, c.step, r.noise_key, dt
         )
         tau_probe = probe * reach_plan.speed_profile(intent.phase) * intent.null
         tau_arm = (
@@ -298,9 +298,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         return carry, out
 
     def sample(c: _Carry, _):
-        steps = c.step + jnp.arange(cfg.decimation, dtype=c.step.dtype)
-        noise = motor.noise_draws(r.noise_key, steps, c.qpos.dtype)
-        c, outs = jax.lax.scan(control_step, c, noise, unroll=cfg.unroll)
+        c, outs = jax.lax.scan(control_step, c, None, length=cfg.decimation, unroll=cfg.unroll)
         return c, jax.tree_util.tree_map(lambda x: x[0], outs)
 
     if cfg.remat:

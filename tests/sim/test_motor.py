@@ -29,8 +29,7 @@ def _on_synergy(J, c, v):
 @pytest.fixture(scope="module")
 def step():
     def one(sp, learnt, plan, state, arm, k):
-        noise = motor.noise_draws(jax.random.PRNGKey(0), k[None], arm.q.dtype)[0]
-        return motor.muscle_torque(sp, learnt, plan, state, arm, k, noise, DT)
+        return motor.muscle_torque(sp, learnt, plan, state, arm, k, jax.random.PRNGKey(0), DT)
 
     return jax.jit(one)
 
