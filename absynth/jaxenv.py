@@ -42,15 +42,17 @@ def compiler_options(platform: str | None = None) -> dict | None:
     their data allow (``CONCURRENT``), not one after another in XLA's schedule (its
     default, ``LHS``). A control step is ~62 small kernels whose data dependencies
     form a path of ~half their summed time (benchmarks/NOTES.md, "v12"); the kernels
-    and so the numbers are the same either way. Options are part of the persistent
-    cache's key. None (XLA's defaults) for other platforms.
+    and so the numbers are the same either way: +40 % steps/s at 1,024 and at 32,768
+    lanes on an H100. Options are part of the persistent cache's key. None (XLA's
+    defaults) for other platforms.
     """
     if (platform or compute_platform()) != "gpu":
         return None
     return {
         "xla_gpu_command_buffer_scheduling_mode": "CONCURRENT",
-        # The programs' GEMMs multiply 3- and 4-vectors by 3x3 and 4x4 matrices: XLA's
-        # default tiling for them, not ~0.8 s of timing candidates in each cold compile.
+        # XLA's default kernel for each GEMM fusion, not the fastest of candidates timed
+        # at compile: with timing, two cold compiles of a sweep gave different numbers
+        # (H200, v12c); without, the same. The GEMMs are of 3- and 4-vectors.
         "xla_gpu_autotune_level": 0,
     }
 
@@ -71,11 +73,12 @@ def compute_platform() -> str:
     return device if isinstance(device, str) else device.platform
 
 
-# A protocol runs its trials one after another, and a step of one lane is ~61 small
-# kernels, each waiting on the last: on an H100 that is ~0.12 ms a step whatever the
-# lanes up to ~1,000, on one core of the 2-core CPU ~0.04 ms (benchmarks/NOTES.md,
-# "Sequential protocols", "v6c"). Up to this many lanes, such work runs on the host's
-# CPU; 16 subjects ran level on the two (v6).
+# A protocol runs its trials one after another, and a step of one lane is ~62 small
+# kernels: on an H100 ~0.12 ms a step whatever the lanes up to ~1,000 with each
+# waiting on the last, ~0.08 ms at 1,024 lanes with them concurrent (v12), on one core
+# of the 2-core CPU ~0.04 ms (benchmarks/NOTES.md, "Sequential protocols", "v6c").
+# Up to this many lanes, such work runs on the host's CPU; 16 subjects ran level on
+# the two before v12 (v6), where the crossover has not been measured since.
 HOST_LANES = 16
 PLACEMENTS = {
     "auto": f"the host's CPU for up to {HOST_LANES} lanes, else the accelerator",
