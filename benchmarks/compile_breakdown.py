@@ -8,9 +8,11 @@ program of the quickstart's axes, at ``--batch`` lanes, no persistent cache;
 rematerialisation reverse mode needs):
 
 phases   seconds spent tracing the Python into a jaxpr, lowering it to StableHLO,
-         and in XLA's compiler (optimisation and code generation), with any
-         ``--xla-option NAME=VALUE`` given (a field of XLA's DebugOptions, set by
-         name as compile options are: also those that are no ``XLA_FLAGS`` flag);
+         and in XLA's compiler (optimisation and code generation), with absynth's
+         own options (``jaxenv.compiler_options``; ``--xla-defaults`` for XLA's
+         alone) and any ``--xla-option NAME=VALUE`` given (a field of XLA's
+         DebugOptions, set by name as compile options are: also those that are no
+         ``XLA_FLAGS`` flag);
 source   the lowered program's operations counted by where they come from: the
          innermost absynth module on their call stack and, inside MJX, the
          MJX stage (``smooth.py`` is kinematics, com, inertia, factorisation,
@@ -89,9 +91,14 @@ def main(argv=None):
         help="an XLA compiler option to add (repeatable), e.g. "
         "xla_gpu_force_compilation_parallelism=16",
     )
+    ap.add_argument(
+        "--xla-defaults",
+        action="store_true",
+        help="XLA's default options, without absynth's (jaxenv.compiler_options)",
+    )
     ap.add_argument("--out", type=Path, help="JSON file")
     args = ap.parse_args(argv)
-    options = {}  # --xla-option, by name
+    options = {}  # absynth's, then --xla-option by name
     for item in args.xla_option:
         name, sep, value = item.partition("=")
         if not sep or not name:
@@ -103,9 +110,13 @@ def main(argv=None):
     import jax
     import numpy as np
 
+    from absynth import jaxenv
     from absynth.sim import batch
     from absynth.sim import plant as plant_lib
     from absynth.study.config import grid, sweep_file
+
+    if not args.xla_defaults:
+        options = {**(jaxenv.compiler_options(jax.devices()[0].platform) or {}), **options}
 
     spec = sweep_file.loads(
         (ROOT / "sweeps" / "quickstart.toml").read_text(), [f"sim.duration={args.duration}"]
