@@ -8,11 +8,9 @@ program of the quickstart's axes, at ``--batch`` lanes, no persistent cache;
 rematerialisation reverse mode needs):
 
 phases   seconds spent tracing the Python into a jaxpr, lowering it to StableHLO,
-         and in XLA's compiler (optimisation and code generation), with absynth's
-         own options (``jaxenv.compiler_options``; ``--xla-defaults`` for XLA's
-         alone) and any ``--xla-option NAME=VALUE`` given (a field of XLA's
-         DebugOptions, set by name as compile options are: also those that are no
-         ``XLA_FLAGS`` flag);
+         and in XLA's compiler (optimisation and code generation), with the
+         options the engine compiles with (``jaxenv.compiler_options``), or
+         ``--xla-defaults`` without them, and ``--xla-option NAME=VALUE`` added;
 source   the lowered program's operations counted by where they come from: the
          innermost absynth module on their call stack and, inside MJX, the
          MJX stage (``smooth.py`` is kinematics, com, inertia, factorisation,
@@ -84,6 +82,9 @@ def main(argv=None):
         "--record", action="store_true", help="compile with traces recorded (the traced program)"
     )
     ap.add_argument(
+        "--xla-defaults", action="store_true", help="compile without absynth's compiler options"
+    )
+    ap.add_argument(
         "--xla-option",
         action="append",
         default=[],
@@ -91,19 +92,14 @@ def main(argv=None):
         help="an XLA compiler option to add (repeatable), e.g. "
         "xla_gpu_force_compilation_parallelism=16",
     )
-    ap.add_argument(
-        "--xla-defaults",
-        action="store_true",
-        help="XLA's default options, without absynth's (jaxenv.compiler_options)",
-    )
     ap.add_argument("--out", type=Path, help="JSON file")
     args = ap.parse_args(argv)
-    options = {}  # absynth's, then --xla-option by name
+    added = {}
     for item in args.xla_option:
         name, sep, value = item.partition("=")
         if not sep or not name:
             ap.error(f"--xla-option {item!r}: expected NAME=VALUE")
-        options[name] = {"true": True, "false": False}.get(
+        added[name] = {"true": True, "false": False}.get(
             value.lower(), int(value) if value.isdigit() else value
         )
 
@@ -114,9 +110,6 @@ def main(argv=None):
     from absynth.sim import batch
     from absynth.sim import plant as plant_lib
     from absynth.study.config import grid, sweep_file
-
-    if not args.xla_defaults:
-        options = {**(jaxenv.compiler_options(jax.devices()[0].platform) or {}), **options}
 
     spec = sweep_file.loads(
         (ROOT / "sweeps" / "quickstart.toml").read_text(), [f"sim.duration={args.duration}"]
@@ -136,6 +129,8 @@ def main(argv=None):
     t1 = time.perf_counter()
     lowered = traced.lower()
     t2 = time.perf_counter()
+    options = {} if args.xla_defaults else dict(jaxenv.compiler_options() or {})
+    options.update(added)
     lowered.compile(options or None)
     t3 = time.perf_counter()
     counts = sources(lowered.as_text(debug_info=True))

@@ -28,6 +28,8 @@ import re
 from pathlib import Path
 
 SKIP = ("parameter", "get-tuple-element", "tuple", "constant", "bitcast")
+# An instruction: its name, its shape, its opcode, and the rest of its line.
+INSTRUCTION = re.compile(r"\s*(?:ROOT )?%([\w.\-]+) = (.+?) ([a-z][\w\-]*)\((.*)")
 
 
 def computations(text: str) -> dict:
@@ -109,6 +111,8 @@ class Sources:
 
 
 def kernels(text: str, profile: dict | None):
+    """``(body, lines, rows)``: the step's loop body, its instruction lines, and a row
+    for each of its kernel-launching instructions, costliest first."""
     comps = computations(text)
     body = step_body(comps)
     src = Sources(text)
@@ -118,10 +122,10 @@ def kernels(text: str, profile: dict | None):
         times[k["name"].replace("_", ".")] = k["time_s"] / steps * 1e6
     rows = []
     for line in comps[body]:
-        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = (.+?) ([a-z][\w\-]*)\(", line)
+        m = INSTRUCTION.match(line)
         if not m or m.group(3) in SKIP:
             continue
-        name, shape, op = m.groups()
+        name, shape, op, _ = m.groups()
         kind = re.search(r"kind=(\w+)", line)
         called = re.search(r"calls=%([\w.\-]+)", line)
         fused = comps.get(called.group(1), []) if called else [line]
@@ -137,21 +141,21 @@ def kernels(text: str, profile: dict | None):
             }
         )
     rows.sort(key=lambda r: -(r["us"] or 0.0))
-    return body, rows
+    return body, comps[body], rows
 
 
-def critical_path(text: str, rows: list, rest_us: float, copy_us: float):
+def critical_path(lines: list, rows: list, rest_us: float, copy_us: float):
     """``(us, [(instruction, us), ...])``: the longest path through the step body's
-    data dependencies, each kernel at its time in ``rows`` (``rest_us`` where the
-    profile does not name it, ``copy_us`` for a copy)."""
-    comps = computations(text)
+    data dependencies (its instruction ``lines``, in schedule order), each kernel at
+    its time in ``rows`` (``rest_us`` where the profile does not name it, ``copy_us``
+    for a copy)."""
     times = {r["name"]: r["us"] for r in rows}
     finish, back = {}, {}
-    for line in comps[step_body(comps)]:
-        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = .+? ([a-z][\w\-]*)\((.*)", line)
+    for line in lines:
+        m = INSTRUCTION.match(line)
         if not m:
             continue
-        name, op, rest = m.groups()
+        name, _, op, rest = m.groups()
         operands = re.findall(r"%([\w.\-]+)", rest.split("calls=")[0].split(", metadata")[0])
         before = max(operands, key=lambda o: finish.get(o, 0.0), default=None)
         if op in SKIP:
@@ -181,7 +185,7 @@ def main(argv=None):
     ap.add_argument("--rows", type=int, default=40, help="kernels listed (default 40)")
     a = ap.parse_args(argv)
     prof = json.loads(a.profile.read_text())["profile"] if a.profile else None
-    body, rows = kernels(a.hlo.read_text(), prof)
+    body, lines, rows = kernels(a.hlo.read_text(), prof)
     print(f"loop body {body}: {len(rows)} kernel-launching instructions")
     if prof:
         print(
@@ -220,7 +224,7 @@ def main(argv=None):
         rest_us = (busy - listed) / max(len(unnamed), 1)
         n_copies = sum(k["count"] for k in copies) / prof["steps"]
         copy_us = sum(k["time_s"] for k in copies) / prof["steps"] * 1e6 / max(n_copies, 1e-9)
-        total, path = critical_path(a.hlo.read_text(), rows, rest_us, copy_us)
+        total, path = critical_path(lines, rows, rest_us, copy_us)
         print(
             f"\ncritical path through the body's data dependencies: {total:.1f} us, "
             f"{len(path)} kernels (unnamed kernels at {rest_us:.2f} us, copies at "
