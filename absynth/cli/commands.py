@@ -284,15 +284,60 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _models(args):
+    """``--models`` and its options as ``{"n", "seed", "ranges", "design"}`` (None
+    without), validated; and the lanes they make."""
+    from absynth.study.config import models
+    from absynth.study.config.schema import ConfigError
+
+    if args.models is None:
+        extra = args.models_range or args.models_seed != 0 or args.models_design != "sobol"
+        if extra:
+            raise UsageError("--models-seed, --models-design and --models-range need --models N")
+        return None, args.subjects or 1
+    ranges = {}
+    for item in args.models_range:
+        key, eq, span = item.partition("=")
+        parts = span.split(",")
+        try:
+            if not eq or len(parts) != 2:
+                raise ValueError
+            ranges[key.strip()] = [float(parts[0]), float(parts[1])]
+        except ValueError:
+            raise UsageError(
+                f"--models-range {item!r}: KEY=LOW,HIGH, e.g. subject.feedback_delay=0.03,0.06"
+            ) from None
+    raw = {"n": args.models, "seed": args.models_seed, "ranges": ranges}
+    raw["design"] = args.models_design
+    try:
+        parsed = models.parse(raw)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    draws = args.models
+    if parsed["design"] == "saltelli":
+        dims = len(models.factors())
+        draws = models.saltelli_base(args.models, dims) * (dims + 2)
+    return parsed, (draws + 1) * (args.subjects or 1)
+
+
+def _run_name(base, args) -> str:
+    return (
+        base
+        + (f"-{args.subjects}" if args.subjects is not None else "")
+        + (f"-models{args.models}" if args.models is not None else "")
+    )
+
+
 def cmd_paper(args) -> int:
     from absynth.study.config.schema import ConfigError
 
-    many = args.subjects is not None
-    run_dir = _run_dir(args.out, f"paper-{args.subject}" + (f"-{args.subjects}" if many else ""))
+    models, n_lanes = _models(args)
+    many = args.subjects is not None or models is not None
+    run_dir = _run_dir(args.out, _run_name(f"paper-{args.subject}", args))
     from absynth import jaxenv
     from absynth.study.commands import experiment, experiment_population
 
-    jaxenv.host_only(args.subjects or 1, args.placement)
+    jaxenv.host_only(n_lanes, args.placement)
     jaxenv.enable_compilation_cache(args.cache)
     options = {
         "familiarisation": args.familiarisation,
@@ -301,7 +346,9 @@ def cmd_paper(args) -> int:
     }
     try:
         if many:
-            experiment_population.run(args.subject, args.subjects, run_dir, args.set, **options)
+            experiment_population.run(
+                args.subject, args.subjects or 1, run_dir, args.set, models=models, **options
+            )
         else:
             experiment.run(args.subject, run_dir, args.set, **options)
     except (ConfigError, FileExistsError) as e:
@@ -321,17 +368,18 @@ def cmd_experiment(args) -> int:
         exp = experiment_file.load(args.file, args.set)
     except ConfigError as e:
         raise UsageError(str(e)) from None
-    many = args.subjects is not None
-    run_dir = _run_dir(args.out, exp.name + (f"-{args.subjects}" if many else ""))
+    models, n_lanes = _models(args)
+    many = args.subjects is not None or models is not None
+    run_dir = _run_dir(args.out, _run_name(exp.name, args))
     from absynth import jaxenv
     from absynth.study.commands import experiment, experiment_population
 
-    jaxenv.host_only(args.subjects or 1, args.placement)
+    jaxenv.host_only(n_lanes, args.placement)
     jaxenv.enable_compilation_cache(args.cache)
     try:
         if many:
             experiment_population.run_experiment(
-                exp, args.subjects, run_dir, placement=args.placement
+                exp, args.subjects or 1, run_dir, placement=args.placement, models=models
             )
         else:
             experiment.run_experiment(exp, run_dir, placement=args.placement)

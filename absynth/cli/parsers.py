@@ -238,10 +238,52 @@ def experiment(sub):
         "preset, as absynth paper --subjects) and test every claim on subject means, with "
         "the share of subjects for whom it holds",
     )
+    _add_models(ep)
     ep.add_argument("--no-report", action="store_true", help="skip the figures")
     _add_placement(ep)
     _add_cache(ep)
     ep.set_defaults(run=commands.cmd_experiment)
+
+
+def _add_models(p):
+    p.add_argument(
+        "--models",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also run N plausible models: every assumed constant of the subject and the "
+        "plant (absynth assumptions) drawn from its plausible range, each model a lane of "
+        "the same program (with --subjects M, M subjects each); claims.md then gives each "
+        "verdict of the default model with the share of models that give it ('robust' "
+        "from 90 %%, else 'decided by' the assumption that splits them, with its value) "
+        "and the Sobol' indices of its effect; models.nc holds every model's draws, "
+        "effects and verdicts",
+    )
+    p.add_argument(
+        "--models-seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="another design of the same quality (the Sobol' sequence's random shift, "
+        "Saltelli's scrambling) (default 0)",
+    )
+    p.add_argument(
+        "--models-design",
+        choices=("sobol", "saltelli"),
+        default="sobol",
+        help="sobol: N points of the Sobol' sequence, first-order indices (RBD-FAST); "
+        "saltelli: Saltelli's scheme, N rounded down to n (D + 2) with n a power of 2 "
+        "(at least 38), first-order and total indices (default sobol)",
+    )
+    p.add_argument(
+        "--models-range",
+        action="append",
+        default=[],
+        metavar="KEY=LOW,HIGH",
+        help="draw one assumption from another range (repeatable), e.g. "
+        "--models-range subject.use_dependent_rate=0.005,0.05; a factor's range "
+        "multiplies its default",
+    )
 
 
 def paper(sub):
@@ -312,6 +354,7 @@ def paper(sub):
         "anthropometry alone, --set subject.population.seed=S draws another) and test "
         "every claim on subject means, with the share of subjects for whom it holds",
     )
+    _add_models(pp)
     pp.add_argument("--no-report", action="store_true", help="skip the figures")
     _add_placement(pp)
     _add_cache(pp)

@@ -63,7 +63,15 @@ class Report:
         self.items.append((section, png, caption, svg))
 
 
-INPUTS = ("metrics.nc", "traces.nc", "tune_log.csv", "sensitivity.nc", "sobol.nc", "morris.nc")
+INPUTS = (
+    "metrics.nc",
+    "traces.nc",
+    "tune_log.csv",
+    "sensitivity.nc",
+    "sobol.nc",
+    "morris.nc",
+    "models.nc",
+)
 
 
 def write(run_dir, render=True) -> Path:
@@ -144,6 +152,18 @@ def write(run_dir, render=True) -> Path:
                 )
                 + ", with 95 % bootstrap intervals.",
             )
+    if opened.get("models.nc") is not None:
+        rep.add(
+            "robustness",
+            "verdicts_over_models",
+            sensitivity_figures.verdicts_over_models(opened["models.nc"]),
+            "Each test's and prediction's effect (models.nc's effect_is) in every plausible "
+            "model, against the assumption that decides its verdict (for a robust one, "
+            "the assumption of largest first-order index): filled, a model that gives the "
+            "default model's verdict; open, one that does not; the star, the default "
+            "model; dashed, the value at which the verdict flips. Claims.md gives each "
+            "verdict's share of models and its indices.",
+        )
     extra = _read_text(rep.run_dir / "claims.md")
     index = rep.out / "index.html"
     index.write_text(markup.page_html(rep, manifest, table, extra))

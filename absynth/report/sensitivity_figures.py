@@ -54,3 +54,59 @@ def global_indices(ds):
         f"({ds.attrs.get('samples')} samples)"
     )
     return fig
+
+
+MAX_PANELS = 12
+COLUMNS = 4
+
+
+def verdicts_over_models(ds):
+    """``models.nc``: each tested claim's effect in every plausible model against the
+    assumption that decides its verdict (or, where it is robust, its largest index),
+    the models that give the default's verdict filled, the default model a star."""
+    counted = [i for i, k in enumerate(ds["kind"].values) if str(k) in ("test", "prediction")][
+        :MAX_PANELS
+    ]
+    if not counted or ds.sizes["model"] < 3:
+        return None
+    rows = -(-len(counted) // COLUMNS)
+    fig, axes = plt.subplots(
+        rows, COLUMNS, figsize=(3.0 * COLUMNS, 2.5 * rows), constrained_layout=True,
+        squeeze=False,
+    )  # fmt: skip
+    drawn = ds["drawn"].values
+    keys = [str(a) for a in ds["assumption"].values]
+    for ax, c in zip(axes.flat, counted):
+        claim = ds.isel(claim=c)
+        name = str(claim["decided_by"].values)
+        if not name:
+            s1 = claim["S1"].values
+            name = keys[int(np.nanargmax(s1))] if np.isfinite(s1).any() else keys[0]
+        x = ds[name.split(".")[1]].values
+        y = claim["effect"].values
+        same = claim["default_verdict"].values.astype(bool)
+        ax.scatter(x[drawn & same], y[drawn & same], s=14, color="tab:blue",
+                   label="the default's verdict")  # fmt: skip
+        ax.scatter(x[drawn & ~same], y[drawn & ~same], s=14, facecolors="none",
+                   edgecolors="tab:red", label="another verdict")  # fmt: skip
+        ax.scatter(x[~drawn], y[~drawn], marker="*", s=90, color="k", label="default model")
+        flip = float(claim["flips_at"].values)
+        if np.isfinite(flip):
+            ax.axvline(flip, color="0.5", lw=0.8, ls="--")
+        unit = ds[name.split(".")[1]].attrs.get("units", "")
+        ax.set_xlabel(f"{name} [{unit}]", fontsize=7)
+        ax.set_ylabel("effect", fontsize=7)
+        text = str(claim["claim"].values)
+        share = float(claim["same_share"].values)
+        ax.set_title(f"{text[:48]}{'...' if len(text) > 48 else ''}\n{share:.0%} same verdict",
+                     fontsize=7)  # fmt: skip
+        ax.tick_params(labelsize=6)
+    for ax in list(axes.flat)[len(counted) :]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=6)
+    fig.suptitle(
+        f"each verdict over {int(drawn.sum())} plausible models: its effect against the "
+        "assumption that decides it (dashed: where it flips)",
+        fontsize=9,
+    )
+    return fig

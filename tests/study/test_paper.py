@@ -538,3 +538,63 @@ def test_flagged_reaches_are_the_headline_and_every_claim_on_their_block_says_so
     }
     assert noted == on_mode_2 and noted
     assert claims.flags_line({}, POINTINGS) == ""
+
+
+@pytest.fixture(scope="module")
+def models_run(tmp_path_factory):
+    """The protocol over 2 plausible models and the default one, one subject each."""
+    from absynth.study.commands import experiment_population
+    from absynth.study.config import models
+
+    out = tmp_path_factory.mktemp("paper") / "models"
+    experiment_population.run(
+        "healthy",
+        1,
+        out,
+        [f"run.repetitions={POINTINGS}", "sim.duration=1.5"],
+        familiarisation=PAPER_PRACTICE,
+        models=models.parse({"n": 2, "seed": 0}),
+    )
+    return out
+
+
+@pytest.mark.slow
+def test_models_run_the_default_model_as_the_plain_protocol_and_each_draw_as_its_lane(
+    models_run, paper_run
+):
+    """`absynth paper --models N`: model 0 is the defaults, so its lane is the plain
+    protocol's numbers and verdicts; each drawn model's lane runs its drawn values."""
+    ds, one = _open(models_run / "metrics.nc"), _open(paper_run / "metrics.nc")
+    mods = _open(models_run / "models.nc")
+    assert ds.sizes["subject"] == 3 and mods.sizes["model"] == 3
+    assert list(mods["drawn"].values) == [False, True, True]
+    for name in ("constraint_residual", "cuff_force_wrist", "mean_power", "movement_time"):
+        ref = one[name].values
+        np.testing.assert_allclose(
+            ds[name].isel(subject=0).values, ref, rtol=2e-4, atol=_scale_tol(ref), err_msg=name
+        )
+    # Every drawn value is the one its lane ran with (metrics.nc's coordinates).
+    for key in ("use_dependent_rate", "feedback_delay", "cuff_damping", "co_contraction"):
+        np.testing.assert_allclose(ds[key].values, mods[key].values, err_msg=key)
+    assert float(mods["feedback_delay"][0]) == 0.05  # the healthy default
+    # The drawn models are other people and another exo: far beyond the noise.
+    ref = one["cuff_force_wrist"].values
+    for m in (1, 2):
+        gap = float(abs(ds["cuff_force_wrist"].isel(subject=m) - ref).max())
+        assert gap > 10 * _scale_tol(ref)
+    manifest = json.loads((models_run / "manifest.json").read_text())
+    plain = json.loads((paper_run / "manifest.json").read_text())
+    assert manifest["verdicts"] == plain["verdicts"]
+    assert manifest["models"] == {"n": 2, "subjects": 1}
+    assert set(manifest["robustness"]) == set(manifest["verdicts"])
+    # models.nc's verdicts are the default's in model 0, and its shares count the draws.
+    verdicts = mods["verdict"].values
+    assert list(verdicts[0]) == [plain["verdicts"][c] for c in mods["claim"].values]
+    same = (verdicts[1:] == verdicts[:1]).mean(0)
+    np.testing.assert_allclose(mods["same_share"].values, same)
+    text = (models_run / "claims.md").read_text()
+    assert "over 2 plausible models" in text and "## The drawn assumptions" in text
+    from absynth.report import page
+
+    index = page.write(models_run, render=False)
+    assert "verdicts_over_models.png" in index.read_text()

@@ -1,8 +1,10 @@
 """The checks a claim can name (``CHECKS``), one function each, and their parameters.
 
 Each check takes the ``claims.Protocol`` of a run and the claim's parameters and
-returns ``(ok, testable, what it measured)``: a directional effect with its 95 %
-interval, an equivalence test with its margin, a signed shift. ``validate`` refuses a
+returns ``(numbers, test, ok, testable, effect)``: what it measured as text (a
+directional effect with its 95 % interval, an equivalence test with its margin, a
+signed shift), the test, the verdict's inputs, and the one number the verdict turns
+on (``EFFECTS``). ``validate`` refuses a
 claim's parameters before any work, in the one-line errors of a config.
 """
 
@@ -56,6 +58,7 @@ def identifies(p, c):
                 "-",
                 False,
                 False,
+                np.nan,
             )
         ref_pair, ref_slope = built
     else:
@@ -77,7 +80,7 @@ def identifies(p, c):
         f"the most linear pair is q{ref_pair[0]}-q{ref_pair[1]} and its pooled slope is within "
         f"{tol:.0%} of {ref_slope:.3g}"
     )
-    return numbers, test, ok, True
+    return numbers, test, ok, True, float(best_slope)
 
 
 def variance_structure(p, c):
@@ -85,7 +88,7 @@ def variance_structure(p, c):
     across it: R_V's interval above ``ratio`` (Scholz & Schoener 1999)."""
     u = (p.ucm or {}).get(c["block"])
     if u is None:
-        return "not computed", "-", False, False
+        return "not computed", "-", False, False, np.nan
     testable = u["low"] is not None and np.isfinite(u["low"])
     over = "pointings (bootstrap)" if p.unit == "pointing" else "subjects (t)"
 
@@ -99,7 +102,8 @@ def variance_structure(p, c):
         f"{u['v_ort']:.3g} rad2, 10-100 % of the reach; R_V in the other modes: {others}"
     )
     test = f"the {stats.CONFIDENCE:.0%} interval of R_V lies above {c['ratio']:g}"
-    return numbers, test, testable and u["low"] > c["ratio"], testable
+    r_v = np.nan if u["r_v"] is None else float(u["r_v"])
+    return numbers, test, testable and u["low"] > c["ratio"], testable, r_v
 
 
 def more_linear(p, c):
@@ -113,7 +117,7 @@ def more_linear(p, c):
         f"change {e.text()}"
     )
     test = f"the {stats.CONFIDENCE:.0%} interval of the r2 change lies above 0"
-    return numbers, test, e.testable and e.low > 0, e.testable
+    return numbers, test, e.testable and e.low > 0, e.testable, e.mean
 
 
 def other_pairs_unchanged(p, c):
@@ -134,7 +138,7 @@ def other_pairs_unchanged(p, c):
         size = max(abs(e.low), abs(e.high)) / margin if e.testable else np.inf
         if worst is None or size > worst[1]:
             worst = (q, size, e, margin)
-    q, _, e, margin = worst
+    q, size, e, margin = worst
     numbers = (
         f"least equivalent: q{q[0]}-q{q[1]} slope change, 90 % interval [{e.low:.3g}, "
         f"{e.high:.3g}] against +-{margin:.3g}"
@@ -143,7 +147,7 @@ def other_pairs_unchanged(p, c):
         f"TOST: every other pair's slope change within +-{c['margin']:.0%} of "
         "(|baseline slope| + 0.1)"
     )
-    return numbers, test, all_ok, testable
+    return numbers, test, all_ok, testable, float(size)
 
 
 def _metric(p, mode, name):
@@ -176,7 +180,8 @@ def larger(p, c):
     test = (
         f"the {stats.CONFIDENCE:.0%} interval lies above {c['share']:.0%} of {c['baseline']}'s mean"
     )
-    return numbers, test, e.testable and e.low > c["share"] * np.mean(a), e.testable
+    ok = e.testable and e.low > c["share"] * np.mean(a)
+    return numbers, test, ok, e.testable, float(e.mean / np.mean(a))
 
 
 def smaller(p, c):
@@ -191,7 +196,7 @@ def smaller(p, c):
         f"(ratio {ratio:.2f}); fall {e.text(u)}"
     )
     test = f"{c['block']} < {c['share']:.0%} of {c['baseline']} and the fall's interval above 0"
-    return numbers, test, e.testable and e.low > 0 and ratio < c["share"], e.testable
+    return numbers, test, e.testable and e.low > 0 and ratio < c["share"], e.testable, float(ratio)
 
 
 def zero(p, c):
@@ -202,6 +207,7 @@ def zero(p, c):
         "= 0",
         bool(np.all(x == 0)),
         True,
+        float(np.max(np.abs(x))),
     )
 
 
@@ -227,7 +233,7 @@ def unchanged(p, c):
         size = max(abs(e.low), abs(e.high)) if e.testable else np.inf
         if worst is None or size > worst[1]:
             worst = (m, size, e)
-    m, _, e = worst
+    m, size, e = worst
     u = _unit(name)
     numbers = (
         f"{name} {base} {np.mean(x1):.3g} {u}; "
@@ -240,7 +246,7 @@ def unchanged(p, c):
         else (f"{c['margin']:.0%} of {base}'s mean")
     )
     test = f"TOST: every block within +-{within} (+-{margin:.3g} {u})"
-    return numbers, test, all_ok, testable
+    return numbers, test, all_ok, testable, float(size / margin)
 
 
 def below(p, c):
@@ -266,7 +272,8 @@ def below(p, c):
         + whose
     )
     ok = all(d.testable and d.high < threshold for d in devs.values())
-    return numbers, test, ok, np.isfinite(threshold) and all(d.testable for d in devs.values())
+    testable = np.isfinite(threshold) and all(d.testable for d in devs.values())
+    return numbers, test, ok, testable, float(devs[worst].high / threshold)
 
 
 def own_scatter(p, base, name):
@@ -303,7 +310,8 @@ def harder(p, c):
         "lies above 0"
     )
     same_gain = k[block] == k[against]
-    return numbers, test, e.testable and same_gain and e.low > 0, e.testable and same_gain
+    ok = e.testable and same_gain and e.low > 0
+    return numbers, test, ok, e.testable and same_gain, e.mean
 
 
 def imposes(p, c):
@@ -334,7 +342,7 @@ def imposes(p, c):
         f" and the slope moves >= {share_goal:.0%} of the way" if slope_text else ""
     )
     ok = e3.testable and e3.low > c["reduction"] * np.mean(r1) and slope_ok
-    return numbers, test, ok, e3.testable
+    return numbers, test, ok, e3.testable, float(e3.mean / np.mean(r1))
 
 
 def keeps_imposition(p, c):
@@ -354,7 +362,8 @@ def keeps_imposition(p, c):
         f"{c['block']} gives back < {c['gives_back']:.0%} of {c['against']}'s reduction "
         f"(upper bound < {allowed:.3g})"
     )
-    return numbers, test, keeps.testable and keeps.high < allowed, keeps.testable
+    ok = keeps.testable and keeps.high < allowed
+    return numbers, test, ok, keeps.testable, keeps.mean
 
 
 def _window(curves, block, trials, points, toward=None):
@@ -398,7 +407,7 @@ def shift(p, c):
     baseline means; one subject's window of one or two trials is tested against the
     baseline trials' own scatter (``stats.single_case``)."""
     if p.curves is None or "coordination_shift" not in p.curves:
-        return "no learning curves (with the signed shift)", "-", False, False
+        return "no learning curves (with the signed shift)", "-", False, False, np.nan
     points = None if c.get("targets") is None else p.target_sets[c["targets"]]
     w = _window(p.curves, c["block"], c.get("trials"), points)
     b = _window(p.curves, c["baseline"], None, None, toward=c["block"])
@@ -427,7 +436,7 @@ def shift(p, c):
     ok = direction == c["expect"]
     if c.get("at_least") is not None:
         ok &= abs(e.mean) >= c["at_least"]
-    return numbers, test, e.testable and ok, e.testable
+    return numbers, test, e.testable and ok, e.testable, e.mean
 
 
 def direction_of(e) -> str:
@@ -435,6 +444,25 @@ def direction_of(e) -> str:
     if not e.testable:
         return "not testable"
     return "toward C" if e.low > 0 else "away from C" if e.high < 0 else "none"
+
+
+# What each check's effect is: the one number per run its verdict turns on, kept per
+# model by ``--models`` (models.nc) and read for its sign and its deciding assumptions.
+EFFECTS = {
+    "identifies": "the pooled slope of the claimed pair",
+    "variance_structure": "R_V, V_UCM / V_ORT per degree of freedom",
+    "more_linear": "the r2 change of the identified pair",
+    "other_pairs_unchanged": "the least equivalent slope change's bound over its margin (< 1)",
+    "larger": "the block's change over the baseline's mean",
+    "smaller": "the block's mean over the baseline's",
+    "zero": "the largest |value|",
+    "unchanged": "the least equivalent block's bound over the margin (< 1)",
+    "below": "the largest upper bound over the threshold (< 1)",
+    "harder": "the share of residual left, the block's minus the neighbour's",
+    "imposes": "the residual's reduction over the baseline's residual",
+    "keeps_imposition": "the residual given back (the block's minus the imposing block's)",
+    "shift": "the coordination shift toward C minus the baseline's",
+}
 
 
 # name -> (function, required parameters, optional ones); a parameter's kind says how

@@ -81,7 +81,7 @@ class Protocol(NamedTuple):
         return np.asarray(next(m[4] for m in self.modes if m[0] == mode), float)
 
 
-# --- the checks: each (p, claim) -> (numbers, test, ok, testable) --------------------
+# --- the checks: each (p, claim) -> (numbers, test, ok, testable, effect) ------
 
 
 FLAGS = ("unstable", "unfinished", "diverged")
@@ -137,15 +137,16 @@ def verdict_of(kind, ok, testable, powerless=False) -> str:
 
 def claims(p: Protocol, specs) -> list:
     """Every claim of ``specs``: ``{"claim", "kind", "numbers", "test", "verdict", "ok",
-    "provenance", "apart"}`` (``apart``: what a calibration calibrates or why a
+    "testable", "effect", "provenance", "apart"}`` (``effect``: ``checks.EFFECTS``;
+    ``apart``: what a calibration calibrates or why a
     by-construction row cannot fail)."""
     out = []
     for c in specs:
         fn = checks.CHECKS[c["check"]][0]
-        numbers, test, ok, testable = fn(p, c)
+        numbers, test, ok, testable, effect = fn(p, c)
         powerless = False
         if c["check"] in POWERED and p.controls:
-            _, _, control_ok, control_testable = fn(p, {**c, "blocks": list(p.controls)})
+            _, _, control_ok, control_testable, _ = fn(p, {**c, "blocks": list(p.controls)})
             powerless = bool(control_ok and control_testable)
             names = ", ".join(p.controls)
             numbers += (
@@ -167,6 +168,7 @@ def claims(p: Protocol, specs) -> list:
                 "test": test,
                 "ok": bool(ok) and bool(testable) and not powerless,
                 "testable": bool(testable),
+                "effect": float(effect),
                 "verdict": verdict_of(c["kind"], ok, testable, powerless),
                 "provenance": c["provenance"],
                 "apart": c.get("calibrates") or c.get("reason") or "",

@@ -5,7 +5,7 @@ after-effects. Text only: every number comes from ``claims`` and ``checks``."""
 import numpy as np
 
 from absynth.sim import metrics, subject
-from absynth.study.analysis import checks, claims, identify, stats
+from absynth.study.analysis import checks, claims, identify, robustness, stats
 from absynth.study.config import experiment_file
 
 
@@ -367,3 +367,89 @@ def population_claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp
         "",
     ]
     return "\n".join(lines)
+
+
+def models_markdown(
+    exp, default, robust, table, n_draws, n_per_model, n_pointings, design, flagged
+):
+    """claims.md of a ``--models`` run: every verdict of the default model with its
+    robustness over the plausible models, then the default model's claims in full."""
+    units = {f["key"]: f["unit"] for f in table}
+    counted = [r for r in robust if r["kind"] in claims.COUNTED]
+    n_robust = sum(r["robust"] for r in counted)
+    who = "its one subject" if n_per_model == 1 else f"its {n_per_model} subjects"
+    index_note = (
+        "first-order and total Sobol' indices (Saltelli's scheme, SALib)"
+        if design == "saltelli"
+        else "first-order Sobol' indices by RBD-FAST (SALib; total indices need "
+        "--models-design saltelli)"
+    )
+    lines = [
+        f"# {exp.name} over {n_draws} plausible models",
+        "",
+        f"**The default model: {claims.summary_line(default)}.**",
+        "",
+        f"**Over the models: {n_robust} of {len(counted)} tests and predictions robust (the "
+        f"default's verdict in at least {robustness.ROBUST:.0%} of the {n_draws} drawn "
+        f"models); the other {len(counted) - n_robust} decided by an assumption.**",
+        "",
+        *(
+            [
+                "Flagged reaches (unstable, unfinished or diverged) in "
+                f"{int(np.sum(flagged[1:] > 0))} of the {n_draws} drawn models (models.nc's "
+                "`flagged`); the default model "
+                f"{'has ' + str(int(flagged[0])) if flagged[0] else 'has none'}. Their "
+                "verdicts include them.",
+                "",
+            ]
+            if np.any(flagged)
+            else []
+        ),
+        f"{_sentence(exp.description)}. Protocol: {exp.source}. Each model is one setting "
+        f"of every assumed constant that a lane can hold ({len(table)}: the subject's and "
+        "the plant's, `absynth assumptions`), drawn from its plausible range "
+        + ("by Saltelli's scheme" if design == "saltelli" else "by the Sobol' sequence")
+        + f"; model 0 is the defaults. Each model ran the whole experiment on {who} "
+        f"({n_pointings} pointings per paired block), with the thresholds of "
+        f"{file_of(exp)}. 'same verdict' is the share of drawn models that give the "
+        "default's verdict; where it is under "
+        f"{robustness.ROBUST:.0%} the verdict is decided by the assumption that best "
+        "splits the models that give it from those that do not, at the value given. "
+        f"The indices are {index_note} of each claim's effect "
+        "(models.nc's `effect_is`), with 95 % bootstrap intervals. Not drawn: the "
+        "subject model's and the learning rules' module constants and ABLE's link masses "
+        "(compiled into the program; at their defaults).",
+        "",
+        "| claim | kind | default model's verdict | same verdict | robustness | effect: "
+        "default [range over the models] | largest indices |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in robust:
+        sign = "; changes sign" if r["effect_changes_sign"] else ""
+        top = ", ".join(
+            f"{t['name'].split('.')[1]} S1 {t['S1']:.2f} +-{t['S1_conf']:.2f}"
+            + (f", ST {t['ST']:.2f} +-{t['ST_conf']:.2f}" if np.isfinite(t["ST"]) else "")
+            for t in r["top"]
+        )
+        cells = [
+            r["claim"],
+            r["kind"],
+            f"**{r['verdict']}**",
+            f"{r['same_share']:.0%}",
+            robustness.label_text(r, units),
+            f"{r['effect_default']:.3g} [{r['effect_low']:.3g}, {r['effect_high']:.3g}]{sign}",
+            top or "- (too few models)",
+        ]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    lines += ["", "## The default model's claims", ""]
+    lines += claims_table(default) + apart_table(default) + calibrated_defaults()
+    lines += ["", "## The drawn assumptions", "", "| assumption | range | unit | provenance |"]
+    lines += ["| --- | --- | --- | --- |"]
+    for f in table:
+        span = (
+            f"x [{f['low']:.3g}, {f['high']:.3g}]"
+            if f["factor"]
+            else (f"[{f['low']:.3g}, {f['high']:.3g}]")
+        )
+        lines.append(f"| {f['key']} | {span} | {f['unit']} | {f['provenance']} |")
+    return "\n".join(lines + [""])

@@ -47,12 +47,16 @@ BOOTSTRAP = 999  # resamples of the pointings for identification's limits
 
 
 def timings(engine, simulated_s, t_start) -> dict:
-    """The manifest's timings of a protocol run: compiling, simulating, end to end."""
+    """The manifest's timings of a protocol run: compiling, simulating (its compiles
+    apart), analysing (identification, claims, datasets: everything after the last
+    block), end to end."""
     compile_s = sum(engine.compile_s.values())
+    wall_s = time.perf_counter() - t_start
     return {
         "compile_s": engine.compile_s,
         "run_s": simulated_s - compile_s,
-        "wall_s": time.perf_counter() - t_start,
+        "analysis_s": wall_s - simulated_s,
+        "wall_s": wall_s,
     }
 
 

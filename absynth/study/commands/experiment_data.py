@@ -211,3 +211,68 @@ def population_dataset(protocol, values, plan, spec):
     dims = ("subject", "mode", "rep")
     ds = datasets.metrics_dataset(dims, coords, data, excluded, dataset_attrs(spec))
     return _with_wrist(ds, values, names, dims, excluded, axis=1)
+
+
+def models_dataset(per_model, robust, table, X, pop, n_per_model, specs, flagged):
+    """``models.nc``: every claim's effect and verdict in every plausible model (a
+    ``model`` dimension, model 0 the defaults, every drawn value a coordinate), and each
+    claim's robustness over the drawn models with the Sobol' indices of its effect;
+    ``flagged`` (model,) each model's flagged pointings (unstable, unfinished, diverged)
+    over its paired blocks."""
+    import xarray as xr
+
+    from absynth.study.analysis import checks, robustness
+
+    n_models, names = len(per_model), [c["claim"] for c in per_model[0]]
+    coords = {
+        "model": ("model", np.arange(n_models)),
+        "drawn": ("model", np.arange(n_models) > 0),
+        "claim": ("claim", np.array(names)),
+        "kind": ("claim", np.array([c["kind"] for c in per_model[0]])),
+        "effect_is": ("claim", np.array([checks.EFFECTS[c["check"]] for c in specs])),
+        "assumption": ("assumption", np.array([f["key"] for f in table])),
+    }
+    for j, f in enumerate(table):
+        coords[f["key"].split(".")[1]] = xr.Variable(
+            "model",
+            X[:, j],
+            {
+                "key": f["key"],
+                "units": f["unit"],
+                "range": [f["low"], f["high"]],
+                "factor": int(f["factor"]),
+                "provenance": f["provenance"],
+            },
+        )
+
+    def grid(field, dtype):
+        return np.array([[c[field] for c in m] for m in per_model], dtype)
+
+    default_verdicts = grid("verdict", object)[0]
+    data = {
+        "effect": (("model", "claim"), grid("effect", float)),
+        "verdict": (("model", "claim"), grid("verdict", str)),
+        "testable": (("model", "claim"), grid("testable", bool)),
+        "default_verdict": (("model", "claim"), grid("verdict", object) == default_verdicts),
+        "flagged": (("model",), np.asarray(flagged, int)),
+        "same_share": ("claim", np.array([r["same_share"] for r in robust])),
+        "robust": ("claim", np.array([r["robust"] for r in robust])),
+        "decided_by": ("claim", np.array([r["decided_by"] or "" for r in robust])),
+        "flips_at": (
+            "claim",
+            np.array([np.nan if r["split"] is None else r["split"]["at"] for r in robust]),
+        ),
+        "effect_changes_sign": ("claim", np.array([r["effect_changes_sign"] for r in robust])),
+    }
+    for k in ("S1", "S1_conf", "ST", "ST_conf"):
+        data[k] = (("claim", "assumption"), np.array([r["indices"][k] for r in robust], float))
+    attrs = {
+        "title": f"absynth: claims over {n_models - 1} plausible models and the default",
+        "design": pop["models"]["design"],
+        "models_seed": pop["models"]["seed"],
+        "subjects_per_model": n_per_model,
+        "robust_share": robustness.ROBUST,
+        "indices": "RBD-FAST first-order (sobol design) or Saltelli's S1 and ST (saltelli); "
+        "NaN where the draws cannot give them",
+    }
+    return xr.Dataset(data, coords, attrs)

@@ -31,11 +31,12 @@ from absynth.study.analysis import (
     claims_text,
     identify,
     reachability,
+    robustness,
     stats,
     variability,
 )
 from absynth.study.commands import experiment, experiment_data
-from absynth.study.config import experiment_spec
+from absynth.study.config import experiment_spec, population
 from absynth.study.config.schema import ConfigError
 
 NOISE_SEED_STRIDE = 7919  # lane i's seeds start at i * this (apart from every trial offset)
@@ -50,40 +51,52 @@ def run(
     familiarisation: int | None = None,
     washout: int | None = None,
     placement: str = "auto",
+    models: dict | None = None,
 ) -> Path:
-    """``absynth paper --subjects N``: the seed's experiment on ``n_subjects``."""
-    if n_subjects < 2:
+    """``absynth paper --subjects N`` (and ``--models``): the seed's experiment on
+    ``n_subjects`` (in each of ``models``' plausible models)."""
+    _check_subjects(n_subjects, models)
+    exp = experiment_spec.seed_experiment(subject_name, overrides, familiarisation, washout)
+    return run_experiment(exp, n_subjects, run_dir, stream, placement, models)
+
+
+def _check_subjects(n_subjects, models):
+    if n_subjects < (1 if models else 2):
         raise ConfigError(
             f"--subjects {n_subjects}: a population has at least 2 subjects (its "
             "statistics are across subjects); omit --subjects for one"
         )
-    exp = experiment_spec.seed_experiment(subject_name, overrides, familiarisation, washout)
-    return run_experiment(exp, n_subjects, run_dir, stream, placement)
 
 
 def run_experiment(
-    exp, n_subjects: int, run_dir: Path, stream=None, placement: str = "auto"
+    exp, n_subjects: int, run_dir: Path, stream=None, placement: str = "auto", models=None
 ) -> Path:
     """Run an experiment on ``n_subjects`` simulated subjects into ``run_dir``: one
     lane per subject, its blocks in order; claims on subject means and per subject.
-    ``placement``: as ``jaxenv.protocol_devices`` places ``n_subjects`` lanes."""
-    devices = jaxenv.protocol_devices(n_subjects, placement)
+    With ``models`` (``{"n", "seed", "ranges", "design"}``, ``--models``): the default
+    model and ``models``' plausible ones, ``n_subjects`` lanes each, and every claim's
+    robustness over them (``robustness``, models.nc).
+    ``placement``: as ``jaxenv.protocol_devices`` places the lanes."""
+    _check_subjects(n_subjects, models)
+    spec = experiment_spec.population_spec(exp, n_subjects, models=models)
+    devices = jaxenv.protocol_devices(_lane_count(spec), placement)
     with jax.default_device(devices[0]):
-        return _run_experiment(exp, n_subjects, Path(run_dir), stream, devices)
+        return _run_experiment(exp, n_subjects, Path(run_dir), stream, devices, spec, models)
 
 
-def _run_experiment(exp, n_subjects, run_dir, stream, devices) -> Path:
+def _lane_count(spec) -> int:
+    return next(a.n for a in spec.axes if a.dim == "subject")
+
+
+def _run_experiment(exp, n_per_model, run_dir, stream, devices, spec, models) -> Path:
     stream = sys.stderr if stream is None else stream
-    if n_subjects < 2:
-        raise ConfigError(
-            f"--subjects {n_subjects}: a population has at least 2 subjects (its "
-            "statistics are across subjects); omit --subjects for one"
-        )
-    spec = experiment_spec.population_spec(exp, n_subjects)
+    n_subjects = _lane_count(spec)  # every lane a subject (with models: of its model)
     n_pointings = spec.run["repetitions"]
+    drawn = {"models": {"n": n_subjects // n_per_model - 1, "subjects": n_per_model}}
     plan, p, cfg, manifest = experiment.start(
-        exp, spec, run_dir, devices, subjects=n_subjects, pointings_per_mode=n_pointings
-    )
+        exp, spec, run_dir, devices, subjects=n_subjects, pointings_per_mode=n_pointings,
+        **(drawn if models else {}),
+    )  # fmt: skip
     subject_name = manifest["subject"]
     engine = batch.Engine(p, cfg, devices, log=None)
     sc, axes = _lanes(plan, p, n_subjects)
@@ -95,11 +108,13 @@ def _run_experiment(exp, n_subjects, run_dir, stream, devices) -> Path:
         lanes=n_subjects,
         pointing_targets=exp.target_sets["points"],
     )
-    print(
-        f"{exp.name} on {n_subjects} simulated {subject_name} subjects, {n_pointings} "
-        "pointings per paired block",
-        file=stream,
+    on = (
+        f"{n_subjects // n_per_model - 1} plausible models and the default one, "
+        f"{n_per_model} {subject_name} subject{'s' if n_per_model > 1 else ''} each"
+        if models
+        else f"{n_subjects} simulated {subject_name} subjects"
     )
+    print(f"{exp.name} on {on}, {n_pointings} pointings per paired block", file=stream)
     t_start = time.perf_counter()
     outs, found = _run_blocks(exp, lanes, sc, stream, plan.subjects())
     simulated_s = time.perf_counter() - t_start
@@ -127,7 +142,8 @@ def _run_experiment(exp, n_subjects, run_dir, stream, devices) -> Path:
     rundir.atomic_write_bytes(run_dir / "learning.nc", datasets.to_netcdf(curves))
     covs = {m: _subject_covs(outs[m]) for m, *_ in protocol}
     ucm, limits = _variability(plan, outs, protocol, first.name, cfg, p.dt)
-    means, subjects = _protocols(exp, protocol, outs, values, covs, residual_of, ucm, curves, plan)
+    lanes_data = (protocol, outs, values, covs, residual_of, ucm, curves, plan.subjects())
+    means, subjects = _protocols(exp, *lanes_data)
     flagged = claims.flags_line(means.flagged, n_subjects * n_pointings)
     if flagged:
         print(flagged, file=stream)
@@ -149,6 +165,37 @@ def _run_experiment(exp, n_subjects, run_dir, stream, devices) -> Path:
         "ucm_per_subject": ucm,
     }
     rundir.atomic_write_json(run_dir / "identification.json", ident)
+    if models:
+        subject_table = spec.effective["subject"]
+        pop = population.parse(subject_table["population"], subject_table)
+        per_model = _model_claims(exp, n_per_model, subjects, lanes_data)
+        flagged = (
+            sum(
+                np.asarray(values[m][f], bool).sum(-1)
+                for m, *_ in protocol
+                for f in claims.FLAGS
+                if f in values[m]
+            )
+            .reshape(-1, n_per_model)
+            .sum(-1)
+        )  # per model: its lanes' flagged pointings
+        text, robust = _write_models(
+            run_dir, exp, pop, per_model, n_per_model, n_pointings, flagged
+        )
+        manifest.update(
+            status="complete",
+            verdicts={c["claim"]: c["verdict"] for c in per_model[0]},
+            kinds={c["claim"]: c["kind"] for c in per_model[0]},
+            robustness={r["claim"]: r["label"] for r in robust},
+            share_of_models={r["claim"]: r["same_share"] for r in robust},
+            summary=claims.summary_line(per_model[0]),
+            familiarisation=exp.paired[0].familiarisation,
+            washout=next((b.trials for b in exp.blocks if not b.paired), None),
+        )
+        manifest["timings"] = experiment.timings(engine, simulated_s, t_start)
+        rundir.write_manifest(run_dir, manifest)
+        print(text, file=stream)
+        return run_dir
     text = claims_text.population_claims_markdown(
         table, means, ident, n_subjects, n_pointings, ds, exp
     )
@@ -169,15 +216,15 @@ def _run_experiment(exp, n_subjects, run_dir, stream, devices) -> Path:
     return run_dir
 
 
-def _protocols(exp, protocol, outs, values, covs, residual_of, ucm, curves, plan):
+def _protocols(exp, protocol, outs, values, covs, residual_of, ucm, curves, people):
     """What the claims are computed from: ``(on subject means, paired across subjects;
-    one per subject, on its own pointings)``."""
+    one per subject, on its own pointings)``; ``people`` the lanes' ``SubjectParams``."""
     n_subjects = len(ucm)
     subject_name = experiment_spec.preset_of(exp)
     first = exp.blocks[0].name
     # Each subject's own synergy (a population may vary it); the means have one only if
     # every subject shares it.
-    synergies = np.stack([np.asarray(s.synergy, float) for s in plan.subjects()])
+    synergies = np.stack([np.asarray(s.synergy, float) for s in people])
     synergies = np.broadcast_to(synergies, (n_subjects, 4)) if len(synergies) == 1 else synergies
     shared = synergies[0] if np.allclose(synergies, synergies[0]) else None
     cov1 = covs[first]  # (subjects, 4, 4), each pooled over its pointings
@@ -229,6 +276,55 @@ def _protocols(exp, protocol, outs, values, covs, residual_of, ucm, curves, plan
         for s in range(n_subjects)
     ]
     return means, subjects
+
+
+def _model_claims(exp, n_per_model, subjects, lanes_data) -> list:
+    """Every model's claim table (``claims.claims``), model 0 the defaults': on its one
+    subject's pointings, or on its subjects' means paired across them."""
+    if n_per_model == 1:
+        return [claims.claims(one, exp.claims) for one in subjects]
+    n_lanes = len(subjects)
+    out = []
+    for start in range(0, n_lanes, n_per_model):
+        sel = np.arange(start, start + n_per_model)
+        means, _ = _protocols(exp, *_some_lanes(sel, *lanes_data))
+        out.append(claims.claims(means, exp.claims))
+    return out
+
+
+def _some_lanes(sel, protocol, outs, values, covs, residual_of, ucm, curves, people):
+    """``_protocols``' inputs of the lanes ``sel`` only."""
+
+    def take(x):
+        return np.asarray(x)[sel]
+
+    return (
+        [(n, d, k, e, take(C) if np.ndim(C) == 3 else C) for n, d, k, e, C in protocol],
+        {m: jax.tree_util.tree_map(take, o) for m, o in outs.items()},
+        {m: {k: take(v) for k, v in vals.items()} for m, vals in values.items()},
+        {m: take(c) for m, c in covs.items()},
+        {k: take(r) for k, r in residual_of.items()},
+        [ucm[i] for i in sel],
+        curves.isel(subject=sel),
+        [people[i] for i in sel],
+    )
+
+
+def _write_models(run_dir, exp, pop, per_model, n_per_model, n_pointings, flagged) -> tuple:
+    """models.nc and claims.md of a ``--models`` run: ``(claims.md's text, every
+    claim's robustness)``."""
+    table, X, _ = population.model_draws(pop)
+    design = pop["models"]["design"]
+    robust = robustness.of_claims(per_model, table, X[1:], design, pop["models"]["seed"])
+    ds = experiment_data.models_dataset(
+        per_model, robust, table, X, pop, n_per_model, exp.claims, flagged
+    )
+    rundir.atomic_write_bytes(run_dir / "models.nc", datasets.to_netcdf(ds))
+    text = claims_text.models_markdown(
+        exp, per_model[0], robust, table, len(X) - 1, n_per_model, n_pointings, design, flagged
+    )
+    rundir.atomic_write_text(run_dir / "claims.md", text)
+    return text, robust
 
 
 def _lanes(plan, plant, n_subjects):

@@ -93,8 +93,14 @@ DEFAULT_VARY = {"feedback_delay": [0.03, 0.06]}
 POPULATION_SEED = 1
 
 
-def population_spec(exp, n_subjects, seed=POPULATION_SEED):
-    """The experiment's population as a spec: one ``subject`` axis, one target."""
+def population_spec(exp, n_subjects, seed=POPULATION_SEED, models=None):
+    """The experiment's population as a spec: one ``subject`` axis, one target. With
+    ``models`` (``--models``), that axis holds every model's ``n_subjects`` (one: the
+    preset's person, varied by nothing but the model)."""
     raw = experiment_file.spec_raw(exp, n_subjects, seed)
-    raw["subject"]["population"].setdefault("vary", dict(DEFAULT_VARY))
+    population = raw["subject"]["population"]
+    if models:
+        population["models"] = dict(models)
+    if not models or n_subjects > 1:
+        population.setdefault("vary", dict(DEFAULT_VARY))
     return resolve_protocol(raw, (), "one target on the population", allowed_axes=("subject",))

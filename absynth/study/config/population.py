@@ -31,9 +31,10 @@ subject). The subjects' references are their own transparent reaches.
 import numpy as np
 
 from absynth.sim import subject as subj
+from absynth.study.config import models as models_lib
 from absynth.study.config.schema import SCHEMA, ConfigError, is_int, is_number, unknown
 
-POPULATION_KEYS = ("n", "seed", "preset", "sex", "vary", "behaviour")
+POPULATION_KEYS = ("n", "seed", "preset", "sex", "vary", "behaviour", "models")
 SEXES = ("both", "male", "female")
 MAX_SUBJECTS = 100_000
 
@@ -143,6 +144,15 @@ def parse(raw, subject_table: dict) -> dict:
         for key, (low, high) in BEHAVIOUR.items():
             if key not in ranges and key not in subject_table:
                 varied[key] = (low, high, np.asarray(base[key], float).tolist())
+    drawn = None
+    if "models" in raw:
+        drawn = models_lib.parse(raw["models"])
+        fixed = [k for k in subject_table if k in subj.SUBJECT_ASSUMPTIONS]
+        if fixed:
+            raise ConfigError(
+                f"subject.{fixed[0]} with --models: the models draw it from its plausible "
+                "range; give its range with --models-range, or drop --models"
+            )
     return {
         "n": n,
         "seed": seed,
@@ -150,6 +160,7 @@ def parse(raw, subject_table: dict) -> dict:
         "sex": sex,
         "vary": ranges,
         "behaviour": varied,
+        "models": drawn,
     }
 
 
@@ -196,7 +207,15 @@ def sample(pop: dict) -> dict:
     fixed order (sex, anthropometry, then the varied keys sorted by name): the
     first 8 subjects of a population of 256 are the population of 8 with the same
     seed, and adding a key to ``vary`` changes no subject's anthropometry.
+
+    With ``models`` (``--models N``): (1 + N) x n lanes, model-major (lane ``j n + i``
+    is subject ``i`` in model ``j``, model 0 the defaults), each model's drawn
+    assumptions (``models.draw``) as ``subject.*`` and ``plant.*`` keys. Every model has
+    the same n subjects, whose behaviour factors multiply the model's values; one
+    subject per model is the preset's own body and behaviour.
     """
+    if pop.get("models"):
+        return _sample_models(pop)
     n, keys = pop["n"], sorted(pop["vary"])
     behaviour = pop.get("behaviour", {})
     draws = {k: np.empty(n) for k in ("height", "mass", *keys) if k not in VECTORS}
@@ -225,6 +244,38 @@ def sample(pop: dict) -> dict:
             draws[key][i] = scaled(key, np.asarray(value, float), rng.uniform(low, high))
     out = {"subject.sex": ["female" if f else "male" for f in female]}
     return out | {f"subject.{k}": _clip(k, v).tolist() for k, v in draws.items()}
+
+
+def model_draws(pop: dict) -> tuple:
+    """``models.draw`` of a population with ``models``: ``(factors, X, values)``, model 0
+    the defaults'; a parameter the population varies is not drawn."""
+    return models_lib.draw(pop["models"], pop["preset"], exclude=tuple(pop["vary"]))
+
+
+def _sample_models(pop: dict) -> dict:
+    n = pop["n"]
+    _, X, drawn = model_draws(pop)
+    n_models = len(X)  # the default model and the draws
+    if n == 1:  # the preset's person in each model
+        base = subj.PRESETS[pop["preset"]]()
+        people = {"subject.sex": ["female" if float(base.female) else "male"]}
+        people |= {f"subject.{k}": [float(getattr(base, k))] for k in ("height", "mass")}
+        behaviour = {}
+    else:
+        people = sample(dict(pop, models=None, behaviour={}))
+        behaviour = pop.get("behaviour", {})
+    out = {k: [v for _ in range(n_models) for v in vals] for k, vals in people.items()}
+    for key, per_model in drawn.items():
+        name = key.split(".")[1]
+        lanes = np.repeat(np.asarray(per_model, float), n, axis=0)
+        if name in behaviour:
+            low, high = behaviour[name][:2]
+            factors = np.array(
+                [np.random.default_rng([pop["seed"], i, 0xBE]).uniform(low, high) for i in range(n)]
+            )
+            lanes = np.stack([scaled(name, v, factors[i % n]) for i, v in enumerate(lanes)])
+        out[key] = (_clip(name, lanes) if key.startswith("subject.") else lanes).tolist()
+    return out
 
 
 def scaled(key, value, factor):

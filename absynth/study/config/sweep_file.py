@@ -32,7 +32,7 @@ import numpy as np
 
 from absynth.sim import subject as subj
 from absynth.sim.types import SimConfig
-from absynth.study.config import population, protocol_config, sweep_axes, tune_config
+from absynth.study.config import models, population, protocol_config, sweep_axes, tune_config
 from absynth.study.config import targets as targets_lib
 from absynth.study.config import values as values_lib
 from absynth.study.config.schema import (
@@ -297,11 +297,20 @@ def _population(subject_table, fixed, axes):
             f"{varied[0]}: an axis beside subject.population; vary it in "
             "subject.population.vary, or fix it"
         )
+    if pop["models"]:
+        drawn = {f["key"] for f in models.factors()}
+        clash = [k for a in axes for k in a.keys if k in drawn] + [k for k in fixed if k in drawn]
+        if clash:
+            raise ConfigError(
+                f"{clash[0]} with --models: the models draw it from its plausible range; "
+                "give its range with --models-range, or drop --models"
+            )
     fixed["subject.preset"] = pop["preset"]
     values = population.sample(pop)
     checked = {}
     for key, vals in values.items():
-        spec = SCHEMA["subject"][key.split(".")[1]]
+        section, name = key.split(".")
+        spec = SCHEMA[section][name]
         checked[key] = [values_lib.check_value(key, spec, v) for v in vals]
     return sweep_axes.Axis(dim="subject", keys=tuple(checked), values=checked)
 
