@@ -292,3 +292,64 @@ def test_the_seed_command_is_the_seed_file(paper_run, tmp_path):
         with xr.open_dataset(out / "metrics.nc", engine="scipy") as b:
             xr.testing.assert_identical(a.load(), b.load())
     assert (out / "claims.md").read_text() == (paper_run / "claims.md").read_text()
+
+
+def _null_regression_by_loops(arm, q, qdot, mask, resamples, seed):
+    """identify.null_regression as it was written first, a fit per resample in a Python
+    loop: the reference its batched form must equal."""
+    ns, ref = np.zeros_like(qdot), None
+    for p in range(q.shape[0]):
+        for t in np.flatnonzero(mask[p]):
+            n = np.linalg.svd(arm.kinematics(q[p, t])[1])[2][-1]
+            ref = n if ref is None else ref
+            ns[p, t] = n * np.sign(n @ ref)
+    per = [(qdot[p][mask[p]], ns[p][mask[p]]) for p in range(q.shape[0])]
+
+    def fit(rows):
+        v = np.concatenate([per[r][0] for r in rows])
+        n = np.concatenate([per[r][1] for r in rows])
+        c = np.linalg.svd(v, full_matrices=False)[2][-1]
+        for _ in range(50):
+            w = 1.0 / np.maximum((n @ c) ** 2, 1e-4)
+            new = np.linalg.eigh((v * w[:, None]).T @ v)[1][:, 0]
+            new = new * np.sign(new @ c)
+            done = np.linalg.norm(new - c) < 1e-12
+            c = new
+            if done:
+                break
+        resid = (v @ c) / np.where(np.abs(n @ c) > 1e-2, n @ c, 1e-2)
+        s = np.sum(v * n, 1)
+        return c * np.sign(c[np.abs(c).argmax()]), 1.0 - (resid @ resid) / (s @ s), len(s)
+
+    P = q.shape[0]
+    c, r2, samples = fit(range(P))
+    rng = np.random.default_rng(seed)
+    angles = [identify._angle_deg(fit(rng.integers(0, P, P))[0], c) for _ in range(resamples)]
+    return {"c": c, "r2": r2, "samples": samples, "angle_95_deg": np.quantile(angles, 0.95)}
+
+
+@pytest.mark.quick
+def test_the_batched_null_regression_is_the_loop_of_fits_it_replaced():
+    """Every bootstrap fit at once (issue 53): the same synergy, R2 and interval as a
+    Python loop of one fit per resample, on noisy reaches of a subject, to 1e-6."""
+    from absynth.sim import subject
+    from absynth.study.analysis import reachability
+
+    s = subject.healthy()
+    arm = reachability.ArmKinematics(s)
+    q0 = np.asarray(s.start_posture, float)
+    c = np.array([0.0, 0.75, 0.0, 1.0]) / 1.25
+    qdot, _, _ = reachability._held_reach(arm, c, q0, subject.PAPER_TARGET)
+    rng = np.random.default_rng(3)
+    P, T = 5, len(qdot)
+    v = qdot[None] * rng.uniform(0.8, 1.2, (P, 1, 1)) + 0.02 * rng.standard_normal((P, T, 4))
+    q = q0 + np.cumsum(v, 1) / reachability._STEPS
+    mask = np.ones((P, T), bool)
+    mask[:, :7] = False  # a reach's samples are those of its mask only
+    mask[2, -20:] = False
+    ref = _null_regression_by_loops(arm, q, v, mask, 60, seed=4)
+    got = identify.null_regression(arm, q, v, mask, resamples=60, seed=4)
+    np.testing.assert_allclose(got["c"], ref["c"], atol=1e-6)
+    assert abs(got["r2"] - ref["r2"]) < 1e-6 and got["samples"] == ref["samples"]
+    assert abs(got["angle_95_deg"] - ref["angle_95_deg"]) < 1e-6
+    assert 0 < got["angle_95_deg"] < 10 and 0.5 < got["r2"] < 1

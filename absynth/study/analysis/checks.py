@@ -371,27 +371,27 @@ def _window(curves, block, trials, points, toward=None):
     trials in ``trials`` ([start, stop) of the block, None: all), at ``points`` (None:
     all): (trials,) or (subjects, trials). Toward the block's own C, or toward the C of
     the block named ``toward`` (a baseline's trials, measured toward a later block's C)."""
-    sel = (curves.block == block) & curves.recorded
-    x = curves.coordination_shift.where(sel, drop=True)
-    if toward is not None:
-        x = x.copy(data=_shift_toward(curves, sel, toward))
-    idx = np.arange(x.sizes["trial"])
+    sel = np.asarray(((curves.block == block) & curves.recorded).values, bool)  # (trial,)
+    if toward is None:
+        x = np.asarray(curves.coordination_shift.values)[..., sel]
+    else:
+        x = _shift_toward(curves, sel, toward)
+    idx = np.arange(int(sel.sum()))
     lo, hi = (0, len(idx)) if trials is None else trials
     keep = (idx >= lo) & (idx < hi)
     if points is not None:
-        tg = curves.target.where(sel, drop=True).values
-        tg = tg[0] if tg.ndim == 3 else tg  # the same targets for every subject
+        tg = np.asarray(curves.target.values)[sel]  # the same targets for every subject
         keep &= np.any(np.all(np.isclose(tg[:, None, :], points[None], atol=1e-9), -1), -1)
-    return np.asarray(x.values)[..., keep]
+    return x[..., keep]
 
 
 def _shift_toward(curves, sel, block):
     """(…, selected trials) the coordination shift of the ``sel`` trials toward ``block``'s
     C, each subject's from its own identified coupling and redundant direction."""
-    rows = curves.C_row.where(curves.block == block, drop=True).values
-    C = rows[..., 0, :] if rows.ndim == 3 else rows[0]  # (subjects, 4) or (4,)
-    cov = curves.velocity_covariance.where(sel, drop=True).values
-    own, null = curves.own_C.values, curves.null_direction.values
+    in_block = np.asarray((curves.block == block).values, bool)
+    C = np.asarray(curves.C_row.values)[..., in_block, :][..., 0, :]  # (subjects, 4) or (4,)
+    cov = np.asarray(curves.velocity_covariance.values)[..., sel, :, :]
+    own, null = np.asarray(curves.own_C.values), np.asarray(curves.null_direction.values)
     if cov.ndim == 3:  # one subject
         return metrics.coordination_shift(C, own, cov, null)
     return np.stack(

@@ -146,6 +146,33 @@ def limits(sums, resamples: int = 999, seed: int = 0) -> dict:
     }
 
 
+IRLS_ITERATIONS = 50
+
+
+def _null_fits(v, n, weight):
+    """(B, 4) the synergy fitted to ``weight``'s samples, one fit per row: iteratively
+    reweighted least squares of the null-space speed, every fit at once. ``v``, ``n``
+    (samples, 4) the joint velocities and null directions; ``weight`` (B, samples) how
+    often each sample counts in each fit."""
+    outer = (v[:, :, None] * v[:, None, :]).reshape(len(v), 16)
+
+    def smallest(w):  # the eigenvector of the weighted scatter's smallest eigenvalue
+        return np.linalg.eigh((w @ outer).reshape(-1, 4, 4))[1][..., 0]
+
+    c = smallest(weight)  # start: uncentred PCA
+    active = np.arange(len(weight))
+    for _ in range(IRLS_ITERATIONS):
+        w = weight[active] / np.maximum((c[active] @ n.T) ** 2, 1e-4)
+        new = smallest(w)
+        new = new * np.sign(np.sum(new * c[active], -1))[:, None]
+        done = np.linalg.norm(new - c[active], axis=-1) < 1e-12
+        c[active] = new
+        active = active[~done]
+        if not len(active):
+            break
+    return c
+
+
 def null_regression(arm, q, qdot, mask, resamples: int = 999, seed: int = 0) -> dict:
     """The arm's null-space speed regressed on its hand velocity, the synergy the parameter.
 
@@ -171,35 +198,27 @@ def null_regression(arm, q, qdot, mask, resamples: int = 999, seed: int = 0) -> 
       ``{"c", "r2", "samples", "angle_95_deg"}`` (``c`` unit, largest entry positive).
     """
     q, qdot, mask = np.asarray(q, float), np.asarray(qdot, float), np.asarray(mask, bool)
-    ns, ref = np.zeros_like(qdot), None
-    for p in range(q.shape[0]):
-        for t in np.flatnonzero(mask[p]):
-            n = np.linalg.svd(arm.kinematics(q[p, t])[1])[2][-1]
-            ref = n if ref is None else ref
-            ns[p, t] = n * np.sign(n @ ref)  # one orientation along the reaches
-    per = [(qdot[p][mask[p]], ns[p][mask[p]]) for p in range(q.shape[0])]
-
-    def fit(rows):
-        v = np.concatenate([per[r][0] for r in rows])
-        n = np.concatenate([per[r][1] for r in rows])
-        c = np.linalg.svd(v, full_matrices=False)[2][-1]  # start: uncentred PCA
-        for _ in range(50):
-            w = 1.0 / np.maximum((n @ c) ** 2, 1e-4)
-            new = np.linalg.eigh((v * w[:, None]).T @ v)[1][:, 0]
-            new = new * np.sign(new @ c)
-            done = np.linalg.norm(new - c) < 1e-12
-            c = new
-            if done:
-                break
-        resid = (v @ c) / np.where(np.abs(n @ c) > 1e-2, n @ c, 1e-2)
-        s = np.sum(v * n, 1)
-        r2 = 1.0 - float(resid @ resid) / max(float(s @ s), 1e-300)
-        return c * np.sign(c[np.abs(c).argmax()]), r2, len(s)
-
     P = q.shape[0]
-    c, r2, samples = fit(range(P))
+    owner, step = np.nonzero(mask)  # every sample of the reaches, pointing by pointing
+    jac = np.stack([arm.kinematics(x)[1] for x in q[owner, step]])
+    n = np.linalg.svd(jac)[2][:, -1]  # (samples, 4) each posture's null direction
+    n = n * np.sign(n @ n[0])[:, None]  # one orientation along the reaches
+    v = qdot[owner, step]
     rng = np.random.default_rng(seed)
-    angles = [_angle_deg(fit(rng.integers(0, P, P))[0], c) for _ in range(resamples)]
+    # The fit of every pointing (row 0) and of each bootstrap resample of them at once:
+    # how often each pointing is drawn.
+    drawn = rng.integers(0, P, (resamples, P))
+    counts = np.ones((1 + resamples, P))
+    counts[1:] = 0
+    np.add.at(counts, (1 + np.arange(resamples)[:, None], drawn), 1)
+    c = _null_fits(v, n, counts[:, owner])
+    full = c[0]
+    resid = (v @ full) / np.where(np.abs(n @ full) > 1e-2, n @ full, 1e-2)
+    s = np.sum(v * n, 1)
+    r2 = 1.0 - float(resid @ resid) / max(float(s @ s), 1e-300)
+    c = c * np.sign(c[np.arange(len(c)), np.abs(c).argmax(1)])[:, None]
+    angles = _angle_deg(c[1:], c[:1])
+    c, samples = c[0], len(s)
     return {
         "c": c.tolist(),
         "r2": r2,

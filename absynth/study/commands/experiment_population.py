@@ -141,17 +141,18 @@ def _run_experiment(exp, n_per_model, run_dir, stream, devices, spec, models) ->
     )
     rundir.atomic_write_bytes(run_dir / "learning.nc", datasets.to_netcdf(curves))
     covs = {m: _subject_covs(outs[m]) for m, *_ in protocol}
-    ucm, limits = _variability(plan, outs, protocol, first.name, cfg, p.dt)
+    # With models, the identification's bootstrap limits of the default model's subjects
+    # only: the drawn models are there for the verdicts, which do not use them.
+    bounded = np.arange(n_subjects) < (n_per_model if models else n_subjects)
+    ucm, limits = _variability(plan, outs, protocol, first.name, cfg, p.dt, bounded)
     lanes_data = (protocol, outs, values, covs, residual_of, ucm, curves, plan.subjects())
     means, subjects = _protocols(exp, *lanes_data)
     flagged = claims.flags_line(means.flagged, n_subjects * n_pointings)
     if flagged:
         print(flagged, file=stream)
-    table = claims.claims(means, exp.claims)
     cov1 = covs[first.name]  # (subjects, 4, 4), each pooled over its pointings
     own = [identify.most_linear_pair(c) for c in cov1]
     pooled_best = identify.most_linear_pair(cov1.mean(0))
-    per_subject = _shares(table, subjects, exp.claims)
     pooled_pca, pooled_unexplained = identify.pca_constraint(cov1.mean(0), rows=1)
     ident = {
         "per_subject": [
@@ -196,6 +197,8 @@ def _run_experiment(exp, n_per_model, run_dir, stream, devices, spec, models) ->
         rundir.write_manifest(run_dir, manifest)
         print(text, file=stream)
         return run_dir
+    table = claims.claims(means, exp.claims)
+    per_subject = _shares(table, subjects, exp.claims)
     text = claims_text.population_claims_markdown(
         table, means, ident, n_subjects, n_pointings, ds, exp
     )
@@ -395,9 +398,10 @@ def _scores(engine, protocol, outs, first):
     return values
 
 
-def _variability(plan, outs, protocol, first, cfg, dt):
+def _variability(plan, outs, protocol, first, cfg, dt, bounded):
     """Each subject's variability structure over its own pointings (the interval for
-    the identifying block only) and its identification's limits: ``(ucm, limits)``."""
+    the identifying block only) and, where ``bounded``, its identification's limits
+    (else None): ``(ucm, limits)``."""
     ucm, limits = [], []
     for s, subject in enumerate(plan.subjects()):
         arm = reachability.ArmKinematics(subject)
@@ -412,6 +416,9 @@ def _variability(plan, outs, protocol, first, cfg, dt):
                 for m, *_ in protocol
             }
         )
+        if not bounded[s]:
+            limits.append(None)
+            continue
         lim = identify.limits(mine(outs[first]).sums, resamples=experiment.BOOTSTRAP)
         lim["null_regression"] = experiment.null_regression_of(arm, mine(outs[first]), cfg, dt)
         limits.append(lim)
