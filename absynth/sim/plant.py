@@ -42,6 +42,7 @@ EXO_PREFIX, ARM_PREFIX = "exo_", "arm_"
 # proximal joint: upper-arm cuff above the elbow, wrist cuff at the wrist.
 CUFF_UPPER_FRACTION = 0.75
 CUFF_WRIST_FRACTION = 0.95
+ROD_STUB = 0.005  # [m] the shortest pointer rod MuJoCo is given (a tip inside the hand)
 # Control and integration period [s]: the seed's 1 kHz low-level loop.
 DEFAULT_DT = 0.001
 # Centres of mass of ABLE's adjustable tubes, as fractions of the tube length.
@@ -239,7 +240,10 @@ def compose(
     _scale_capsule(arm.body("forearm").first_geom(), fore)
     hand_geoms = arm.body("hand").geoms
     _scale_capsule(hand_geoms[0], length[2])
-    hand_geoms[1].fromto = [0.0, 0.0, -length[2], 0.0, 0.0, -max(pointer_length, length[2])]
+    # The rod from the hand's end to the pointer's tip (a tip inside the hand: a stub, as
+    # MuJoCo refuses a rod of no length).
+    tip = max(pointer_length, length[2] + ROD_STUB)
+    hand_geoms[1].fromto = [0.0, 0.0, -length[2], 0.0, 0.0, -tip]
 
     exo = mujoco.MjSpec.from_file(str(model_path("able.xml")))
     upper_tube, fore_tube = exo.body("exo_upper_arm"), exo.body("exo_forearm")

@@ -150,3 +150,27 @@ def test_cli_refuses_models_options_without_models_and_a_malformed_range(tmp_pat
         code, _, err = run_cli(capsys, "paper", *args, "--out", str(tmp_path / "o"))
         assert code == 2 and message in err, err
         assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.quick
+def test_models_whose_person_cannot_point_are_set_apart_and_what_decides_it_named():
+    table, X, _ = _draw(32)
+    j = [f["key"] for f in table].index("subject.pointer_length")
+    flagged_first = np.where(X[1:, j] > 0.2, 3, 0)  # long pointers diverge, say
+    kept = robustness.plausible(flagged_first)
+    assert kept.sum() == np.sum(X[1:, j] <= 0.2) and 0 < kept.sum() < 32
+    why = robustness.rejected_by(X[1:], kept, table)
+    assert why["name"] == "subject.pointer_length" and why["above"]  # rejected above it
+    assert abs(why["at"] - 0.2) < 0.02 and why["agreement"] == 1.0
+    assert robustness.rejected_by(X[1:], np.ones(32, bool), table) is None
+
+    # The shares are over the plausible models only.
+    def claim(ok):
+        verdict = "reproduced" if ok else "differs from the source"
+        return [{"claim": "c", "kind": "test", "verdict": verdict, "effect": 1.0 if ok else -1.0}]
+
+    per_model = [claim(True)] + [claim(ok) for ok in kept]
+    (r,) = robustness.of_claims(per_model, table, X[1:], "sobol", 0, kept=kept)
+    assert r["same_share"] == 1.0 and r["robust"]
+    (r,) = robustness.of_claims(per_model, table, X[1:], "sobol", 0)  # every model counted
+    assert r["same_share"] == kept.mean() and not r["robust"]

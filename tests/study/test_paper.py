@@ -577,11 +577,19 @@ def test_models_run_the_default_model_as_the_plain_protocol_and_each_draw_as_its
     for key in ("use_dependent_rate", "feedback_delay", "cuff_damping", "co_contraction"):
         np.testing.assert_allclose(ds[key].values, mods[key].values, err_msg=key)
     assert float(mods["feedback_delay"][0]) == 0.05  # the healthy default
-    # The drawn models are other people and another exo: far beyond the noise.
+    # The drawn models are other people and another exo: far beyond the noise, or (set
+    # apart as implausible) a person whose transparent pointings fail.
     ref = one["cuff_force_wrist"].values
+    kept = mods["plausible"].values
+    assert kept[0] and kept.any()
     for m in (1, 2):
-        gap = float(abs(ds["cuff_force_wrist"].isel(subject=m) - ref).max())
-        assert gap > 10 * _scale_tol(ref)
+        if kept[m]:
+            gap = float(abs(ds["cuff_force_wrist"].isel(subject=m) - ref).max())
+            assert gap > 10 * _scale_tol(ref)
+        else:
+            first = ds.isel(subject=m, mode=0)
+            flags = [first[f].values.astype(bool) for f in ("diverged", "unfinished", "unstable")]
+            assert np.any(flags)
     manifest = json.loads((models_run / "manifest.json").read_text())
     plain = json.loads((paper_run / "manifest.json").read_text())
     assert manifest["verdicts"] == plain["verdicts"]
@@ -590,7 +598,7 @@ def test_models_run_the_default_model_as_the_plain_protocol_and_each_draw_as_its
     # models.nc's verdicts are the default's in model 0, and its shares count the draws.
     verdicts = mods["verdict"].values
     assert list(verdicts[0]) == [plain["verdicts"][c] for c in mods["claim"].values]
-    same = (verdicts[1:] == verdicts[:1]).mean(0)
+    same = (verdicts[1:][kept[1:]] == verdicts[:1]).mean(0)
     np.testing.assert_allclose(mods["same_share"].values, same)
     text = (models_run / "claims.md").read_text()
     assert "over 2 plausible models" in text and "## The drawn assumptions" in text

@@ -370,8 +370,9 @@ def population_claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp
 
 
 def models_markdown(
-    exp, default, robust, table, n_draws, n_per_model, n_pointings, design, flagged
-):
+    exp, default, robust, table, n_draws, n_per_model, n_pointings, design, flagged, kept,
+    rejected,
+):  # fmt: skip
     """claims.md of a ``--models`` run: every verdict of the default model with its
     robustness over the plausible models, then the default model's claims in full."""
     units = {f["key"]: f["unit"] for f in table}
@@ -384,13 +385,32 @@ def models_markdown(
         else "first-order Sobol' indices by RBD-FAST (SALib; total indices need "
         "--models-design saltelli)"
     )
+    n_kept = int(np.sum(kept[1:]))
+    if rejected is None:
+        rejection = [f"All {n_draws} drawn models are plausible (their first block's pointings "
+                     "all finished, none unstable or diverged).", ""]  # fmt: skip
+    else:
+        side = "below" if rejected["above"] else "above"  # the side of the kept ones
+        unit = units.get(rejected["name"], "")
+        rejection = [
+            f"**{n_draws - n_kept} of the {n_draws} drawn models are implausible**: in their "
+            "first, transparent block a pointing was unstable, unfinished or diverged, so "
+            "they describe no person who can point (`robustness.plausible`); the shares "
+            f"below are over the {n_kept} others. The assumption that best separates them: "
+            f"`{rejected['name']}` (plausible {side} {rejected['at']:.3g}"
+            f"{'' if unit in ('-', 'x') else ' ' + unit}, {rejected['agreement']:.0%} of "
+            "the models on their side): the ranges are not jointly plausible there.",
+            "",
+        ]
+    if not kept[0]:
+        rejection += ["**The default model itself fails that test.**", ""]
     lines = [
         f"# {exp.name} over {n_draws} plausible models",
         "",
         f"**The default model: {claims.summary_line(default)}.**",
         "",
         f"**Over the models: {n_robust} of {len(counted)} tests and predictions robust (the "
-        f"default's verdict in at least {robustness.ROBUST:.0%} of the {n_draws} drawn "
+        f"default's verdict in at least {robustness.ROBUST:.0%} of the {n_kept} plausible drawn "
         f"models); the other {len(counted) - n_robust} decided by an assumption.**",
         "",
         *(
@@ -405,6 +425,7 @@ def models_markdown(
             if np.any(flagged)
             else []
         ),
+        *rejection,
         f"{_sentence(exp.description)}. Protocol: {exp.source}. Each model is one setting "
         f"of every assumed constant that a lane can hold ({len(table)}: the subject's and "
         "the plant's, `absynth assumptions`), drawn from its plausible range "

@@ -96,24 +96,31 @@ def split(x, same) -> dict:
     return best
 
 
-def of_claims(per_model, table, X, design, seed) -> list:
+def of_claims(per_model, table, X, design, seed, kept=None) -> list:
     """Every claim's robustness. ``per_model``: one claim list (``claims.claims``) per
-    model, model 0 the defaults'; ``X`` (N, D) the drawn models' assumptions."""
+    model, model 0 the defaults'; ``X`` (N, D) the drawn models' assumptions; ``kept``
+    (N,) the plausible ones (``plausible``; default all): the shares, splits and
+    first-order indices are over them (Saltelli's indices need his whole design)."""
     prob = problem(table)
     names = [f["key"] for f in table]
-    default, drawn = per_model[0], per_model[1:]
+    kept = np.ones(len(X), bool) if kept is None else np.asarray(kept, bool)
+    default = per_model[0]
+    drawn = [m for m, k in zip(per_model[1:], kept) if k]
+    X_all, X = X, X[kept]
     out = []
+    if not drawn:  # no plausible model was drawn: nothing to say
+        return [_unknown(claim, len(names)) for claim in default]
     for c, claim in enumerate(default):
         verdicts = [m[c]["verdict"] for m in drawn]
         same = np.array([v == claim["verdict"] for v in verdicts])
         effect = np.array([m[c]["effect"] for m in drawn], float)
         finite = np.isfinite(effect)
         share = float(same.mean()) if len(same) else float("nan")
-        si = (
-            indices(prob, X, effect, design, seed)
-            if finite.all()
-            else indices(prob, X, np.full(len(effect), np.nan), design, seed)
-        )
+        if design == "saltelli":
+            every = np.array([m[c]["effect"] for m in per_model[1:]], float)
+            si = indices(prob, X_all, every, design, seed)
+        else:
+            si = indices(prob, X, effect, design, seed)
         rank = np.argsort(-np.nan_to_num(si["S1"], nan=-np.inf))
         top = [
             {"name": names[j], "S1": float(si["S1"][j]), "S1_conf": float(si["S1_conf"][j]),
@@ -150,12 +157,46 @@ def of_claims(per_model, table, X, design, seed) -> list:
     return out
 
 
+def _unknown(claim, dims) -> dict:
+    nan = float("nan")
+    return {
+        "claim": claim["claim"], "kind": claim["kind"], "verdict": claim["verdict"],
+        "same_share": nan, "robust": False, "label": "no plausible model drawn",
+        "decided_by": None, "split": None, "effect_default": claim["effect"],
+        "effect_low": nan, "effect_high": nan, "effect_changes_sign": False, "top": [],
+        "indices": {k: [nan] * dims for k in ("S1", "S1_conf", "ST", "ST_conf")},
+    }  # fmt: skip
+
+
+def plausible(flagged_first) -> np.ndarray:
+    """Which drawn models describe a person at all: none of their subjects' pointings in
+    the first, transparent block is unstable, unfinished or diverged. A model whose
+    person cannot point in a transparent exo lies outside what its ranges claim to
+    describe, whatever each range alone allows (an ensemble conditioned on plausible
+    behaviour, as in Beven & Binley 1992's GLUE). ``flagged_first`` (N,) their count."""
+    return np.asarray(flagged_first) == 0
+
+
+def rejected_by(X, kept, table) -> dict | None:
+    """The assumption that best separates the implausible models from the kept ones
+    (``split``'s), with the value: ``{"name", "at", "above", "agreement"}``; None where
+    none was rejected."""
+    kept = np.asarray(kept, bool)
+    if kept.all():
+        return None
+    splits = [split(X[:, j], ~kept) for j in range(X.shape[1])]
+    j = int(np.argmax([s["agreement"] for s in splits]))
+    return {"name": table[j]["key"]} | splits[j]
+
+
 def label_text(r, unit_of) -> str:
     """A claim's robustness in words: "robust" or "decided by NAME (gives the verdict
     above 0.034 s, 88 % of the models on their side)"."""
     if r["robust"]:
         return "robust"
     s = r["split"]
+    if s is None:
+        return r["label"]
     if not np.isfinite(s["at"]):
         return (
             f"not robust: {r['same_share']:.0%} of the models give the verdict, and no one "

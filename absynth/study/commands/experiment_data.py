@@ -213,12 +213,13 @@ def population_dataset(protocol, values, plan, spec):
     return _with_wrist(ds, values, names, dims, excluded, axis=1)
 
 
-def models_dataset(per_model, robust, table, X, pop, n_per_model, specs, flagged):
+def models_dataset(per_model, robust, table, X, pop, n_per_model, specs, flagged, kept):
     """``models.nc``: every claim's effect and verdict in every plausible model (a
     ``model`` dimension, model 0 the defaults, every drawn value a coordinate), and each
     claim's robustness over the drawn models with the Sobol' indices of its effect;
     ``flagged`` (model,) each model's flagged pointings (unstable, unfinished, diverged)
-    over its paired blocks."""
+    over its paired blocks; ``kept`` (model,) the plausible ones (``robustness.plausible``),
+    over which ``same_share`` and the splits are taken."""
     import xarray as xr
 
     from absynth.study.analysis import checks, robustness
@@ -255,6 +256,7 @@ def models_dataset(per_model, robust, table, X, pop, n_per_model, specs, flagged
         "testable": (("model", "claim"), grid("testable", bool)),
         "default_verdict": (("model", "claim"), grid("verdict", object) == default_verdicts),
         "flagged": (("model",), np.asarray(flagged, int)),
+        "plausible": (("model",), np.asarray(kept, bool)),
         "same_share": ("claim", np.array([r["same_share"] for r in robust])),
         "robust": ("claim", np.array([r["robust"] for r in robust])),
         "decided_by": ("claim", np.array([r["decided_by"] or "" for r in robust])),

@@ -170,18 +170,10 @@ def _run_experiment(exp, n_per_model, run_dir, stream, devices, spec, models) ->
         subject_table = spec.effective["subject"]
         pop = population.parse(subject_table["population"], subject_table)
         per_model = _model_claims(exp, n_per_model, subjects, lanes_data)
-        flagged = (
-            sum(
-                np.asarray(values[m][f], bool).sum(-1)
-                for m, *_ in protocol
-                for f in claims.FLAGS
-                if f in values[m]
-            )
-            .reshape(-1, n_per_model)
-            .sum(-1)
-        )  # per model: its lanes' flagged pointings
+        flagged = _flags_per_model(values, [m for m, *_ in protocol], n_per_model)
+        flagged_first = _flags_per_model(values, [first.name], n_per_model)
         text, robust = _write_models(
-            run_dir, exp, pop, per_model, n_per_model, n_pointings, flagged
+            run_dir, exp, pop, per_model, n_per_model, n_pointings, flagged, flagged_first
         )
         manifest.update(
             status="complete",
@@ -313,19 +305,39 @@ def _some_lanes(sel, protocol, outs, values, covs, residual_of, ucm, curves, peo
     )
 
 
-def _write_models(run_dir, exp, pop, per_model, n_per_model, n_pointings, flagged) -> tuple:
+def _flags_per_model(values, modes, n_per_model):
+    """(models,) each model's flagged pointings (unstable, unfinished, diverged) over its
+    lanes in the blocks ``modes``."""
+    per_lane = sum(
+        np.asarray(values[m][f], bool).sum(-1)
+        for m in modes
+        for f in claims.FLAGS
+        if f in values[m]
+    )
+    return np.asarray(per_lane).reshape(-1, n_per_model).sum(-1)
+
+
+def _write_models(
+    run_dir, exp, pop, per_model, n_per_model, n_pointings, flagged, flagged_first
+) -> tuple:
     """models.nc and claims.md of a ``--models`` run: ``(claims.md's text, every
-    claim's robustness)``."""
+    claim's robustness)``; the verdicts' shares over the plausible drawn models
+    (``robustness.plausible``)."""
     table, X, _ = population.model_draws(pop)
     design = pop["models"]["design"]
-    robust = robustness.of_claims(per_model, table, X[1:], design, pop["models"]["seed"])
+    kept = robustness.plausible(flagged_first)
+    robust = robustness.of_claims(
+        per_model, table, X[1:], design, pop["models"]["seed"], kept=kept[1:]
+    )
     ds = experiment_data.models_dataset(
-        per_model, robust, table, X, pop, n_per_model, exp.claims, flagged
+        per_model, robust, table, X, pop, n_per_model, exp.claims, flagged, kept
     )
     rundir.atomic_write_bytes(run_dir / "models.nc", datasets.to_netcdf(ds))
+    rejected = robustness.rejected_by(X[1:], kept[1:], table)
     text = claims_text.models_markdown(
-        exp, per_model[0], robust, table, len(X) - 1, n_per_model, n_pointings, design, flagged
-    )
+        exp, per_model[0], robust, table, len(X) - 1, n_per_model, n_pointings, design,
+        flagged, kept, rejected,
+    )  # fmt: skip
     rundir.atomic_write_text(run_dir / "claims.md", text)
     return text, robust
 

@@ -10,12 +10,13 @@ constants, and ABLE's link masses (they are compiled into the program, not a lan
 values); they stay at their defaults and ``absynth assumptions`` lists them.
 
 The design is low-discrepancy: the first N points of Sobol's sequence in the unit
-cube of the D drawn assumptions (SALib's generator, Joe & Kuo's directions; the
-sequence's first point, the corner, skipped), shifted modulo 1 by one uniform offset
-per dimension drawn from ``--models-seed`` (a Cranley-Patterson rotation, so another
-seed is another design of equal quality), then mapped onto each range: uniformly for
-a value, a factor of the preset's value for a ``factor`` range (a vector: every
-entry by one factor; a synergy: its ratio, as ``population.scaled``).
+cube of the D drawn assumptions, Owen-scrambled from ``--models-seed`` (Owen 1998;
+scipy's generator, the one SALib's Sobol' sampler uses: another seed is another
+design of equal quality, and scrambling breaks the unscrambled sequence's
+coincidences between dimensions at small N), then mapped onto each range: uniformly
+for a value, a factor of the preset's value for a ``factor`` range (a vector: every
+entry by one factor; a synergy: its ratio, as ``population.scaled``). A power of 2
+is a (t, m, s)-net: every eighth of a range holds an eighth of 64 draws, say.
 
 The ranges are the healthy preset's. Another preset keeps its own values and the
 healthy ranges' relative widths: a range is scaled by the preset's value over the
@@ -137,9 +138,10 @@ def factors(preset: str = "healthy", exclude=(), ranges=None) -> list:
 
 
 def design(n: int, seed: int, dims: int, kind: str = "sobol") -> np.ndarray:
-    """Points of the unit cube, one row per model: Sobol's sequence (SALib), corner
-    skipped, rotated by a seed's uniform offset (n rows); or Saltelli's scheme, SALib's
-    scrambled sample for Sobol' indices (``saltelli_base`` (dims + 2) rows)."""
+    """Points of the unit cube, one row per model: Sobol's sequence, Owen-scrambled by a
+    seed (scipy's generator, which SALib's own Sobol' sampler draws from; n rows); or
+    Saltelli's scheme, SALib's sample for Sobol' indices (``saltelli_base`` (dims + 2)
+    rows)."""
     if kind == "saltelli":
         import warnings
 
@@ -152,11 +154,13 @@ def design(n: int, seed: int, dims: int, kind: str = "sobol") -> np.ndarray:
             return saltelli.sample(
                 unit, saltelli_base(n, dims), calc_second_order=False, scramble=True, seed=seed
             )
-    from SALib.sample import sobol_sequence
+    import warnings
 
-    points = sobol_sequence.sample(n + 1, dims)[1:]
-    shift = np.random.default_rng([seed, 0x5EED]).random(dims)
-    return np.mod(points + shift, 1.0)
+    from scipy.stats import qmc
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # its balance notice for an n not a power of 2
+        return qmc.Sobol(dims, scramble=True, seed=np.random.default_rng([seed, 0x5EED])).random(n)
 
 
 def draw(models: dict, preset: str = "healthy", exclude=()) -> tuple:
