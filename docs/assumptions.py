@@ -7,7 +7,7 @@ what the pages of docs/ have measured each to decide, and (given the run directo
 robustness over the plausible models and the assumptions that decide it.
 
     python docs/assumptions.py                          # runs --models 8 of both here
-    python docs/assumptions.py --runs DIR [DIR ...]     # reads runs made elsewhere (a GPU)
+    python docs/assumptions.py --runs docs/data/models/*   # the runs kept (a GPU's)
 """
 
 import argparse
@@ -17,9 +17,9 @@ import time
 from pathlib import Path
 
 import docpage
-import numpy as np
 import xarray as xr
 
+from absynth.study.analysis import robustness
 from absynth.study.commands import assumptions
 
 # What a page of docs/ has measured a value to decide (name -> the page's finding).
@@ -58,47 +58,37 @@ def _runs(args) -> list:
 
 def _robustness(runs) -> tuple:
     """Per run: its heading lines and table rows; and per assumption the verdicts it
-    decides."""
+    decides. The robustness is recomputed from each run's models.nc by today's
+    ``robustness.of_dataset`` (the verdicts and effects are the run's)."""
     lines, decided = [], {}
     for run in runs:
         ds = _open(run / "models.nc")
         manifest = json.loads((run / "manifest.json").read_text())
         device = ", ".join(manifest.get("devices", [])) or "?"
-        n = int(ds["drawn"].sum())
-        counted = [i for i, k in enumerate(ds["kind"].values) if k in ("test", "prediction")]
-        robust = [i for i in counted if bool(ds["robust"][i])]
+        rows = robustness.of_dataset(ds)
+        n, kept = int(ds["drawn"].sum()), int(ds["plausible"].values[1:].sum())
+        counted = [r for r in rows if r["kind"] in ("test", "prediction")]
+        wall = manifest.get("timings", {}).get("wall_s", float("nan"))
         lines += [
             "",
-            f"### {manifest.get('experiment', run.name)}: {len(robust)} of {len(counted)} "
-            f"tests and predictions robust over {n} models",
+            f"### {manifest.get('experiment', run.name)}: {sum(r['robust'] for r in counted)} "
+            f"of {len(counted)} tests and predictions robust over {kept} plausible models",
             "",
             f"`{manifest.get('command', '')}` ({ds.attrs['design']} design, seed "
             f"{ds.attrs['models_seed']}, {ds.attrs['subjects_per_model']} subject(s) per "
-            f"model) on {device}; "
-            f"{manifest.get('timings', {}).get('wall_s', float('nan')):.0f} s.",
+            f"model) on {device}, {wall:.0f} s; {n - kept} of the {n} drawn models set "
+            "apart as implausible (a pointing of their transparent block unstable, "
+            "unfinished or diverged). Run directory kept in "
+            f"`docs/data/models/{run.name}/` (models.nc, manifest.json).",
             "",
-            "| claim | kind | default's verdict | same verdict | decided by (flips at) | "
-            "largest first-order indices |",
-            "| --- | --- | --- | --- | --- | --- |",
+            "| claim | kind | default's verdict | same verdict | robustness |",
+            "| --- | --- | --- | --- | --- |",
         ]
-        keys = [str(a) for a in ds["assumption"].values]
-        for i in range(ds.sizes["claim"]):
-            c = ds.isel(claim=i)
-            who = str(c["decided_by"].values)
-            flip = float(c["flips_at"].values)
-            decides = (
-                "robust"
-                if bool(c["robust"])
-                else (f"{who} ({flip:.3g})" if who else "no one assumption")
-            )
-            s1 = c["S1"].values
-            top = [j for j in np.argsort(-np.nan_to_num(s1, nan=-1))[:3] if np.isfinite(s1[j])]
-            names = ", ".join(f"{keys[j]} {s1[j]:.2f}" for j in top) or "-"
-            claim = str(c["claim"].values)
-            if who:
-                decided.setdefault(who, []).append(claim)
-            cells = [claim, str(c["kind"].values), str(c["verdict"].values[0]),
-                     f"{float(c['same_share']):.0%}", decides, names]  # fmt: skip
+        for r in rows:
+            if r["decided_by"]:
+                decided.setdefault(r["decided_by"], []).append(r["claim"])
+            cells = [r["claim"], r["kind"], r["verdict"], f"{r['same_share']:.0%}",
+                     robustness.label_text(r, {})]  # fmt: skip
             lines.append("| " + " | ".join(x.replace("|", "\\|") for x in cells) + " |")
     return lines, decided
 
@@ -122,7 +112,15 @@ def main():
         "of the shipped experiments it decides over the plausible models (the runs below: "
         "every subject and plant assumption drawn from its range, `--models`). The "
         "module constants and ABLE's link masses are compiled into the program and not "
-        "drawn; no number could yet be found to calibrate any of them (issue 52, item 4).",
+        "drawn. No range has been narrowed by a fit to a published number yet (issue 52, "
+        "item 4, is not built): every range is the one beside its value.",
+        "",
+        "A verdict is robust where at least 90 % of the plausible drawn models give the "
+        "default model's verdict. Where fewer do, it is 'decided by' an assumption only if "
+        "the best split of the models on one assumption separates them better than the "
+        "best split of shuffled verdicts does in 95 % of 200 shuffles (the best of 36 "
+        "splits always finds some agreement); otherwise no single assumption decides it "
+        "at this number of models.",
         "",
         "| name | default | plausible range | unit | provenance | decides |",
         "| --- | --- | --- | --- | --- | --- |",

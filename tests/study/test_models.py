@@ -174,3 +174,23 @@ def test_models_whose_person_cannot_point_are_set_apart_and_what_decides_it_name
     assert r["same_share"] == 1.0 and r["robust"]
     (r,) = robustness.of_claims(per_model, table, X[1:], "sobol", 0)  # every model counted
     assert r["same_share"] == kept.mean() and not r["robust"]
+
+
+@pytest.mark.quick
+def test_a_split_of_verdicts_that_fall_by_chance_decides_nothing():
+    """The best of 36 splits over 40 models finds some agreement by chance; the
+    permutation test of that maximum keeps it from naming an assumption: of 20 sets of
+    verdicts drawn at random, at most a fifth (5 % expected) beat chance at p < 0.05,
+    while a verdict that flips at one assumption's value does by far."""
+    table, X, _ = _draw(40)
+    rng = np.random.default_rng(11)
+    beaten = 0
+    for _ in range(20):
+        same = rng.random(40) < 0.6
+        _, best = robustness.best_split(X[1:], same)
+        beaten += robustness.split_p_value(X[1:], same, best["agreement"], 0, 60) < 0.05
+    assert beaten <= 4
+    j = [f["key"] for f in table].index("subject.feedback_delay")
+    same = X[1:, j] < 0.05
+    k, best = robustness.best_split(X[1:], same)
+    assert k == j and robustness.split_p_value(X[1:], same, best["agreement"], 0, 60) < 0.02

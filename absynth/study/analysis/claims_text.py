@@ -369,6 +369,14 @@ def population_claims_markdown(table, p, ident, n_subjects, n_pointings, ds, exp
     return "\n".join(lines)
 
 
+def _no_indices(r, n_kept) -> str:
+    if r["indices_over"] < robustness.MIN_FOR_INDICES:
+        return f"- (effect defined in {r['indices_over']} models: too few)"
+    if r["effect_low"] == r["effect_high"]:
+        return "- (the effect does not vary)"
+    return "- (not computed)"
+
+
 def models_markdown(
     exp, default, robust, table, n_draws, n_per_model, n_pointings, design, flagged, kept,
     rejected,
@@ -459,7 +467,7 @@ def models_markdown(
             f"{r['same_share']:.0%}",
             robustness.label_text(r, units),
             f"{r['effect_default']:.3g} [{r['effect_low']:.3g}, {r['effect_high']:.3g}]{sign}",
-            top or "- (too few models)",
+            top or _no_indices(r, n_kept),
         ]
         lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     lines += ["", "## The default model's claims", ""]

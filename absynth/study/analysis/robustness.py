@@ -3,11 +3,14 @@
 Model 0 is the defaults (the verdict a plain run states); models 1..N are the draws
 of ``study/config/models.py``. For every claim, over the drawn models:
 
-* the share of them that give the default model's verdict: at least ``ROBUST`` reads
-  "robust"; otherwise "decided by NAME", NAME the drawn assumption that best splits
-  the models into those that give the verdict and those that do not, with the value
-  at which it flips (a one-split classifier on that assumption, the split with the
-  most models on their side; its agreement is stated);
+* the share of the plausible ones (``plausible``) that give the default model's
+  verdict: at least ``ROBUST`` reads "robust"; otherwise "decided by NAME", NAME the
+  drawn assumption that best splits the models into those that give the verdict and
+  those that do not, with the value at which it flips (a one-split classifier on that
+  assumption, the split with the most models on their side; its agreement is stated),
+  where that split beats chance: the best of D splits over N models always finds some
+  agreement, so the best split of shuffled verdicts is its null (a permutation test of
+  the maximum, p < ``SPLIT_P``); else "not robust" with no deciding assumption;
 * whether its effect (``checks.EFFECTS``) changes sign inside the ranges;
 * Sobol' indices of the effect (SALib, Herman & Usher 2017): with the Sobol'
   sequence design, first-order indices by RBD-FAST (Tarantola et al. 2006; Plischke
@@ -75,25 +78,54 @@ def split(x, same) -> dict:
     """The value of ``x`` that best separates the models that give the verdict (``same``)
     from those that do not: ``{"at", "above", "agreement"}`` (the verdict holds for
     ``x`` above ``at`` when ``above``, else below; ``agreement`` the share of models on
-    their side)."""
+    their side; ``at`` NaN where no cut beats the majority's share)."""
     x, same = np.asarray(x, float), np.asarray(same, bool)
-    order = np.argsort(x)
+    order = np.argsort(x, kind="stable")
     xs, ys = x[order], same[order]
     n = len(xs)
-    best = {"at": float("nan"), "above": True, "agreement": float(max(ys.mean(), 1 - ys.mean()))}
-    # Split between positions i-1 and i: models [0, i) on one side, [i, n) on the other.
-    below_true = np.concatenate([[0], np.cumsum(ys)])  # verdict-givers below each cut
-    for i in range(1, n):
-        if xs[i] == xs[i - 1]:
-            continue
-        above_true = ys.sum() - below_true[i]
-        up = (i - below_true[i] + above_true) / n  # holds above the cut
-        down = (below_true[i] + (n - i) - above_true) / n  # holds below it
-        for agreement, above in ((up, True), (down, False)):
-            if agreement > best["agreement"] + 1e-12:
-                best = {"at": float((xs[i] + xs[i - 1]) / 2), "above": above,
-                        "agreement": float(agreement)}  # fmt: skip
+    base = float(max(ys.mean(), 1 - ys.mean())) if n else float("nan")
+    best = {"at": float("nan"), "above": True, "agreement": base}
+    if n < 2:
+        return best
+    # A cut before position i (1..n-1): models [0, i) on one side, [i, n) on the other.
+    i = np.arange(1, n)
+    below_true = np.cumsum(ys)[:-1]  # verdict-givers below each cut
+    above_true = ys.sum() - below_true
+    up = (i - below_true + above_true) / n  # the verdict holds above the cut
+    down = (below_true + (n - i) - above_true) / n  # ... below it
+    valid = xs[1:] != xs[:-1]
+    both = np.where(valid[:, None], np.stack([up, down], 1), -np.inf).ravel()
+    k = int(np.argmax(both))
+    if both[k] > base + 1e-12:
+        c = k // 2
+        best = {"at": float((xs[c + 1] + xs[c]) / 2), "above": k % 2 == 0,
+                "agreement": float(both[k])}  # fmt: skip
     return best
+
+
+PERMUTATIONS = 200  # of the verdicts among the models, for the best split's p-value
+SPLIT_P = 0.05  # "decided by" only where the best split beats chance at this level
+
+
+def best_split(X, same) -> tuple:
+    """``(j, split)``: the assumption whose ``split`` separates the verdicts best."""
+    splits = [split(X[:, j], same) for j in range(X.shape[1])]
+    j = int(np.argmax([s["agreement"] for s in splits]))
+    return j, splits[j]
+
+
+def split_p_value(X, same, agreement, seed, permutations=PERMUTATIONS) -> float:
+    """How often the best split over every assumption reaches ``agreement`` when the
+    verdicts are shuffled among the models: the best of D splits over N models finds
+    some agreement by chance (a permutation test of the maximum, so it accounts for
+    the D tries)."""
+    rng = np.random.default_rng([seed, 0x5917])
+    same = np.asarray(same, bool)
+    hits = sum(
+        best_split(X, rng.permutation(same))[1]["agreement"] >= agreement - 1e-12
+        for _ in range(permutations)
+    )
+    return (hits + 1) / (permutations + 1)
 
 
 def of_claims(per_model, table, X, design, seed, kept=None) -> list:
@@ -120,16 +152,18 @@ def of_claims(per_model, table, X, design, seed, kept=None) -> list:
             every = np.array([m[c]["effect"] for m in per_model[1:]], float)
             si = indices(prob, X_all, every, design, seed)
         else:
-            si = indices(prob, X, effect, design, seed)
+            si = indices(prob, X[finite], effect[finite], design, seed)
         rank = np.argsort(-np.nan_to_num(si["S1"], nan=-np.inf))
         top = [
             {"name": names[j], "S1": float(si["S1"][j]), "S1_conf": float(si["S1_conf"][j]),
              "ST": float(si["ST"][j]), "ST_conf": float(si["ST_conf"][j])}
             for j in rank[:TOP] if np.isfinite(si["S1"][j])
         ]  # fmt: skip
-        splits = [split(X[:, j], same) for j in range(X.shape[1])]
-        j_best = int(np.argmax([s["agreement"] for s in splits]))
-        decider = names[j_best] if np.isfinite(splits[j_best]["at"]) else None
+        j_best, best = best_split(X, same)
+        p_split = float("nan")
+        if np.isfinite(best["at"]) and share < ROBUST:
+            p_split = split_p_value(X, same, best["agreement"], seed)
+        decider = names[j_best] if p_split < SPLIT_P else None
         crosses = bool(finite.any() and np.nanmin(effect) < 0 < np.nanmax(effect))
         robust = share >= ROBUST
         out.append(
@@ -145,12 +179,15 @@ def of_claims(per_model, table, X, design, seed, kept=None) -> list:
                 if decider
                 else "not robust",
                 "decided_by": None if robust else decider,
-                "split": None if robust else splits[j_best],
+                "split": None if robust else best,
+                "split_p": p_split,
+                "split_name": names[j_best],
                 "effect_default": claim["effect"],
                 "effect_low": float(np.nanmin(effect)) if finite.any() else float("nan"),
                 "effect_high": float(np.nanmax(effect)) if finite.any() else float("nan"),
                 "effect_changes_sign": crosses,
                 "top": top,
+                "indices_over": int(finite.sum()),
                 "indices": {k: v.tolist() for k, v in si.items()},
             }
         )
@@ -164,6 +201,7 @@ def _unknown(claim, dims) -> dict:
         "same_share": nan, "robust": False, "label": "no plausible model drawn",
         "decided_by": None, "split": None, "effect_default": claim["effect"],
         "effect_low": nan, "effect_high": nan, "effect_changes_sign": False, "top": [],
+        "indices_over": 0, "split_p": nan, "split_name": None,
         "indices": {k: [nan] * dims for k in ("S1", "S1_conf", "ST", "ST_conf")},
     }  # fmt: skip
 
@@ -197,15 +235,45 @@ def label_text(r, unit_of) -> str:
     s = r["split"]
     if s is None:
         return r["label"]
-    if not np.isfinite(s["at"]):
+    if not r["decided_by"]:
+        chance = (
+            f" (the best, {r['split_name']}, p = {r['split_p']:.2f})"
+            if np.isfinite(r["split_p"])
+            else ""
+        )
         return (
             f"not robust: {r['same_share']:.0%} of the models give the verdict, and no one "
-            "assumption splits them"
+            f"assumption splits them beyond chance{chance}"
         )
     side = "above" if s["above"] else "below"
     unit = unit_of.get(r["decided_by"], "")
     unit = "" if unit in ("-", "") else f" {unit}"
     return (
         f"decided by {r['decided_by']} (the default's verdict {side} {s['at']:.3g}{unit}; "
-        f"{s['agreement']:.0%} of the models on that side)"
+        f"{s['agreement']:.0%} of the models on that side, p = {r['split_p']:.3f} against "
+        "shuffled verdicts)"
+    )
+
+
+def of_dataset(ds) -> list:
+    """``of_claims`` of a ``models.nc`` (a run's, or one made by an earlier version):
+    every claim's robustness from the verdicts, effects and draws it holds."""
+    keys = [str(a) for a in ds["assumption"].values]
+    coords = [ds[k.split(".")[1]] for k in keys]
+    table = [{"key": k, "low": c.attrs["range"][0], "high": c.attrs["range"][1]}
+             for k, c in zip(keys, coords)]  # fmt: skip
+    X = np.stack([c.values for c in coords], 1)
+    per_model = [
+        [
+            {"claim": str(claim), "kind": str(kind), "verdict": str(v), "effect": float(e)}
+            for claim, kind, v, e in zip(
+                ds["claim"].values, ds["kind"].values, ds["verdict"].values[m],
+                ds["effect"].values[m],
+            )
+        ]
+        for m in range(ds.sizes["model"])
+    ]  # fmt: skip
+    kept = ds["plausible"].values.astype(bool)[1:]
+    return of_claims(
+        per_model, table, X[1:], ds.attrs["design"], int(ds.attrs["models_seed"]), kept
     )
