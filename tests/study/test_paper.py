@@ -606,3 +606,33 @@ def test_models_run_the_default_model_as_the_plain_protocol_and_each_draw_as_its
 
     index = page.write(models_run, render=False)
     assert "verdicts_over_models.png" in index.read_text()
+
+
+@pytest.mark.quick
+def test_on_subject_means_mode_2_linearises_each_subjects_own_pair():
+    """A population's mode 2 imposes each subject's own identified pair: 'mode 2 makes the
+    identified pair linear' is by construction for each subject's pair, not for the
+    pooled one (on 4 subjects per model a pooled pair read 'violated: a bug')."""
+    rng = np.random.default_rng(5)
+    n = 8
+
+    def cov(c24, c13):
+        return _cov(c24 + 0.01 * rng.standard_normal(), c13 + 0.01 * rng.standard_normal())
+
+    # Half the subjects' own pair is q2-q4, half q1-q3; mode 2 makes each one's own linear.
+    mode1 = np.stack([cov(-0.75, 0.1) if s < 4 else cov(-0.1, 0.7) for s in range(n)])
+    mode2 = np.stack([cov(-0.95, 0.1) if s < 4 else cov(-0.1, 0.95) for s in range(n)])
+    pairs = [(2, 4)] * 4 + [(1, 3)] * 4
+    p = _protocol(n)._replace(
+        unit="subject",
+        per_pointing={"mode 1": mode1, "mode 2": mode2},
+        identified={"pair": (2, 4), "r2": 0.5},
+    )
+    spec = {"baseline": "mode 1", "block": "mode 2"}
+    _, _, ok, _, _ = checks.more_linear(p._replace(own_pairs=tuple(pairs)), spec)
+    assert ok
+    # Read on the pooled pair for every subject, q2-q4 hardly rises for the q1-q3 half:
+    # the r2 change is half as large, the claim no identity.
+    _, _, _, _, pooled = checks.more_linear(p, spec)
+    _, _, _, _, own = checks.more_linear(p._replace(own_pairs=tuple(pairs)), spec)
+    assert own > 1.5 * pooled

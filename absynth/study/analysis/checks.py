@@ -106,15 +106,26 @@ def variance_structure(p, c):
     return numbers, test, testable and u["low"] > c["ratio"], testable, r_v
 
 
+def _pair_r2(covs, pairs):
+    """(n,) each observation's r2 of its own pair (1-based joints)."""
+    return np.array([slope_r2(cv, tuple(q))[1] for cv, q in zip(covs, pairs)])
+
+
 def more_linear(p, c):
-    """The identified pair's r2 rises from ``baseline`` to ``block``."""
-    pair = tuple(p.identified["pair"])
-    _, r1 = slope_r2(p.per_pointing[c["baseline"]], pair)
-    _, r2 = slope_r2(p.per_pointing[c["block"]], pair)
+    """The identified pair's r2 rises from ``baseline`` to ``block`` (each observation's
+    own pair where each has one: subject means)."""
+    a, b = p.per_pointing[c["baseline"]], p.per_pointing[c["block"]]
+    pairs = p.pair_of(len(a))
+    r1, r2 = _pair_r2(a, pairs), _pair_r2(b, pairs)
     e = stats.paired(r1, r2)
+    shown = {tuple(q) for q in pairs.tolist()}
+    which = (
+        f"q{pairs[0][0]}-q{pairs[0][1]}"
+        if len(shown) == 1
+        else f"each {p.unit}'s own pair ({len(shown)} pairs)"
+    )
     numbers = (
-        f"q{pair[0]}-q{pair[1]} per-{p.unit} r2 {np.mean(r1):.3f} -> {np.mean(r2):.3f}, "
-        f"change {e.text()}"
+        f"{which} per-{p.unit} r2 {np.mean(r1):.3f} -> {np.mean(r2):.3f}, change {e.text()}"
     )
     test = f"the {stats.CONFIDENCE:.0%} interval of the r2 change lies above 0"
     return numbers, test, e.testable and e.low > 0, e.testable, e.mean
@@ -123,14 +134,16 @@ def more_linear(p, c):
 def other_pairs_unchanged(p, c):
     """Every other pair's slope is equivalent between ``baseline`` and ``block`` (TOST,
     margin ``margin`` of |baseline slope| + 0.1)."""
-    pair = tuple(p.identified["pair"])
+    base, block = p.per_pointing[c["baseline"]], p.per_pointing[c["block"]]
+    own = p.pair_of(len(base))
     worst, all_ok, testable = None, True, True
     for i, j in identify.PAIRS:
         q = (i + 1, j + 1)
-        if q == pair:
+        others = ~np.all(own == q, 1)  # the observations for which q is another pair
+        if others.sum() < 2:
             continue
-        s1, _ = slope_r2(p.per_pointing[c["baseline"]], q)
-        s2, _ = slope_r2(p.per_pointing[c["block"]], q)
+        s1, _ = slope_r2(base[others], q)
+        s2, _ = slope_r2(block[others], q)
         margin = c["margin"] * (abs(np.mean(s1)) + 0.1)
         ok, e = stats.tost(s1, s2, margin)
         all_ok &= ok

@@ -77,6 +77,16 @@ class Protocol(NamedTuple):
     # (``flag_counts``): the claims on those blocks say they include them
     flagged: dict | None = None
 
+    # (n, 2) the identified pair of each observation, where each has its own (subject
+    # means: every subject's mode 2 imposes its own pair); None: ``identified``'s for all
+    own_pairs: tuple | None = None
+
+    def pair_of(self, n):
+        """(n, 2) the identified pair behind each of ``n`` observations."""
+        if self.own_pairs is not None:
+            return np.asarray(self.own_pairs, int)
+        return np.tile(np.asarray(self.identified["pair"], int), (n, 1))
+
     def C_of(self, mode):
         return np.asarray(next(m[4] for m in self.modes if m[0] == mode), float)
 

@@ -236,6 +236,7 @@ def _protocols(exp, protocol, outs, values, covs, residual_of, ucm, curves, peop
         covs={m: c.mean(0) for m, c in covs.items()},
         per_pointing=covs,
         identified=pooled_best,
+        own_pairs=tuple(tuple(o["pair"]) for o in own),
         built_in=shared,
         residual_of={k: np.nanmean(r, axis=1) for k, r in residual_of.items()},
         subject=subject_name,
