@@ -353,3 +353,55 @@ def test_the_batched_null_regression_is_the_loop_of_fits_it_replaced():
     assert abs(got["r2"] - ref["r2"]) < 1e-6 and got["samples"] == ref["samples"]
     assert abs(got["angle_95_deg"] - ref["angle_95_deg"]) < 1e-6
     assert 0 < got["angle_95_deg"] < 10 and 0.5 < got["r2"] < 1
+
+
+def _limits_by_loops(sums, resamples, seed):
+    """identify.limits' bootstrap as it was written first, one resample at a time."""
+    from absynth.sim import metrics
+
+    n = int(np.shape(sums.steps)[0])
+    cov = metrics.velocity_covariance(metrics.pooled(sums))
+    ranked = sorted(identify.pairwise(cov), key=lambda p: -p["r2"])
+    top, second = ranked[0], ranked[1]
+    c, _ = identify.pca_constraint(cov)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(resamples, n))
+    p_top, margins, gaps, angles = 0, [], [], []
+    for rows in idx:
+        sub = type(sums)(*(np.asarray(x)[rows] for x in sums))
+        cb = metrics.velocity_covariance(metrics.pooled(sub))
+        pb = {tuple(p["pair"]): p["r2"] for p in identify.pairwise(cb)}
+        p_top += max(pb, key=pb.get) == tuple(top["pair"])
+        margins.append(pb[tuple(top["pair"])] - pb[tuple(second["pair"])])
+        wb, vb = np.linalg.eigh(cb)
+        gaps.append(wb[1] / max(wb[0], 1e-300))
+        angles.append(identify._angle_deg(vb[:, 0], c[0]))
+    return {
+        "p_top": p_top / resamples,
+        "r2_margin_interval": np.quantile(margins, [0.025, 0.975]),
+        "eigengap_interval": np.quantile(gaps, [0.025, 0.975]),
+        "pca_angle_95_deg": np.quantile(angles, 0.95),
+    }
+
+
+@pytest.mark.quick
+def test_the_batched_identification_limits_are_the_loop_of_resamples_they_replaced():
+    """Every bootstrap resample of the pointings at once (issue 53): the same share of
+    resamples with the same top pair and the same intervals as a Python loop, on float32
+    sums as the rollout writes them, to 1e-6."""
+    rng = np.random.default_rng(8)
+    pointings = []
+    for _ in range(8):
+        t = rng.standard_normal((300, 1))
+        v = np.hstack([rng.standard_normal((300, 1)), -0.75 * t, 0.4 * t, t])
+        pointings.append((v + 0.3 * rng.standard_normal((300, 4))).astype(np.float32))
+    s = _sums(pointings)
+    # In float64 the two agree to 1e-6; on float32 sums the loop pooled them in float32,
+    # the batch pools in float64, so they agree to float32's rounding (1e-4 relative).
+    for dtype, tol in ((np.float64, 1e-6), (np.float32, 1e-4)):
+        sums = type(s)(*(np.asarray(x, dtype) for x in s))
+        ref = _limits_by_loops(sums, 200, seed=2)
+        got = identify.limits(sums, resamples=200, seed=2)
+        assert got["p_top"] == ref["p_top"] and 0 < got["p_top"] <= 1
+        for key in ("r2_margin_interval", "eigengap_interval", "pca_angle_95_deg"):
+            np.testing.assert_allclose(got[key], ref[key], rtol=tol, atol=1e-9, err_msg=key)

@@ -81,6 +81,15 @@ PCA_ANGLE_DEG = 10.0
 NOT_IDENTIFIABLE = "not identifiable from this protocol"
 
 
+def _pair_r2(cov):
+    """(..., 6) ``pairwise``'s r2 of every pair, in ``PAIRS``' order (0 where a joint does
+    not move)."""
+    i, j = np.array(PAIRS).T
+    cij, cii, cjj = cov[..., i, j], cov[..., i, i], cov[..., j, j]
+    denom = cii * cjj
+    return np.where(denom > 0, cij**2 / np.where(denom > 0, denom, 1.0), 0.0)
+
+
 def _angle_deg(a, b):
     a, b = np.asarray(a, float), np.asarray(b, float)
     cos = abs(np.sum(a * b, -1)) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
@@ -110,16 +119,25 @@ def limits(sums, resamples: int = 999, seed: int = 0) -> dict:
     w = np.linalg.eigvalsh(cov)
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, n, size=(resamples, n))
-    p_top, margins, gaps, angles = 0, [], [], []
-    for rows in idx:
-        sub = type(sums)(*(np.asarray(x)[rows] for x in sums))
-        cb = metrics.velocity_covariance(metrics.pooled(sub))
-        pb = {tuple(p["pair"]): p["r2"] for p in pairwise(cb)}
-        p_top += max(pb, key=pb.get) == tuple(top["pair"])
-        margins.append(pb[tuple(top["pair"])] - pb[tuple(second["pair"])])
-        wb, vb = np.linalg.eigh(cb)
-        gaps.append(wb[1] / max(wb[0], 1e-300))
-        angles.append(_angle_deg(vb[:, 0], c[0]))
+    # Every resample at once: its pooled sums are the pointings' weighted by how often
+    # each was drawn.
+    counts = np.zeros((resamples, n))
+    np.add.at(counts, (np.arange(resamples)[:, None], idx), 1)
+    per = [np.asarray(x, float) for x in (sums.steps, sums.qdot_sum, sums.qdot_outer)]
+    drawn = type(sums)(*(np.asarray(x) for x in sums))._replace(
+        steps=counts @ per[0],
+        qdot_sum=counts @ per[1],
+        qdot_outer=np.einsum("rn,nij->rij", counts, per[2]),
+    )
+    cb = np.asarray(metrics.velocity_covariance(drawn), float).reshape(resamples, 4, 4)
+    r2 = _pair_r2(cb)  # (resamples, 6), in PAIRS' order
+    order = [tuple(np.add(q, 1)) for q in PAIRS]
+    top_k, second_k = order.index(tuple(top["pair"])), order.index(tuple(second["pair"]))
+    p_top = int(np.sum(np.argmax(r2, 1) == top_k)) if resamples else 0
+    margins = r2[:, top_k] - r2[:, second_k]
+    wb, vb = np.linalg.eigh(cb)
+    gaps = wb[:, 1] / np.maximum(wb[:, 0], 1e-300)
+    angles = _angle_deg(vb[:, :, 0], c[0])
     p_top = p_top / max(resamples, 1)
     angle95 = float(np.quantile(angles, 0.95)) if resamples else None
     pair_ok = resamples > 0 and p_top >= TOP_PAIR_P
