@@ -15,6 +15,7 @@ absynth simulate [--k K] [--eps E] [--C "0,0.75,0,1"] [--target x,y,z]
 import argparse
 import sys
 
+from absynth import interrupts
 from absynth.cli import parsers
 from absynth.cli.commands import UsageError, parse_matrix, parse_vector  # noqa: F401 - API
 
@@ -60,7 +61,21 @@ def choose_gl_backend():
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """The command line (``argv`` None: the process's own, with Ctrl-C taken over as
+    ``absynth.interrupts`` says; a list: called in-process, the caller's handler kept)."""
+    if argv is not None:
+        return _main(list(argv))
+    interrupts.install()
+    try:
+        status = _main(sys.argv[1:])
+    except KeyboardInterrupt:  # before the command ran (imports, parsing)
+        sys.stderr.write("absynth: interrupted\n")
+        return 130
+    interrupts.finished()
+    return status
+
+
+def _main(argv) -> int:
     from absynth import jaxenv
 
     jaxenv.allocate_as_needed()
@@ -73,7 +88,10 @@ def main(argv=None) -> int:
     from absynth.cli import commands
 
     try:
-        return args.run(args)
+        interrupts.running()
+        status = args.run(args)
+        interrupts.finished()
+        return status
     except UsageError as e:
         parser.exit(2, f"absynth {args.command}: error: {e}\n")
     except OSError as e:  # a path the command could not read or write: no traceback

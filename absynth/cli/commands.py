@@ -93,6 +93,15 @@ def interrupted_line() -> str:
     run_dir = CURRENT["run_dir"]
     if run_dir is None:
         return "interrupted"
+    try:
+        status = json.loads((Path(run_dir) / "manifest.json").read_text()).get("status")
+    except (OSError, ValueError):
+        status = None
+    if status == "complete":  # the results were written; the report was being drawn
+        return (
+            f"interrupted while drawing the report; {run_dir} holds the complete results "
+            f"(absynth report {run_dir} draws them)"
+        )
     if CURRENT["resumable"]:
         return f"interrupted; the chunks written so far are kept: absynth sweep --resume {run_dir}"
     return f"interrupted; {run_dir} is incomplete: run again with another --out (or remove it)"

@@ -33,7 +33,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from absynth import jaxenv
+from absynth import interrupts, jaxenv
 from absynth.sim import learning, metrics, protocol, rollout, trees
 from absynth.sim.plant import Plant
 from absynth.sim.types import Scenario, SimConfig
@@ -390,6 +390,7 @@ class Engine:
 
     @staticmethod
     def _fetch(x):
+        interrupts.check()  # a Ctrl-C a callback swallowed stops the run here
         if jax.process_count() > 1:
             x = multihost_utils.process_allgather(x, tiled=True)
         return np.asarray(x)

@@ -3,6 +3,8 @@
 import sys
 import time
 
+from absynth import interrupts
+
 
 class Progress:
     """Prints ``label  done/total unit  rate/s  ETA`` as work completes.
@@ -22,6 +24,7 @@ class Progress:
         self.counted = 0  # work done in this process (resumed work excluded from the rate)
 
     def update(self, n: int, counted: bool = True):
+        interrupts.check()  # a Ctrl-C a callback swallowed stops the work here
         self.done += n
         if counted:
             self.counted += n

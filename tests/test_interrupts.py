@@ -1,0 +1,92 @@
+"""Ctrl-C: one line and exit 130 at any moment, never swallowed (issue 54, item 3)."""
+
+import gc
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import cli_env
+
+from absynth import interrupts
+
+
+def _interrupted(args, wait_for=None, after=0.0, timeout=240):
+    """Start ``absynth ARGS``, SIGINT it ``after`` seconds after ``wait_for`` first shows in
+    its stderr (None: after its start), and return ``(status, stderr)``."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "absynth", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cli_env(),
+    )
+    seen = []
+    if wait_for is not None:
+        for line in proc.stderr:
+            seen.append(line)
+            if wait_for in line:
+                break
+    time.sleep(after)
+    proc.send_signal(signal.SIGINT)
+    rest = proc.communicate(timeout=timeout)[1]
+    return proc.returncode, "".join(seen) + rest
+
+
+def _last_line(err):
+    return [line for line in err.splitlines() if line.strip()][-1]
+
+
+def test_ctrl_c_while_jax_imports_is_one_line_and_status_130(tmp_path):
+    status, err = _interrupted(["sweep", "sweeps/quickstart.toml", "--out", str(tmp_path / "o")],
+                               after=0.6)  # fmt: skip
+    assert status == 130, err
+    assert "Traceback" not in err and _last_line(err).startswith("absynth"), err
+    assert "interrupted" in _last_line(err)
+
+
+def test_ctrl_c_mid_run_is_one_line_naming_the_resume_and_status_130(tmp_path):
+    out = tmp_path / "o"
+    status, err = _interrupted(
+        ["sweep", "sweeps/quickstart.toml", "--out", str(out), "--set", "run.repetitions=400"],
+        wait_for="rollouts",
+        after=0.5,
+    )
+    assert status == 130, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert _last_line(err) == (
+        f"absynth sweep: interrupted; the chunks written so far are kept: absynth sweep "
+        f"--resume {out}"
+    )
+
+
+@pytest.mark.quick
+def test_an_interrupt_a_gc_callback_would_swallow_is_raised_at_the_next_check():
+    caught = {}
+
+    def callback(phase, info):  # stands for JAX's, which frees XLA buffers
+        if phase == "start" and "frame" not in caught:
+            caught["frame"] = sys._getframe()
+
+    gc.callbacks.append(callback)
+    try:
+        gc.collect()
+    finally:
+        gc.callbacks.remove(callback)
+    gc.callbacks.append(callback)  # the handler asks gc.callbacks whose frame it is in
+    try:
+        interrupts.running()
+        interrupts.on_sigint(signal.SIGINT, caught["frame"])  # inside the callback: kept
+        assert interrupts.pending()
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.check()
+        interrupts.running()
+        with pytest.raises(KeyboardInterrupt):  # anywhere else: raised where it lands
+            interrupts.on_sigint(signal.SIGINT, sys._getframe())
+        interrupts.finished()
+        interrupts.on_sigint(signal.SIGINT, sys._getframe())  # after the command: nothing
+        interrupts.check()
+    finally:
+        gc.callbacks.remove(callback)
+        interrupts._STATE.update(phase="starting", pending=False)
