@@ -90,3 +90,25 @@ def test_an_interrupt_a_gc_callback_would_swallow_is_raised_at_the_next_check():
     finally:
         gc.callbacks.remove(callback)
         interrupts._STATE.update(phase="starting", pending=False)
+
+
+@pytest.mark.quick
+def test_a_run_interrupted_or_failed_says_so_in_its_manifest_and_its_report(tmp_path):
+    import json
+
+    from absynth.report import markup
+    from absynth.store import rundir
+
+    other = tmp_path / "other"
+    rundir.start(other, "experiment", name="o", seed=0, config_hash="x", config={})
+    for error, status in ((KeyboardInterrupt(), "interrupted"), (ValueError("bad"), "failed")):
+        run = tmp_path / status
+        with pytest.raises(type(error)), rundir.marks_unfinished():
+            rundir.start(run, "experiment", name="r", seed=0, config_hash="x", config={})
+            raise error
+        manifest = json.loads((run / "manifest.json").read_text())
+        assert manifest["status"] == status and manifest["error"] == repr(error)
+        assert f"This run is {status}" in "".join(markup._unfinished_banner(manifest))
+    # a run started before, outside, is not touched; a complete one has no banner
+    assert json.loads((other / "manifest.json").read_text())["status"] == "running"
+    assert markup._unfinished_banner({"status": "complete"}) == []

@@ -140,8 +140,9 @@ def cmd_simulate(args) -> int:
 
     try:  # a gain the explicit field cannot take at this dt is refused, not run
         grid.check_gains(
-            [subj.PRESETS[args.subject]()], [args.k], [C.tolist()], plant_lib.DEFAULT_DT, "--k"
-        )
+            [subj.PRESETS[args.subject]()], [args.k], [C.tolist()], plant_lib.DEFAULT_DT, "--k",
+            dt_key=None,  # simulate runs the robot's 1 kHz period; a sweep sets sim.dt
+        )  # fmt: skip
     except ConfigError as e:
         raise UsageError(str(e)) from None
     print(

@@ -145,6 +145,18 @@ def headline(manifest, table) -> str:
     return f"{size}: {counts}{best}."
 
 
+def _unfinished_banner(manifest) -> list:
+    """A run whose manifest does not say complete is drawn as what it is."""
+    status = manifest.get("status")
+    if status in (None, "complete"):
+        return []
+    why = f": {manifest['error']}" if manifest.get("error") else ""
+    return [
+        f"<p class='headline'><strong>This run is {html.escape(str(status))}{html.escape(why)}"
+        "; the figures below are of what it wrote before it stopped.</strong></p>"
+    ]
+
+
 def page_html(rep, manifest, table, extra) -> str:
     title = f"absynth {manifest.get('kind', 'run')}: {manifest.get('name', rep.run_dir.name)}"
     sections = list(dict.fromkeys(sec for sec, *_ in rep.items))
@@ -155,6 +167,7 @@ def page_html(rep, manifest, table, extra) -> str:
         "<meta name='viewport' content='width=device-width, initial-scale=1'>",
         f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
+        *_unfinished_banner(manifest),
         f"<p class='headline'><strong>{html.escape(headline(manifest, table))}</strong></p>",
         "<nav class='toc'>" + "".join(f"<a href='#{a}'>{html.escape(n)}</a>" for a, n in toc)
         + "</nav>",

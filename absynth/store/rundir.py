@@ -257,7 +257,28 @@ def start(
     manifest = new_manifest(kind, name, seed, config_hash, devices) | fields
     atomic_write_text(run_dir / "config.toml", tomlfile.dumps(config))
     write_manifest(run_dir, manifest)
+    _STARTED.append((run_dir, manifest))
     return manifest
+
+
+_STARTED = []  # (run directory, its manifest) of every run this process started
+
+
+@contextlib.contextmanager
+def marks_unfinished():
+    """A run started inside that ends by an exception leaves its manifest "interrupted"
+    (Ctrl-C) or "failed", with the error, not "running" (so ``report`` says so)."""
+    before = len(_STARTED)
+    try:
+        yield
+    except BaseException as e:
+        for run_dir, manifest in _STARTED[before:]:
+            if manifest.get("status") == "running":
+                manifest["status"] = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+                manifest["error"] = repr(e)[:500]
+                with contextlib.suppress(OSError):  # a full disk: the error says it already
+                    write_manifest(run_dir, manifest)
+        raise
 
 
 def write_manifest(run_dir: Path, manifest: dict):

@@ -69,3 +69,11 @@ def test_a_sweep_above_the_bound_is_refused(capsys, tmp_path, largest):
     status, _, err = run_cli(capsys, "sweep", str(cfg), "--dry-run")
     assert status == 2 and "above the stable gain" in err and "sim.dt to" in err, err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_simulate_above_the_bound_advises_only_what_it_can_set(capsys):
+    from conftest import run_cli
+
+    status, _, err = run_cli(capsys, "simulate", "--k", "300")
+    assert status == 2 and "above the stable gain" in err and err.strip().endswith("lower k")
+    assert "sim.dt to" not in err  # simulate has no flag for the period

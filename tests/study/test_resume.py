@@ -58,6 +58,9 @@ def test_resume_on_a_machine_with_other_devices_keeps_the_recorded_layout(refere
         env=cli_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
     )
     assert r.returncode == 0, r.stderr
+    for i in (1, 2, 7, 10):  # each chunk gone from before the last on disk is named
+        assert f"{rundir.chunk_path(out, i)}: missing; recomputing it" in r.stderr
+    assert "resuming: 10 of 14 chunks on disk, 4 to run" in r.stderr
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["layout"] == before  # not re-chunked for 2 devices (6 a chunk)
     assert manifest["resumed"][-1]["devices"] == ["cpu (cpu:0)", "cpu (cpu:1)"]

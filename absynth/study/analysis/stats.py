@@ -7,6 +7,8 @@ an "unchanged" claim is an equivalence test, two one-sided tests (TOST) with a
 margin fixed before the data: the 90 % interval lies inside it.
 """
 
+import contextlib
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -38,6 +40,17 @@ class Effect(NamedTuple):
         )
 
 
+@contextlib.contextmanager
+def _quiet():
+    """scipy's notices on degenerate samples (ties, zeros, nearly equal values: "exact
+    p-value not available", "precision loss"): the numbers come back all the same, and
+    a claim's text says what was tested, so they are not the user's to read."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", UserWarning)
+        yield
+
+
 def paired(a, b, confidence=CONFIDENCE) -> Effect:
     """The effect ``b - a`` of paired samples (non-finite pairs dropped)."""
     d = np.asarray(b, float) - np.asarray(a, float)
@@ -48,7 +61,8 @@ def paired(a, b, confidence=CONFIDENCE) -> Effect:
     mean = float(d.mean())
     se = float(d.std(ddof=1) / np.sqrt(n))
     half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * se)
-    p = 1.0 if np.allclose(d, 0.0) else float(stats.wilcoxon(d).pvalue)
+    with _quiet():
+        p = 1.0 if np.allclose(d, 0.0) else float(stats.wilcoxon(d).pvalue)
     return Effect(mean, mean - half, mean + half, p, n)
 
 
@@ -65,8 +79,9 @@ def welch(a, b, confidence=CONFIDENCE) -> Effect:
     n = int(min(a.size, b.size))
     if n < MIN_PAIRS:
         return Effect(float(np.mean(b) - np.mean(a)) if n else np.nan, np.nan, np.nan, np.nan, n)
-    ci = stats.ttest_ind(b, a, equal_var=False).confidence_interval(confidence)
-    p = float(stats.mannwhitneyu(b, a).pvalue)
+    with _quiet():
+        ci = stats.ttest_ind(b, a, equal_var=False).confidence_interval(confidence)
+        p = float(stats.mannwhitneyu(b, a).pvalue)
     return Effect(float(b.mean() - a.mean()), float(ci.low), float(ci.high), p, n)
 
 

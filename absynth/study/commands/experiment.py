@@ -158,7 +158,7 @@ def run_experiment(exp, run_dir: Path, stream=None, placement: str = "auto") -> 
     metrics.nc, traces.nc, identification.json, learning.nc and claims.md. One lane:
     ``placement`` "auto" runs it on the host's CPU (``jaxenv.protocol_devices``)."""
     devices = jaxenv.protocol_devices(1, placement)[:1]
-    with jax.default_device(devices[0]):
+    with jax.default_device(devices[0]), rundir.marks_unfinished():
         return _run_experiment(exp, Path(run_dir), stream, devices)
 
 

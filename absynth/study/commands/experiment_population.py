@@ -80,7 +80,7 @@ def run_experiment(
     _check_subjects(n_subjects, models)
     spec = experiment_spec.population_spec(exp, n_subjects, models=models)
     devices = jaxenv.protocol_devices(_lane_count(spec), placement)
-    with jax.default_device(devices[0]):
+    with jax.default_device(devices[0]), rundir.marks_unfinished():
         return _run_experiment(exp, n_subjects, Path(run_dir), stream, devices, spec, models)
 
 

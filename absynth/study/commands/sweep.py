@@ -243,6 +243,11 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
     identity = lambda i: {"chunk_index": i, "config_hash": plan.spec.config_hash()}  # noqa: E731
     done = _finished(run_dir, ranges, expected, writer, identity)
     todo = [i for i in range(len(ranges)) if i not in done]
+    if writer and done:  # a resume: what is on disk, and each chunk gone from before it
+        for i in (i for i in todo if i < max(done)):
+            print(f"{rundir.chunk_path(run_dir, i)}: missing; recomputing it", file=stream)
+        print(f"resuming: {len(done)} of {len(ranges)} chunks on disk, {len(todo)} to run",
+              file=stream)  # fmt: skip
     if todo:  # compile before the clock of the progress line starts
         flat, mask, refs, points = sweep_plan.chunk_rows(plan, *ranges[todo[0]])
         sc, axes = scenarios(flat, mask, refs, points)

@@ -344,9 +344,10 @@ def gains_and_couplings(spec) -> tuple:
     return [float(k) for k in ks], Cs
 
 
-def check_gains(subjects, gains, couplings, dt, where="controller.k"):
+def check_gains(subjects, gains, couplings, dt, where="controller.k", dt_key="sim.dt"):
     """Refuse a gain above the explicit field's stable bound (``reachability.stable_gain``)
-    for any coupling, at the lightest and the shortest of the subjects."""
+    for any coupling, at the lightest and the shortest of the subjects. ``dt_key``: the
+    key that sets the period, for the advice (None: the command has none)."""
     top = max(gains, default=0.0)
     if top <= 0.0 or not couplings:
         return
@@ -364,7 +365,8 @@ def check_gains(subjects, gains, couplings, dt, where="controller.k"):
             f"{where} = {top:g} N m s/rad: above the stable gain of the explicit field at "
             f"sim.dt = {dt * 1e3:g} ms, {bound:.0f} for C = {np.round(worst, 3).tolist()} "
             f"(k dt / m_eff <= {STABLE_K_DT_OVER_M:g}, m_eff the arm and exo's inertia along "
-            f"C); lower k, or sim.dt to {dt * bound / top * 1e3:.3g} ms or less"
+            f"C); lower k"
+            + (f", or {dt_key} to {dt * bound / top * 1e3:.3g} ms or less" if dt_key else "")
         )
 
 

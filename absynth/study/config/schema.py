@@ -47,7 +47,11 @@ class Param:
         if self.shape == "matrix":
             return "an l x 4 matrix of full row rank, 1 <= l < 4"
         lo = "(" if self.open_low else "["
-        bounds = f"{lo}{self.low:g}, {self.high:g}]"
+
+        def num(x):  # an integer's bound in full (2^32 - 1, not 4.29497e+09)
+            return f"{int(x)}" if self.shape == "int" and math.isfinite(x) else f"{x:g}"
+
+        bounds = f"{lo}{num(self.low)}, {num(self.high)}]"
         kind = {"int": "an integer", "matrix": "an l x 4 matrix of full row rank, 1 <= l < 4"}
         what = kind.get(self.shape, "a number" if self.shape == () else f"{self.shape[0]} numbers")
         return f"{what} in {bounds}" + ("" if self.unit == "-" else f" {self.unit}")
