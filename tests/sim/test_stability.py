@@ -77,3 +77,26 @@ def test_simulate_above_the_bound_advises_only_what_it_can_set(capsys):
     status, _, err = run_cli(capsys, "simulate", "--k", "300")
     assert status == 2 and "above the stable gain" in err and err.strip().endswith("lower k")
     assert "sim.dt to" not in err  # simulate has no flag for the period
+
+
+def test_no_key_skips_the_gain_check_and_every_start_posture_is_checked(capsys, tmp_path):
+    """Issue 54: check_reachability = false skipped the gain check (k = 300 ran, -20 W),
+    and a start_posture axis was checked on its first posture only (the second, with
+    the elbow 0.8 rad more open, takes 44 N m s/rad where the first takes 77)."""
+    from conftest import run_cli
+
+    q = np.asarray(subj.healthy().start_posture, float)
+    opened = (q + np.array([0.0, 0.0, 0.0, -0.8])).tolist()
+    cases = {
+        "skip": "k = 300.0\n[targets]\ncheck_reachability = false\n",
+        "posture": f"k = 60.0\n[subject]\nstart_posture = [{q.tolist()}, {opened}]\n",
+    }
+    for name, body in cases.items():
+        cfg = tmp_path / f"{name}.toml"
+        cfg.write_text(
+            f"[run]\nname = '{name}'\n[sim]\nduration = 0.5\n[controller]\n"
+            f"C = [[0, 0.75, 0, 1]]\n{body}"
+        )
+        status, _, err = run_cli(capsys, "sweep", str(cfg), "--dry-run")
+        assert status == 2 and "above the stable gain" in err, (name, err)
+    assert "(subject 1 of 2 distinct)" in err and ", 44 for C" in err, err

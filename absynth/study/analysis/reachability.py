@@ -93,11 +93,19 @@ def stable_gain(subject, C, dt: float) -> float:
     and C, at its start posture: ``STABLE_K_DT_OVER_M * m_eff / dt``, ``m_eff`` the
     smallest inertia along C's row space (1 / the largest eigenvalue of
     Q M^-1 Q^T, Q an orthonormal basis of the rows)."""
+    return stable_gains(subject, [C], dt)[0]
+
+
+def stable_gains(subject, couplings, dt: float) -> np.ndarray:
+    """``stable_gain`` of each C of ``couplings`` for one subject (its inertia once)."""
     arm = ArmKinematics(subject)
-    M = arm.coupled_inertia(np.asarray(subject.start_posture, float))
-    Q = np.linalg.qr(np.asarray(C, float).reshape(-1, 4).T)[0].T
-    m_eff = 1.0 / float(np.linalg.eigvalsh(Q @ np.linalg.solve(M, Q.T)).max())
-    return STABLE_K_DT_OVER_M * m_eff / dt
+    Minv = np.linalg.inv(arm.coupled_inertia(np.asarray(subject.start_posture, float)))
+    out = []
+    for C in couplings:
+        Q = np.linalg.qr(np.asarray(C, float).reshape(-1, 4).T)[0].T
+        m_eff = 1.0 / float(np.linalg.eigvalsh(Q @ Minv @ Q.T).max())
+        out.append(STABLE_K_DT_OVER_M * m_eff / dt)
+    return np.array(out)
 
 
 def null_direction(J):

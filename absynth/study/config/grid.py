@@ -27,7 +27,6 @@ from absynth.study.analysis import reachability
 from absynth.study.analysis.reachability import (
     STABLE_K_DT_OVER_M,
     START_POSTURE_MARGIN,
-    stable_gain,
     synergy_posedness,
 )
 from absynth.study.config import sweep_axes
@@ -298,11 +297,12 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
         ref_dims=tuple(i for i, a in enumerate(spec.axes) if not a.controller_only)
         + (n_axes, n_axes + 1),
     )
+    if check is None:  # no key skips the gain check (tests may inject a stub for both)
+        check_gains(plan.subjects(), *gains_and_couplings(spec), spec.sim["dt"])
     if not spec.check_reachability:
         return plan
-    if check is None:  # the real, host-side checks (tests may inject a stub for both)
+    if check is None:  # the real, host-side checks
         _check_synergies(plan)
-        check_gains(plan.subjects(), *gains_and_couplings(spec), spec.sim["dt"])
         check = reachability.check_targets
     keep = np.ones(len(targets), bool)
     reasons = [""] * len(targets)
@@ -346,24 +346,29 @@ def gains_and_couplings(spec) -> tuple:
 
 def check_gains(subjects, gains, couplings, dt, where="controller.k", dt_key="sim.dt"):
     """Refuse a gain above the explicit field's stable bound (``reachability.stable_gain``)
-    for any coupling, at the lightest and the shortest of the subjects. ``dt_key``: the
-    key that sets the period, for the advice (None: the command has none)."""
+    for any coupling and any of the subjects (every distinct body, pointer and start
+    posture: a population's every subject, a posture axis's every posture). ``dt_key``:
+    the key that sets the period, for the advice (None: the command has none)."""
     top = max(gains, default=0.0)
     if top <= 0.0 or not couplings:
         return
-    subjects = list(subjects)
-    probes = {0, int(np.argmin([float(s.mass) for s in subjects]))}
-    probes.add(int(np.argmin([float(s.height) for s in subjects])))
-    bound, worst = np.inf, None
-    for i in sorted(probes):
-        for C in couplings:
-            b = stable_gain(subjects[i], C, dt)
-            if b < bound:
-                bound, worst = b, C
+    bodies = {}  # what the inertia along C depends on -> a subject with it
+    for s in subjects:
+        key = tuple(
+            np.round(np.atleast_1d(np.asarray(getattr(s, f), float)), 9).tolist()
+            for f in ("height", "mass", "female", "pointer_length", "start_posture")
+        )
+        bodies.setdefault(str(key), s)  # fmt: skip
+    bound, worst, who = np.inf, None, None
+    for n, s in enumerate(bodies.values()):
+        b = reachability.stable_gains(s, couplings, dt)
+        if b.min() < bound:
+            bound, worst, who = float(b.min()), couplings[int(b.argmin())], n
     if top > bound:
+        whose = f" (subject {who} of {len(bodies)} distinct)" if len(bodies) > 1 else ""
         raise ConfigError(
             f"{where} = {top:g} N m s/rad: above the stable gain of the explicit field at "
-            f"sim.dt = {dt * 1e3:g} ms, {bound:.0f} for C = {np.round(worst, 3).tolist()} "
+            f"sim.dt = {dt * 1e3:g} ms, {bound:.0f} for C = {np.round(worst, 3).tolist()}{whose} "
             f"(k dt / m_eff <= {STABLE_K_DT_OVER_M:g}, m_eff the arm and exo's inertia along "
             f"C); lower k"
             + (f", or {dt_key} to {dt * bound / top * 1e3:.3g} ms or less" if dt_key else "")
