@@ -214,7 +214,10 @@ def cmd_sweep(args) -> int:
         jaxenv.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     jaxenv.enable_compilation_cache(args.cache)
     try:
-        sweep.run(spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run, force=args.force)
+        sweep.run(
+            spec, run_dir, resume=bool(args.resume), dry_run=args.dry_run, force=args.force,
+            allow_code_change=args.allow_code_change,
+        )  # fmt: skip
     except (ConfigError, FileExistsError, FileNotFoundError, rundir.RunLocked) as e:
         raise UsageError(str(e)) from None
     return 0

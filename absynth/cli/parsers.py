@@ -123,6 +123,12 @@ def sweep(sub):
         metavar="DIR",
         help="finish an interrupted run: only its missing chunks are simulated",
     )
+    sw.add_argument(
+        "--allow-code-change",
+        action="store_true",
+        help="with --resume: take up a run that other absynth code started (its chunks and "
+        "the new ones then come from two models; the manifest records both fingerprints)",
+    )
     dist = sw.add_argument_group(
         "several hosts (jax.distributed)",
         "Run the same command on every host, each with its --process-id; the batch axis is "

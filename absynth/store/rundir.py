@@ -20,6 +20,8 @@ that fails is recomputed, never merged.
 
 import contextlib
 import fcntl
+import functools
+import hashlib
 import io
 import json
 import os
@@ -86,7 +88,9 @@ def load_npz(path: Path) -> dict:
         return {k: z[k] for k in z.files}
 
 
-IDENTITY = ("chunk_index", "config_hash")  # what each chunk file records of whose it is
+# What each chunk file records of whose it is: its place, the run's config, and the code
+# that wrote it (``code_fingerprint``).
+IDENTITY = ("chunk_index", "config_hash", "code")
 
 
 def load_chunk(path: Path, expected: dict, identity=None, stream=None) -> dict | None:
@@ -96,8 +100,9 @@ def load_chunk(path: Path, expected: dict, identity=None, stream=None) -> dict |
     Args:
       path: the chunk file.
       expected: ``{name: rows}``: the arrays it must hold and the leading length of each.
-      identity: ``{"chunk_index", "config_hash"}`` the file must record (a chunk swapped
-        by hand, or copied from another run of the same layout, is not used).
+      identity: what the file must record of ``IDENTITY`` (a chunk swapped by hand, copied
+        from another run of the same layout or written by other code is not used); a
+        tuple value: any of them.
       stream: where to say why a file is not used (default: stderr).
     """
     if not path.is_file():
@@ -110,15 +115,26 @@ def load_chunk(path: Path, expected: dict, identity=None, stream=None) -> dict |
         recorded = {k: arrays.pop(k).item() for k in IDENTITY if k in arrays}
         missing = set(expected) - set(arrays)
         short = [k for k, n in expected.items() if k in arrays and len(arrays[k]) != n]
-        foreign = identity is not None and recorded != dict(identity)
+        foreign = identity is not None and not all(
+            (recorded.get(k) in v) if isinstance(v, tuple) else recorded.get(k) == v
+            for k, v in identity.items()
+        )
         if not missing and not short and not foreign:
             return arrays
         if foreign:
-            why = (
-                f"records chunk {recorded.get('chunk_index', '?')} of the run with config hash "
-                f"{recorded.get('config_hash', '?')}, not chunk {identity['chunk_index']} of "
-                f"this one ({identity['config_hash']})"
-            )
+            names = {"chunk_index": "chunk", "config_hash": "config hash", "code": "code"}
+            off = [
+                k for k, v in identity.items()
+                if not ((recorded.get(k) in v) if isinstance(v, tuple) else recorded.get(k) == v)
+            ]  # fmt: skip
+            theirs = ", ".join(f"{names.get(k, k)} {recorded.get(k, '(none)')}" for k in off)
+            ours = ", ".join(
+                f"{names.get(k, k)} "
+                + (" or ".join(map(str, identity[k])) if isinstance(identity[k], tuple)
+                   else str(identity[k]))
+                for k in off
+            )  # fmt: skip
+            why = f"records {theirs}, not this run's {ours}"
         else:
             why = f"missing {sorted(missing)}" if missing else f"{short[0]} has the wrong length"
     print(f"{path}: {why}; recomputing it", file=stream or sys.stderr)
@@ -198,6 +214,26 @@ def git_commit() -> dict:
     return {"commit": commit or None, "dirty": dirty if commit else None}
 
 
+@functools.cache
+def code_fingerprint() -> str:
+    """What code a result comes from: the package version and a hash of absynth's own
+    sources and shipped models (every default lives in them), ``"0.1.0+3f2a7b..."``.
+    Two runs of one config by different code are two models: chunks, practice states
+    and resumes check it."""
+    from importlib import resources
+
+    package = Path(absynth.__file__).resolve().parent
+    try:
+        models = Path(str(resources.files("absynth.models")))
+    except ModuleNotFoundError:  # a source checkout on the path, not installed
+        models = absynth.CHECKOUT / "models"
+    digest = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")) + sorted(models.glob("*.xml")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return f"{absynth.__version__}+{digest.hexdigest()[:16]}"
+
+
 def new_manifest(kind: str, name: str, seed: int, config_hash: str, devices=None) -> dict:
     """A run's manifest as it starts: what ran, from which config, on which devices."""
     import jax
@@ -211,6 +247,7 @@ def new_manifest(kind: str, name: str, seed: int, config_hash: str, devices=None
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "versions": versions(),
         "git": git_commit(),
+        "code": code_fingerprint(),
         "devices": device_names(devices),
         "seed": seed,
         "config_hash": config_hash,

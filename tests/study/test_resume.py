@@ -132,6 +132,44 @@ def test_chunks_swapped_or_from_another_run_are_recomputed(reference_run, tmp_pa
     rundir.atomic_write_npz(rundir.chunk_path(out, 5), other)
     sweep.run(sweep_file.loads(TINY_SWEEP), out, resume=True)
     err = capsys.readouterr().err
-    assert f"{a}: records chunk 4" in err and f"{b}: records chunk 3" in err, err
-    assert "of the run with config hash another run" in err
+    assert f"{a}: records chunk 4, not this run's chunk 3" in err, err
+    assert f"{b}: records chunk 3, not this run's chunk 4" in err, err
+    assert "records config hash another run, not this run's config hash" in err
     assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+
+
+def test_a_resume_by_other_code_is_refused_unless_allowed_and_then_recorded(
+    reference_run, tmp_path, capsys, monkeypatch
+):
+    """Issue 54 item 4: a resume after a code change mixed two models silently. Every
+    chunk and the practice state record the code's fingerprint; a resume by other code
+    is refused, or with allow_code_change recorded, and a chunk or practice state
+    written by other code is recomputed, named."""
+    from absynth.study.config.schema import ConfigError
+
+    out = _unfinished_copy(reference_run, tmp_path, drop_chunks=(6,))
+    ours = rundir.code_fingerprint()
+    monkeypatch.setattr(rundir, "code_fingerprint", lambda: "0.1.0+changed")
+    with pytest.raises(ConfigError, match=r"started by other code \(0\.1\.0\+[0-9a-f]+\) than"):
+        sweep.run(sweep_file.loads(TINY_SWEEP), out, resume=True)
+    assert not (out / "metrics.nc").exists()
+    monkeypatch.undo()
+    # A chunk, and the practice state, written by other code: recomputed, named.
+    for path in (rundir.chunk_path(out, 2), out / "familiarised.npz"):
+        arrays = rundir.load_npz(path)
+        arrays["code"] = np.array("0.1.0+elsewhere")
+        rundir.atomic_write_npz(path, arrays)
+    sweep.run(sweep_file.loads(TINY_SWEEP), out, resume=True)
+    err = capsys.readouterr().err
+    for path in (rundir.chunk_path(out, 2), out / "familiarised.npz"):
+        assert f"{path}: records code 0.1.0+elsewhere, not this run's code {ours}" in err, err
+    assert _open(out / "metrics.nc").identical(_open(reference_run / "metrics.nc"))
+    # Allowed: resumed, the old code's chunks kept, both fingerprints in the manifest.
+    again = _unfinished_copy(reference_run, tmp_path / "again", drop_chunks=(6,))
+    monkeypatch.setattr(rundir, "code_fingerprint", lambda: "0.1.0+changed")
+    sweep.run(sweep_file.loads(TINY_SWEEP), again, resume=True, allow_code_change=True)
+    manifest = json.loads((again / "manifest.json").read_text())
+    assert manifest["code_changes"][-1]["from"] == ours
+    assert manifest["code_changes"][-1]["to"] == "0.1.0+changed"
+    assert "records code" not in capsys.readouterr().err  # the old chunks were taken
+    assert rundir.load_npz(rundir.chunk_path(again, 6))["code"] == "0.1.0+changed"

@@ -46,9 +46,11 @@ TRACE_KEYS = tuple(f"trace_{f}" for f in Trace._fields) + ("trace_hand", "trace_
 
 
 def run(
-    spec, run_dir: Path, *, resume=False, dry_run=False, stream=None, check=None, force=False
-) -> Path:
-    """Run (or resume) a sweep into ``run_dir``; returns the path of metrics.nc."""
+    spec, run_dir: Path, *, resume=False, dry_run=False, stream=None, check=None, force=False,
+    allow_code_change=False,
+) -> Path:  # fmt: skip
+    """Run (or resume) a sweep into ``run_dir``; returns the path of metrics.nc.
+    ``allow_code_change``: resume a run that other code started (both are recorded)."""
     stream = sys.stderr if stream is None else stream  # the one at call time
     writer = jax.process_index() == 0
     run_dir = Path(run_dir)
@@ -58,10 +60,15 @@ def run(
             rundir.check_run_dir(run_dir, resume)
             if resume:
                 held.enter_context(rundir.lock(run_dir))
-        return _run(spec, run_dir, resume, dry_run, stream, check, writer, held, force)
+        return _run(
+            spec, run_dir, resume, dry_run, stream, check, writer, held, force, allow_code_change
+        )
 
 
-def _run(spec, run_dir, resume, dry_run, stream, check, writer, held, force=False):
+def _run(
+    spec, run_dir, resume, dry_run, stream, check, writer, held, force=False,
+    allow_code_change=False,
+):  # fmt: skip
     plant = plant_lib.build_plant(dt=spec.sim["dt"])
     cfg = sim_config(spec)
     devices = jax.devices()
@@ -72,11 +79,16 @@ def _run(spec, run_dir, resume, dry_run, stream, check, writer, held, force=Fals
         print(sweep_plan.cache_line(plan, plant, cfg, devices, layout))
         return None
     sweep_plan.check_memory(plan, plant, layout, force)
-    manifest, layout = _start(spec, plan, run_dir, resume, writer, devices, layout, held)
+    manifest, layout = _start(
+        spec, plan, run_dir, resume, writer, devices, layout, held, allow_code_change
+    )
+    codes = (rundir.code_fingerprint(),) + tuple(
+        c["from"] for c in manifest.get("code_changes", [])
+    )  # the code whose chunks this run takes: its own, and what a change allowed
     engine = batch.Engine(plant, cfg, devices, log=stream, meanwhile=datasets.import_writers)
     t_start = time.perf_counter()
     try:
-        parts, ref_diverged, traced = _pass(engine, plan, layout, run_dir, writer, stream)
+        parts, ref_diverged, traced = _pass(engine, plan, layout, run_dir, writer, stream, codes)
         if writer:
             ds = sweep_dataset.merge(plan, parts, ref_diverged)
             rundir.atomic_write_bytes(run_dir / "metrics.nc", datasets.to_netcdf(ds))
@@ -113,7 +125,7 @@ def _run(spec, run_dir, resume, dry_run, stream, check, writer, held, force=Fals
     return run_dir / "metrics.nc"
 
 
-def _start(spec, plan, run_dir, resume, writer, devices, layout, held):
+def _start(spec, plan, run_dir, resume, writer, devices, layout, held, allow_code_change=False):
     """Start the run directory (process 0) and its manifest, or take up the resumed
     run's (with its own chunk layout): ``(manifest, layout)``."""
     config_hash = spec.config_hash()
@@ -149,6 +161,18 @@ def _start(spec, plan, run_dir, resume, writer, devices, layout, held):
             f"{run_dir}: its config (hash {manifest['config_hash']}) differs from this one "
             f"({config_hash}); a run is resumed only with its own config"
         )
+    code = rundir.code_fingerprint()
+    if writer and manifest.get("code") != code:
+        theirs = manifest.get("code", "code that recorded no fingerprint")
+        if not allow_code_change:
+            raise ConfigError(
+                f"{run_dir}: started by other code ({theirs}) than this ({code}); a resume "
+                "would mix two models: run the sweep again, or resume with "
+                "--allow-code-change (the manifest then records both)"
+            )
+        manifest.setdefault("code_changes", []).append(
+            {"from": manifest.get("code"), "to": code, "git": rundir.git_commit()}
+        )
     if writer:
         layout = manifest.get("layout", layout)
         if "per_device" not in layout:
@@ -160,7 +184,12 @@ def _start(spec, plan, run_dir, resume, writer, devices, layout, held):
         layout = multihost_utils.broadcast_one_to_all(json.dumps(layout))
     manifest["status"] = "running"
     manifest.setdefault("resumed", []).append(
-        {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "devices": rundir.device_names(devices)}
+        {
+            "at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "devices": rundir.device_names(devices),
+            "git": rundir.git_commit(),
+            "code": code,
+        }
     )
     manifest.update(fields | {"layout": layout})
     if writer:
@@ -187,7 +216,7 @@ def _finished(run_dir, ranges, expected, writer, identity):
     return done
 
 
-def _pass(engine, plan, layout, run_dir, writer, stream):
+def _pass(engine, plan, layout, run_dir, writer, stream, codes):
     """Run every chunk not on disk; ``(metrics per chunk, reference diverged, traces)``.
 
     Process 0 gets the data (the others Nones): the references' hand paths stay
@@ -216,7 +245,7 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
 
     familiar = None
     if trials is None and plan.spec.run["familiarisation"]:
-        familiar = _familiarise(engine, plan, program, size, run_dir, writer)
+        familiar = _familiarise(engine, plan, program, size, run_dir, writer, codes)
 
     def scenarios(flat, mask, refs, points):
         if familiar is None:  # naive (a protocol's practice trials familiarise its lanes)
@@ -240,11 +269,13 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
             return engine.run(program, sc, axes, size=size, reference=against)
         return trials.run(engine, program, sc, axes, mask, size, reference=against)
 
-    identity = lambda i: {"chunk_index": i, "config_hash": plan.spec.config_hash()}  # noqa: E731
-    done = _finished(run_dir, ranges, expected, writer, identity)
+    def written(i):  # what each chunk records of whose it is
+        return {"chunk_index": i, "config_hash": plan.spec.config_hash(), "code": codes[0]}
+
+    done = _finished(run_dir, ranges, expected, writer, lambda i: written(i) | {"code": codes})
     todo = [i for i in range(len(ranges)) if i not in done]
     if writer and done:  # a resume: what is on disk, and each chunk gone from before it
-        for i in (i for i in todo if i < max(done)):
+        for i in (i for i in todo if i < max(done) and not rundir.chunk_path(run_dir, i).exists()):
             print(f"{rundir.chunk_path(run_dir, i)}: missing; recomputing it", file=stream)
         print(f"resuming: {len(done)} of {len(ranges)} chunks on disk, {len(todo)} to run",
               file=stream)  # fmt: skip
@@ -269,7 +300,7 @@ def _pass(engine, plan, layout, run_dir, writer, stream):
             part = None
             if writer:
                 part = _chunk_file(out, mask, points, selected)
-                rundir.atomic_write_npz(rundir.chunk_path(run_dir, i), part | identity(i))
+                rundir.atomic_write_npz(rundir.chunk_path(run_dir, i), part | written(i))
         else:
             part = done[i]
             if part is not None:  # None: another process's copy
@@ -314,7 +345,7 @@ def _chunk_file(out, mask, points, selected):
     return part
 
 
-def _familiarise(engine, plan, program, size, run_dir, writer):
+def _familiarise(engine, plan, program, size, run_dir, writer, codes):
     """Every reference's subject after ``run.familiarisation`` practice trials
     (``Engine.familiarise``), host arrays.
 
@@ -330,7 +361,8 @@ def _familiarise(engine, plan, program, size, run_dir, writer):
     }
     shapes["synergy_shift"] = (n, 4)
     if jax.process_count() == 1:  # (several processes run it again, all together)
-        kept = rundir.load_chunk(path, {k: v[0] for k, v in shapes.items()})
+        whose = {"config_hash": plan.spec.config_hash(), "code": codes}
+        kept = rundir.load_chunk(path, {k: v[0] for k, v in shapes.items()}, whose)
         if kept is not None and all(kept[k].shape == v for k, v in shapes.items()):
             return learning.LearnerState(**{k: kept[k] for k in shapes})
     fits = []
@@ -342,7 +374,8 @@ def _familiarise(engine, plan, program, size, run_dir, writer):
     subjects = trees.per_row(*_subjects(plan, engine.plant), n)
     state = batch.familiarised(np.concatenate(fits), subjects, plan.spec.run["familiarisation"])
     if writer:
-        rundir.atomic_write_npz(path, state._asdict())
+        whose = {"config_hash": plan.spec.config_hash(), "code": codes[0]}
+        rundir.atomic_write_npz(path, state._asdict() | whose)
     return state
 
 
