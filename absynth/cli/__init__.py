@@ -95,7 +95,7 @@ def _main(argv) -> int:
     except UsageError as e:
         parser.exit(2, f"absynth {args.command}: error: {e}\n")
     except OSError as e:  # a path the command could not read or write: no traceback
-        if e.filename is None:
+        if e.filename is None and e.errno not in commands.OS_ERRORS:
             raise
         parser.exit(2, f"absynth {args.command}: error: {commands.os_error_line(e)}\n")
     except KeyboardInterrupt:

@@ -4,6 +4,7 @@ Bad values raise ``UsageError`` naming the flag and what is allowed; ``main``
 turns it into one line and exit status 2.
 """
 
+import errno
 import json
 import sys
 import time
@@ -71,21 +72,23 @@ def _run_dir(out, name, resumable=False):
     return run_dir
 
 
+OS_ERRORS = {
+    errno.EACCES: "permission denied: choose a path you can write (or read)",
+    errno.EPERM: "operation not permitted: choose another path",
+    errno.ENOTDIR: "a part of this path is a file, not a directory",
+    errno.EISDIR: "a directory, where a file is needed",
+    errno.ENOSPC: "no space left on the device: free some, or write elsewhere",
+    errno.EDQUOT: "over the disk quota: free some, or write elsewhere",
+    errno.EROFS: "a read-only file system: write elsewhere",
+    errno.ENOENT: "no such file or directory",
+    errno.ELOOP: "a loop of symbolic links",
+}
+
+
 def os_error_line(e: OSError) -> str:
     """An OS error on one of the CLI's paths in one line: the path, what, what to do."""
-    import errno
-
-    path = e.filename if e.filename is not None else "?"
-    what = {
-        errno.EACCES: "permission denied: choose a path you can write (or read)",
-        errno.EPERM: "operation not permitted: choose another path",
-        errno.ENOTDIR: "a part of this path is a file, not a directory",
-        errno.EISDIR: "a directory, where a file is needed",
-        errno.ENOSPC: "no space left on the device: free some, or write elsewhere",
-        errno.EROFS: "a read-only file system: write elsewhere",
-        errno.ENOENT: "no such file or directory",
-    }.get(e.errno, e.strerror or str(e))
-    return f"{path}: {what}"
+    what = OS_ERRORS.get(e.errno, e.strerror or str(e))
+    return f"{e.filename}: {what}" if e.filename is not None else what
 
 
 def interrupted_line() -> str:

@@ -26,6 +26,7 @@ from absynth.report import (
     tune_figures,
 )
 from absynth.sim.metrics import METRICS
+from absynth.store import rundir
 
 KEY_METRICS = (
     "hand_path_dev_rms",
@@ -54,12 +55,16 @@ class Report:
         import matplotlib.pyplot as plt
 
         png = f"{name}.png"
-        fig.savefig(self.out / png)
-        svg = None
-        if kind in VECTOR:
-            svg = f"{name}.svg"
-            fig.savefig(self.out / svg)
-        plt.close(fig)
+        svg = f"{name}.svg" if kind in VECTOR else None
+        try:
+            for file in (png, svg):
+                if file:
+                    target = self.out / file
+                    fig.savefig(target)
+        except OSError as e:  # a full disk, say: name the figure's file
+            raise OSError(e.errno, e.strerror, str(target)) from None
+        finally:
+            plt.close(fig)
         self.items.append((section, png, caption, svg))
 
 
@@ -166,7 +171,7 @@ def write(run_dir, render=True) -> Path:
         )
     extra = _read_text(rep.run_dir / "claims.md")
     index = rep.out / "index.html"
-    index.write_text(markup.page_html(rep, manifest, table, extra))
+    rundir.atomic_write_text(index, markup.page_html(rep, manifest, table, extra))
     return index
 
 

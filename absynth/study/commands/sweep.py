@@ -98,7 +98,8 @@ def _run(
         manifest["status"] = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
         manifest["error"] = repr(e)[:500]
         if writer:
-            rundir.write_manifest(run_dir, manifest)
+            with contextlib.suppress(OSError):  # a full disk: the error above says it
+                rundir.write_manifest(run_dir, manifest)
         raise
     wall = time.perf_counter() - t_start
     compile_total = sum(engine.compile_s.values())
