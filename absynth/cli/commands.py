@@ -273,7 +273,10 @@ def cmd_sensitivity(args) -> int:
     if not args.no_report:
         from absynth.report import page
 
-        print(f"report: {page.write(run_dir)}", file=sys.stderr)
+        try:
+            print(f"report: {page.write(run_dir)}", file=sys.stderr)
+        except FileNotFoundError as e:
+            raise UsageError(str(e)) from None
     return 0
 
 
@@ -372,7 +375,10 @@ def cmd_paper(args) -> int:
     if not args.no_report:
         from absynth.report import page
 
-        print(f"report: {page.write(run_dir)}", file=sys.stderr)
+        try:
+            print(f"report: {page.write(run_dir)}", file=sys.stderr)
+        except FileNotFoundError as e:
+            raise UsageError(str(e)) from None
     return 0
 
 
@@ -404,7 +410,10 @@ def cmd_experiment(args) -> int:
     if not args.no_report:
         from absynth.report import page
 
-        print(f"report: {page.write(run_dir)}", file=sys.stderr)
+        try:
+            print(f"report: {page.write(run_dir)}", file=sys.stderr)
+        except FileNotFoundError as e:
+            raise UsageError(str(e)) from None
     return 0
 
 

@@ -92,10 +92,16 @@ def write(run_dir, render=True) -> Path:
         raise FileNotFoundError(
             f"{run_dir}: nothing to report{why}; a run directory holds one of {', '.join(INPUTS)}"
         )
+    manifest = _read_json(run_dir / "manifest.json") or {}
+    changed = rundir.verify(run_dir, manifest)
+    if changed:
+        raise FileNotFoundError(
+            f"{changed[0]}; nothing was written; rerun the command that wrote it"
+        )
+    ident = _read_json(run_dir / "identification.json") or {}
     datasets = [n for n in INPUTS if n.endswith(".nc")] + ["learning.nc"]
     opened = {name: _checked_open(run_dir, name) for name in datasets}
     rep = Report(run_dir)
-    manifest = _read_json(rep.run_dir / "manifest.json") or {}
     table = {}
     if opened.get("metrics.nc") is not None:
         ds = opened["metrics.nc"]
@@ -109,7 +115,6 @@ def write(run_dir, render=True) -> Path:
             else {}
         )
         _trace_figures(rep, tr, couplings)
-    ident = _read_json(rep.run_dir / "identification.json") or {}
     if ident.get("ucm_by_mode"):
         rep.add(
             "seed figures",
@@ -202,7 +207,16 @@ def _open(path):
 
 
 def _read_json(path):
-    return json.loads(path.read_text()) if path.exists() else None
+    """A run's JSON file, None if absent; unreadable, a ``FileNotFoundError`` naming it
+    (so the report writes nothing)."""
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise FileNotFoundError(
+            f"{path}: not valid JSON; nothing was written; rerun the command that wrote it"
+        ) from None
 
 
 def _read_text(path):

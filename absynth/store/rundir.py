@@ -327,16 +327,59 @@ def marks_unfinished():
         raise
 
 
+# The results a report draws: the manifest records each one's sha256 as it stands when
+# the manifest is written, and ``verify`` checks them before they are read again.
+CHECKSUMMED = (
+    "metrics.nc", "traces.nc", "learning.nc", "identification.json", "models.nc",
+    "sensitivity.nc", "sobol.nc", "morris.nc",
+)  # fmt: skip
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def write_manifest(run_dir: Path, manifest: dict):
-    atomic_write_json(Path(run_dir) / "manifest.json", manifest)
+    run_dir = Path(run_dir)
+    sums = {n: sha256_of(run_dir / n) for n in CHECKSUMMED if (run_dir / n).is_file()}
+    if sums:
+        manifest["checksums"] = sums
+    atomic_write_json(run_dir / "manifest.json", manifest)
+
+
+def verify(run_dir: Path, manifest: dict) -> list:
+    """The results that differ from what the run wrote (their sha256 against the
+    manifest's): one line each, naming the file; [] where all agree or none is
+    recorded."""
+    bad = []
+    for name, digest in (manifest.get("checksums") or {}).items():
+        path = Path(run_dir) / name
+        if path.is_file() and sha256_of(path) != digest:
+            bad.append(f"{path}: changed since the run wrote it (its sha256 is not the "
+                       "manifest's)")  # fmt: skip
+    return bad
+
+
+def read_manifest(run_dir: Path) -> dict:
+    """A run's manifest; a missing or unreadable one is a ``ValueError`` naming it."""
+    path = Path(run_dir) / "manifest.json"
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: missing; not a run directory absynth wrote") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e.msg if hasattr(e, 'msg') else e})") from None
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{path}: not a manifest (a JSON object)")
+    return manifest
 
 
 def device_names(devices) -> list:
     return [f"{d.device_kind} ({d.platform}:{d.id})" for d in devices]
-
-
-def read_manifest(run_dir: Path) -> dict:
-    return json.loads((run_dir / "manifest.json").read_text())
 
 
 def check_run_dir(run_dir: Path, resume: bool, resumable: bool = True):

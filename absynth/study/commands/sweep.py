@@ -156,7 +156,10 @@ def _start(spec, plan, run_dir, resume, writer, devices, layout, held, allow_cod
         return manifest, layout
     if writer:
         rundir.prepare_run_dir(run_dir, resume=True)
-    manifest = rundir.read_manifest(run_dir) if writer else {"config_hash": config_hash}
+    try:
+        manifest = rundir.read_manifest(run_dir) if writer else {"config_hash": config_hash}
+    except ValueError as e:
+        raise ConfigError(f"{e}; the run cannot be resumed: run the sweep again") from None
     if manifest["config_hash"] != config_hash:
         raise ConfigError(
             f"{run_dir}: its config (hash {manifest['config_hash']}) differs from this one "
