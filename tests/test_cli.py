@@ -237,3 +237,33 @@ def test_sensitivity_refuses_unknown_parameters_before_writing(capsys, fixed):
 def test_simulate_refuses_a_gain_the_field_cannot_take(capsys):
     line = refused(capsys, "simulate", "--k", "500", "--C", "0,1,0,3")
     assert "--k = 500 N m s/rad: above the stable gain" in line, line
+
+
+def test_an_experiment_files_own_population_runs_as_one(tmp_path, capsys, monkeypatch):
+    """Issue 54: a population in an experiment file without --subjects was refused naming
+    subject.sex; it runs the file's own population."""
+    from absynth.study.commands import experiment_population
+
+    seen = {}
+
+    def fake(exp, n_subjects, run_dir, stream=None, placement="auto", models=None):
+        seen.update(n=n_subjects, models=models)
+        return run_dir
+
+    monkeypatch.setattr(experiment_population, "run_experiment", fake)
+    path = tmp_path / "pop.toml"
+    path.write_text(
+        '[experiment]\nname = "pop"\n[run]\nrepetitions = 2\n'
+        "[subject]\npopulation = { n = 5, seed = 1 }\n"
+        "[targets]\npoints = [[0.10, 0.30, -0.20]]\n"
+        '[[blocks]]\nname = "baseline"\nk = 0.0\nC = "identified"\nidentify = true\n'
+    )
+    status, _, err = run_cli(capsys, "experiment", str(path), "--no-report", "--out",
+                             str(tmp_path / "o"))  # fmt: skip
+    assert status == 0, err
+    assert seen == {"n": 5, "models": None}
+
+
+def test_sweep_resume_of_another_commands_run_says_what_it_is(paper_run, capsys):
+    line = refused(capsys, "sweep", "--resume", str(paper_run))
+    assert "an experiment run, not a sweep's; only a sweep resumes" in line, line

@@ -185,6 +185,17 @@ def cmd_sweep(args) -> int:
         stored = run_dir / "config.toml"
         if not stored.is_file():
             raise UsageError(f"--resume {run_dir}: not a run directory (no config.toml)")
+        from absynth.store import rundir
+
+        try:
+            kind = rundir.read_manifest(run_dir).get("kind")
+        except ValueError as e:
+            raise UsageError(f"--resume {run_dir}: {e}") from None
+        if kind not in (None, "sweep"):
+            raise UsageError(
+                f"--resume {run_dir}: an {kind} run, not a sweep's; only a sweep resumes "
+                f"(run the {kind} again with another --out)"
+            )
         if args.set:
             raise UsageError(
                 "--set cannot be used with --resume: a run resumes with its own config"
@@ -390,6 +401,9 @@ def cmd_experiment(args) -> int:
         exp = experiment_file.load(args.file, args.set)
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    population = exp.raw.get("subject", {}).get("population")
+    if args.subjects is None and isinstance(population, dict) and "n" in population:
+        args.subjects = int(population["n"])  # the file's own population
     models, n_lanes = _models(args)
     many = args.subjects is not None or models is not None
     run_dir = _run_dir(args.out, _run_name(exp.name, args))

@@ -100,3 +100,28 @@ def test_no_key_skips_the_gain_check_and_every_start_posture_is_checked(capsys, 
         status, _, err = run_cli(capsys, "sweep", str(cfg), "--dry-run")
         assert status == 2 and "above the stable gain" in err, (name, err)
     assert "(subject 1 of 2 distinct)" in err and ", 44 for C" in err, err
+
+
+def test_an_experiments_gain_refusal_names_the_block_whose_own_c_it_exceeds(tmp_path):
+    """A block at k = 200 on C = [1 0 0 0] (its bound ~287) beside one at k = 70 on the
+    natural C (~77) is fine; k = 80 on the natural C is refused naming that block, not
+    the block of the larger gain with another block's C."""
+    from absynth.study.commands import experiment
+    from absynth.study.config import experiment_file, experiment_spec, grid
+    from absynth.study.config.schema import ConfigError
+
+    def load(k_natural):
+        path = tmp_path / f"g{k_natural}.toml"
+        path.write_text(
+            '[experiment]\nname = "g"\n[run]\nrepetitions = 2\n'
+            "[targets]\npoints = [[0.10, 0.30, -0.20]]\n"
+            '[[blocks]]\nname = "baseline"\nk = 0.0\nC = "identified"\nidentify = true\n'
+            '[[blocks]]\nname = "wide"\nk = 200.0\nC = [[1.0, 0.0, 0.0, 0.0]]\n'
+            f'[[blocks]]\nname = "natural"\nk = {k_natural}\nC = [[0.0, 0.75, 0.0, 1.0]]\n'
+        )
+        exp = experiment_file.load(path)
+        return exp, grid.make_plan(experiment_spec.protocol_spec(exp), check=lambda s, t: [""])
+
+    experiment.check_block_gains(*load(70.0), DT)
+    with pytest.raises(ConfigError, match=r"^blocks\.natural\.k = 80 N m s/rad: above"):
+        experiment.check_block_gains(*load(80.0), DT)

@@ -10,6 +10,9 @@ SYNERGY_MARGIN`` for the unit null direction ``n``: below it no null-space motio
 can hold the synergy, and the subject's strategy breaks down).
 """
 
+import functools
+from typing import NamedTuple
+
 import mujoco
 import numpy as np
 
@@ -79,6 +82,15 @@ class ArmKinematics:
         return M[np.ix_(self.dadr, self.dadr)] + M[np.ix_(self.exo_dadr, self.exo_dadr)]
 
 
+class _Body(NamedTuple):
+    """What ``ArmKinematics`` reads of a subject."""
+
+    height: float
+    mass: float
+    female: float
+    pointer_length: float
+
+
 # The explicit field -k P qdot, applied once per control period dt on inertia m along
 # C, multiplies the constrained velocity by (1 - k dt / m) each step: stable below
 # k dt / m = 2, and at k dt / m = 1 it already removes it in one step. The accepted
@@ -96,10 +108,20 @@ def stable_gain(subject, C, dt: float) -> float:
     return stable_gains(subject, [C], dt)[0]
 
 
+@functools.lru_cache(maxsize=4096)
+def _inverse_inertia(height, mass, female, pointer_length, start_posture) -> np.ndarray:
+    arm = ArmKinematics(_Body(height, mass, female, pointer_length))
+    return np.linalg.inv(arm.coupled_inertia(np.asarray(start_posture, float)))
+
+
 def stable_gains(subject, couplings, dt: float) -> np.ndarray:
-    """``stable_gain`` of each C of ``couplings`` for one subject (its inertia once)."""
-    arm = ArmKinematics(subject)
-    Minv = np.linalg.inv(arm.coupled_inertia(np.asarray(subject.start_posture, float)))
+    """``stable_gain`` of each C of ``couplings`` for one subject (its inertia once per
+    body and posture, kept for the next call)."""
+    Minv = _inverse_inertia(
+        float(subject.height), float(subject.mass), float(subject.female),
+        float(subject.pointer_length),
+        tuple(float(x) for x in np.asarray(subject.start_posture, float)),
+    )  # fmt: skip
     out = []
     for C in couplings:
         Q = np.linalg.qr(np.asarray(C, float).reshape(-1, 4).T)[0].T
@@ -338,6 +360,8 @@ def neighbour_C(own, toward, degrees: float = NEIGHBOUR_DEG) -> np.ndarray:
     c = c / np.linalg.norm(c)
     c = c if c @ u >= 0 else -c
     w = c - (c @ u) * u
+    if np.linalg.norm(w) < 1e-9:  # toward itself: no plane to turn in, the row itself
+        return (u / u[np.argmax(np.abs(u))])[None]
     w = w / np.linalg.norm(w)
     a = np.radians(degrees)
     row = np.cos(a) * u + np.sin(a) * w

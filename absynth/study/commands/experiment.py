@@ -15,6 +15,7 @@ is tested (``absynth.study.analysis.claims``) into ``claims.md``.
 healthy coupling C = [0 0.75 0 1] instead, the correction a therapist would ask for).
 """
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -381,15 +382,28 @@ def _identification(plan, outs, protocol, first, covs, cfg, dt) -> dict:
 
 
 def check_block_gains(exp, plan, dt):
-    """Every block's gain against the explicit field's stable bound, for every C a block
-    gives (an identified C is near the subject's own synergy: that stands for it)."""
-    Cs = [b.C for b in exp.blocks if not isinstance(b.C, str)]
-    Cs += [[np.asarray(s.synergy, float).tolist()] for s in plan.subjects()[:1]]
-    if any(b.C == "reach" for b in exp.blocks):  # the control's, computed
-        offset = exp.target_sets["points"][0]
-        Cs += [reachability.reach_resisting_C(s, offset).tolist() for s in plan.subjects()[:1]]
-    top = max(exp.blocks, key=lambda b: b.k)
-    grid.check_gains(plan.subjects(), [top.k], Cs, dt, where=f"blocks.{top.name}.k")
+    """Each block's gain against the explicit field's stable bound for the C it imposes
+    (an identified, PCA or neighbour C is near the subject's own synergy: the subjects'
+    synergies stand for it; the control's is computed), on every subject; a refusal
+    names the block."""
+    subjects = plan.subjects()
+    by_name = {b.name: b for b in exp.blocks}
+    own = [[np.asarray(s.synergy, float).tolist()] for s in subjects]
+    unique_own = [list(c) for c in {json.dumps(c): c for c in own}.values()]
+
+    def couplings(b, seen=()):
+        if not isinstance(b.C, str):
+            return [b.C]
+        if b.C == "reach":
+            offset = exp.target_sets["points"][0]
+            return [reachability.reach_resisting_C(s, offset).tolist() for s in subjects[:1]]
+        if b.C in by_name and b.C not in seen:  # an earlier block's C
+            return couplings(by_name[b.C], seen + (b.name,))
+        return unique_own  # "identified", "pca", "neighbour"
+
+    for b in exp.blocks:
+        if b.k > 0:
+            grid.check_gains(subjects, [b.k], couplings(b), dt, where=f"blocks.{b.name}.k")
 
 
 def null_regression_of(arm, outcome, cfg, dt):

@@ -505,8 +505,10 @@ def learning_curves(
         ]
         per.append(
             experiment_data.learning_curves(
-                one, imposed_C, subject_name, scores[s], own_C[s], nulls[s]
-            )
+                one,
+                np.asarray(imposed_C, float)[s] if np.ndim(imposed_C) == 3 else imposed_C,
+                subject_name, scores[s], own_C[s], nulls[s],
+            )  # fmt: skip
         )
     curves = xr.concat(per, dim="subject", coords="minimal", compat="override")
     subject_coords = {k: v for k, v in ds.coords.items() if v.dims == ("subject",)}
