@@ -230,3 +230,28 @@ def test_bad_config_exits_2_before_any_work(tiny_file, tmp_path, capsys):
     assert status == 2
     assert "controller.eps = 2: must be a number in [0, 1]" in err
     assert not out.exists()
+
+
+def test_a_sweep_the_host_cannot_hold_is_refused_before_it_starts(tmp_path, capsys, monkeypatch):
+    """Issue 54 item 8: the dry run checked one chunk only; 10^7 references' hand paths
+    (~24 GiB) were accepted. The whole run's host memory is estimated, shown, and a run
+    over what is available refused unless --force."""
+    from conftest import run_cli
+
+    from absynth.study.commands import sweep_plan
+
+    monkeypatch.setattr(sweep_plan, "host_memory_bytes", lambda: 8 * 2**30)
+    cfg = tmp_path / "big.toml"
+    delays = ", ".join(f"{0.03 + 0.005 * i:.3f}" for i in range(10))
+    cfg.write_text(
+        '[run]\nname = "big"\nrepetitions = 1000000\n[controller]\nk = [0.0, 1.0]\n'
+        f"C = [[0, 1, 0, 3]]\n[subject]\nfeedback_delay = [{delays}]\n"
+        "[targets]\npoints = [[0.10, 0.30, -0.20]]\n"
+    )
+    status, out, err = run_cli(capsys, "sweep", str(cfg), "--dry-run")
+    assert status == 0, err
+    assert "host memory for the whole run: ~28" in out and "of the 8.0 GiB available" in out
+    assert "it refuses unless --force" in out
+    status, _, err = run_cli(capsys, "sweep", str(cfg), "--out", str(tmp_path / "o"))
+    assert status == 2 and "need ~28.1 GiB of host memory" in err and "--force" in err, err
+    assert not (tmp_path / "o").exists()

@@ -4,6 +4,7 @@ from ``benchmarks/results``, whether the program is already compiled)."""
 
 import json
 import os
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -98,6 +99,17 @@ def describe(plan, plant, layout) -> str:
             f"  warning: the chunk needs more than the device has; the run refuses it unless "
             f"--force: lower run.chunk_size (now {size})"
         )
+    host, host_have = host_bytes(plan, plant), host_memory_bytes()
+    lines.append(
+        f"  host memory for the whole run: ~{host / 2**30:.2f} GiB (the references' hand "
+        "paths, every point's metrics and traces, the merged dataset)"
+        + (f" of the {host_have / 2**30:.1f} GiB available" if host_have else "")
+    )
+    if host_have and host > host_have:
+        lines.append(
+            "  warning: the run needs more host memory than is available; it refuses unless "
+            "--force: split the sweep (fewer points or repetitions per run)"
+        )
     lines.append(time_estimate(plan, plant, layout, n_trials))
     values = plan.n_points * recorded * len(metrics.METRIC_NAMES)
     lines.append(f"  metrics.nc: ~{values * 4 / 2**20:.1f} MiB")
@@ -146,7 +158,8 @@ def time_estimate(plan, plant, layout, n_trials=1) -> str:
 
 
 def check_memory(plan, plant, layout, force: bool):
-    """Refuse a chunk the device cannot hold (the estimate of ``describe``), unless forced."""
+    """Refuse a chunk the device cannot hold, or a run the host cannot (the estimates of
+    ``describe``), unless forced."""
     per = estimate_bytes_per_rollout(
         plant, sim_config(plan.spec), program_of(plan) == "sweep_traced"
     )
@@ -156,6 +169,44 @@ def check_memory(plan, plant, layout, force: bool):
             f"run.chunk_size: a chunk of {layout['size']} needs ~{need / 2**20:.0f} MiB, more "
             f"than the device's {have / 2**20:.0f} MiB; lower run.chunk_size, or pass --force"
         )
+    host, host_have = host_bytes(plan, plant), host_memory_bytes()
+    if host_have and host > host_have and not force:
+        raise ConfigError(
+            f"the sweep: {plan.n_points} points and {plan.n_refs} references need ~"
+            f"{host / 2**30:.1f} GiB of host memory for the whole run, more than the "
+            f"{host_have / 2**30:.1f} GiB available; split it (fewer points or repetitions "
+            "per run), or pass --force"
+        )
+
+
+def host_bytes(plan, plant) -> int:
+    """Rough host memory of a whole sweep: what stays in memory until the end (every
+    reference's hand path and joint-velocity sums; every point's metrics, twice while
+    the dataset is merged and once more as its netCDF bytes; the traced points'
+    traces)."""
+    cfg = sim_config(plan.spec)
+    samples = cfg.steps(plant.dt) // cfg.decimation
+    trials = protocol_config.schedule_of(plan, plant)
+    recorded = trials.n if trials else 1
+    refs = plan.n_refs * recorded * (samples * 3 * 4 + 16 * 4 + 1)
+    per_point = len(metrics.METRIC_NAMES) * 4 * (3 if not trials else 3 + 1)
+    points = plan.n_points * recorded * per_point
+    traced = len(select_trace_points(plan)) * recorded * samples * TRACE_FLOATS * 4
+    return int(refs + points + traced)
+
+
+def host_memory_bytes() -> int | None:
+    """The host memory available now (MemAvailable), else its physical memory."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def program_of(plan) -> str:
