@@ -385,6 +385,13 @@ def main(argv=None):
         result["dynamics"] = args.dynamics
         result["part_dates"]["rows"] = result["date"]
         save()
+        if args.dynamics == "chain" and args.unroll == 1:  # the sweep's own program
+            from absynth.store import rates
+
+            for r in result["rows"]:  # what the dry run's time estimate reads
+                if r.get("steps_per_s"):
+                    rates.record(device.device_kind, r["batch"], r["steps_per_s"],
+                                 r["compile_s"], source="absynth bench")  # fmt: skip
     if "baseline" in args.parts:
         result["baseline"] = time_baseline(args.baseline_batch, args.baseline_steps, args.duration)
         result["part_dates"]["baseline"] = result["date"]

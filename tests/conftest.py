@@ -16,6 +16,8 @@ import pytest
 CACHE = Path(
     os.environ.setdefault("ABSYNTH_JAX_CACHE", str(Path(__file__).parent.parent / ".jax_cache"))
 )
+# The tests' sweeps record their step rates here, not in the user's own file.
+os.environ.setdefault("ABSYNTH_RATES", str(CACHE.parent / ".pytest_cache" / "rates.json"))
 
 from absynth import jaxenv  # noqa: E402
 

@@ -201,14 +201,21 @@ def test_dry_run_warns_of_an_oversized_chunk_and_the_run_refuses_it(
     tiny_file, tmp_path, capsys, monkeypatch
 ):
     """The memory estimate against the device's (here made 1 MiB), and a time estimate
-    from the benchmark's measured rate on this kind of device."""
+    only from what this code measured on this kind of device (issue 53: it read a
+    checkout's benchmark files of another code, 3-4x off)."""
+    from absynth.store import rates
     from absynth.study.commands import sweep_plan
 
+    monkeypatch.setenv("ABSYNTH_RATES", str(tmp_path / "rates.json"))
     monkeypatch.setattr(sweep_plan, "device_memory_bytes", lambda: 2**10)
     status, stdout, err = run_cli(capsys, "sweep", str(tiny_file), "--dry-run")
     assert status == 0, err
     assert "warning: the chunk needs more than the device has" in stdout
-    assert "time: ~" in stdout and "benchmarks/results/cpu.json" in stdout, stdout
+    assert "time: no rate measured on cpu with this code yet" in stdout, stdout
+    rates.record("cpu", 3, 2.0e5, 12.0, source="a test")
+    status, stdout, err = run_cli(capsys, "sweep", str(tiny_file), "--dry-run")
+    assert "2e+05 steps/s per device, as this code measured at batch 3 on cpu (a test" in stdout
+    assert "time: ~" in stdout, stdout
     out = tmp_path / "run"
     status, _, err = run_cli(capsys, "sweep", str(tiny_file), "--out", str(out))
     assert status == 2 and "lower run.chunk_size, or pass --force" in err, err

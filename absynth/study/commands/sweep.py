@@ -31,7 +31,7 @@ from jax.experimental import multihost_utils
 from absynth.sim import batch, learning, metrics, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim.types import Trace
-from absynth.store import datasets, rundir, tomlfile
+from absynth.store import datasets, rates, rundir, tomlfile
 from absynth.study.commands import sweep_dataset, sweep_plan
 from absynth.study.commands.progress import Progress
 from absynth.study.config import grid, protocol_config
@@ -120,10 +120,20 @@ def _run(
     mem = jax.local_devices()[0].memory_stats() or {}
     if "peak_bytes_in_use" in mem:
         manifest["peak_device_memory_bytes"] = mem["peak_bytes_in_use"]
+    run_s = wall - compile_total
+    if writer and run_s > MIN_RATE_S:  # what this code takes on this device, for dry runs
+        steps = (plan.n_refs + plan.n_points) * manifest["trials_per_point"] * cfg.steps(plant.dt)
+        rates.record(
+            devices[0].device_kind, layout["per_device"], steps / run_s / len(devices),
+            compile_total, source=f"absynth sweep {spec.name}",
+        )  # fmt: skip
     if writer:
         rundir.write_manifest(run_dir, manifest)
         print(sweep_dataset.summary(ds, manifest, run_dir), file=stream)
     return run_dir / "metrics.nc"
+
+
+MIN_RATE_S = 2.0  # a sweep that ran shorter measures its launch, not its step rate
 
 
 def _start(spec, plan, run_dir, resume, writer, devices, layout, held, allow_code_change=False):

@@ -9,8 +9,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-import absynth
 from absynth.sim import batch, chain, metrics
+from absynth.store import rates
 from absynth.study.config import grid, protocol_config
 from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import sim_config
@@ -127,33 +127,24 @@ def device_memory_bytes() -> int | None:
         return None
 
 
-BENCHMARKS = absynth.CHECKOUT / "benchmarks" / "results"
-
-
-MEASURED = {"cpu": "cpu.json", "gpu": "h100.json"}  # benchmarks/throughput.py's results
-
-
 def time_estimate(plan, plant, layout, n_trials=1) -> str:
-    """The run's time from the benchmark's measured rate on this kind of device, if any."""
-    platform = jax.devices()[0].platform
-    path = BENCHMARKS / MEASURED.get(platform, "-")
-    try:
-        bench = json.loads(path.read_text())
-        rows = [r for r in bench["rows"] if r.get("steps_per_s")]
-        row = max(
-            (r for r in rows if r["batch"] <= layout["per_device"]),
-            key=lambda r: r["batch"],
-            default=min(rows, key=lambda r: r["batch"]),
+    """The run's time from what this code measured on this kind of device (``rates``:
+    any sweep that finished, or ``absynth bench``), or that it has no such measurement."""
+    kind = jax.devices()[0].device_kind
+    rows = rates.measured(kind)
+    if not rows:
+        return (
+            f"  time: no rate measured on {kind} with this code yet (any sweep that runs "
+            "here, or absynth bench, records one)"
         )
-    except (OSError, ValueError, KeyError):
-        return f"  time: no measured rate for {platform} here (benchmarks/results/)"
+    row = min(rows, key=lambda r: (abs(np.log(r["batch"] / max(layout["per_device"], 1))),
+                                   -len(r["date"])))  # fmt: skip
     steps = (plan.n_refs + plan.n_points) * n_trials * sim_config(plan.spec).steps(plant.dt)
     run_s = steps / (row["steps_per_s"] * len(jax.devices()))
     return (
         f"  time: ~{run_s + row['compile_s']:.0f} s ({row['compile_s']:.0f} s compiling, "
-        f"{run_s:.0f} s running at {row['steps_per_s']:.3g} steps/s, the rate "
-        f"benchmarks/results/{path.name} measured at batch {row['batch']} on "
-        f"{bench.get('device', platform)}, {bench.get('date', '?')})"
+        f"{run_s:.0f} s running at {row['steps_per_s']:.3g} steps/s per device, as this code "
+        f"measured at batch {row['batch']} on {kind} ({row['source']}, {row['date']}))"
     )
 
 
