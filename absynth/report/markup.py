@@ -212,7 +212,7 @@ def page_html(rep, manifest, table, extra) -> str:
     for note in rep.notes:
         h.append(f"<p><em>{html.escape(note)}</em></p>")
     section = None
-    for sec, png, caption, svg in rep.items:
+    for number, (sec, png, caption, svg) in enumerate(rep.items, start=1):
         if sec != section:
             h.append(f"<h2 id='{_anchor(sec)}'>{html.escape(sec)}</h2>")
             section = sec
@@ -228,7 +228,8 @@ def page_html(rep, manifest, table, extra) -> str:
         link = f" <a href='{svg}'>[svg]</a>" if svg else ""
         h.append(
             f"<figure><a href='{png}'><img src='{png}' alt='{html.escape(caption[:120])}' "
-            f"loading='lazy'></a><figcaption>{html.escape(caption)}{link}</figcaption></figure>"
+            f"loading='lazy'></a><figcaption><strong>Figure {number}.</strong> "
+            f"{html.escape(caption)}{link}</figcaption></figure>"
         )
     h.append("<h2 id='provenance'>Provenance and files</h2>")
     h.append(_table(provenance(manifest, table)))

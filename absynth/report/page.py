@@ -233,7 +233,18 @@ def _sweep_figures(rep, full, name=""):
         )
     numeric, _ = style.grid_dims(ds)
     floats = [m for m in METRICS if m in ds and ds[m].dtype.kind == "f"]
-    for metric in floats:
+    constant = []
+    for m in floats:  # a map of one value says nothing: named in one line instead
+        values = np.asarray(ds[m].values, float)
+        finite = values[np.isfinite(values)]
+        if finite.size and np.all(finite == finite[0]):
+            constant.append(f"{m} ({finite[0]:g})")
+    if constant:
+        rep.notes.append(
+            "Not drawn, as they take one value over every point: " + ", ".join(constant) + "."
+        )
+    skip = {c.split(" ")[0] for c in constant}
+    for metric in (m for m in floats if m not in skip):
         if len(numeric) >= 2:
             rep.add(
                 "maps",
@@ -259,7 +270,8 @@ def _sweep_figures(rep, full, name=""):
             f"workspace_{metric}",
             sweep_figures.workspace(ds, metric),
             f"{metric} per target in the subject's frame (offsets from the start point), "
-            "mean over the other dimensions: top and front views.",
+            "one row per coupling (never pooled), mean over the other settings with the "
+            "field on (k > 0, where a k axis also holds k = 0): top and rear views.",
         )
     rep.add(
         "trade-off",

@@ -18,6 +18,7 @@ NON_GRID = ("target", "rep", "trial", "subject")
 plt.rcParams.update(
     {
         "figure.dpi": 110,
+        "svg.fonttype": "none",  # an SVG's text stays text: editable, searchable
         "font.size": 9,
         "axes.titlesize": 9,
         "axes.labelsize": 9,

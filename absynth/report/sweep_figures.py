@@ -76,30 +76,51 @@ def line(ds, metric):
 
 
 def workspace(ds, metric):
-    """metric per target in the subject's frame: top (x-y) and side (x-z) views."""
+    """metric per target in the subject's frame: top (x-y) and side (x-z) views, one row
+    per coupling (never pooled), over the settings with the field on (k > 0) where a k
+    axis has both."""
     if ds.sizes.get("target", 1) < 2:
         return None
-    data = ds[metric].mean([d for d in ds[metric].dims if d != "target"], skipna=True)
-    fig, axes = plt.subplots(1, 2, figsize=(7.4, 3.2), constrained_layout=True)
+    _, facets = style.grid_dims(ds)
+    facet = facets[0] if facets else None
+    view, on = ds, ""
+    if "k" in ds.dims:
+        k = np.asarray(ds["k"].values, float)
+        if (k > 0).any() and (k == 0).any():
+            view, on = ds.isel(k=np.flatnonzero(k > 0)), ", field on (k > 0)"
+    rows = range(view.sizes[facet]) if facet else [None]
+    parts = [view if r is None else view.isel({facet: r}) for r in rows]
+    means = [p[metric].mean([d for d in p[metric].dims if d != "target"], skipna=True)
+             for p in parts]  # fmt: skip
+    finite = np.concatenate([np.asarray(m.values, float).ravel() for m in means])
+    finite = finite[np.isfinite(finite)]
+    norm = plt.Normalize(*(np.nanmin(finite), np.nanmax(finite))) if finite.size else None
+    fig, axes = plt.subplots(
+        len(parts), 2, figsize=(7.4, 3.2 * len(parts)), constrained_layout=True, squeeze=False
+    )
     tx, ty, tz = (ds[f"target_{a}"].values for a in "xyz")
-    for ax, (h, v, hl, vl) in zip(
-        axes,
-        (
-            (ty, tx, "y, to the left [m]", "x, forward [m]"),
-            (ty, tz, "y, to the left [m]", "z, up [m]"),
-        ),
-        strict=True,
-    ):
-        sc = ax.scatter(h, v, c=data.values, s=70, cmap="magma", edgecolors="k", linewidths=0.4)
-        ax.scatter([0], [0], marker="*", s=120, c="tab:blue", label="start point")
-        ax.set_xlabel(hl)
-        ax.set_ylabel(vl)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.invert_xaxis()  # from above (x forward, up the page) and from behind: left is left
-    axes[0].set_title("top view (targets from the start point)")
-    axes[1].set_title("seen from behind the subject")
-    axes[0].legend(loc="best")
-    fig.colorbar(sc, ax=axes.tolist(), label=style.label(metric))
+    for row, (data, r) in enumerate(zip(means, rows, strict=True)):
+        for ax, (h, v, hl, vl) in zip(
+            axes[row],
+            (
+                (ty, tx, "y, to the left [m]", "x, forward [m]"),
+                (ty, tz, "y, to the left [m]", "z, up [m]"),
+            ),
+            strict=True,
+        ):
+            sc = ax.scatter(h, v, c=data.values, s=70, cmap="magma", norm=norm, edgecolors="k",
+                            linewidths=0.4)  # fmt: skip
+            ax.scatter([0], [0], marker="*", s=120, c="tab:blue", label="start point")
+            ax.set_xlabel(hl)
+            ax.set_ylabel(vl)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.invert_xaxis()  # from above (x forward, up the page) and from behind
+        which = "" if r is None else style.dim_label(ds, facet, r) + ": "
+        axes[row][0].set_title(f"{which}top view (targets from the start point)", fontsize=8)
+        axes[row][1].set_title(f"{which}seen from behind the subject", fontsize=8)
+    axes[0][0].legend(loc="best")
+    fig.colorbar(sc, ax=axes.ravel().tolist(), label=style.label(metric))
+    fig.suptitle(f"{metric} per target, mean over the other settings{on}", fontsize=9)
     return fig
 
 
@@ -126,6 +147,9 @@ def tradeoff(ds):
         return None
     facet = facets[0] if facets else None
     values = list(ds[facet].values) if facet else [None]
+    n_points = int(np.prod([ds.sizes[d] for d in numeric])) if numeric else 1
+    if n_points < 2:  # one setting per panel: no trade-off to draw
+        return None
     fig, axes = plt.subplots(
         1, len(values), figsize=(4.6 * len(values), 3.9), layout="constrained", squeeze=False
     )
@@ -141,6 +165,10 @@ def tradeoff(ds):
         resid = stacked["constraint_residual"].values
         front = pareto_mask(np.stack([dev, power, resid], axis=1))
         sc = ax.scatter(power, dev, c=resid, cmap="viridis_r", norm=norm, s=28)
+        title = "every setting" if facet is None else style.dim_label(ds, facet, j)
+        if front.all():  # circles on every point would say nothing
+            front = np.zeros_like(front)
+            title += "\n(every setting on the front of the three)"
         ax.scatter(power[front], dev[front], facecolors="none", edgecolors="crimson", s=90,
                    linewidths=1.2, label="Pareto front")  # fmt: skip
         labels = {}  # settings that land on the same spot share one label
@@ -153,7 +181,7 @@ def tradeoff(ds):
             ax.annotate(" | ".join(texts), (x, y), fontsize=6, xytext=(4, 3),
                         textcoords="offset points")  # fmt: skip
         ax.set_xlabel("dissipated power, -mean_power [W]")
-        ax.set_title("every setting" if facet is None else style.dim_label(ds, facet, j))
+        ax.set_title(title)
         ax.margins(0.15)
     axes[0][0].set_ylabel("hand_path_dev_rms [mm]")
     axes[0][0].legend(loc="upper left", fontsize=7)

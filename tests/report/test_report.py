@@ -378,3 +378,25 @@ def test_every_verdict_a_claim_can_have_is_coloured_on_the_page():
         claims.NO_POWER,
     }  # fmt: skip
     assert verdicts == set(markup.VERDICT_CLASS)
+
+
+def test_every_figure_is_numbered_and_a_constant_is_named_not_drawn(reference_run, tmp_path):
+    """Issue 56: maps of flags that are 0 everywhere were drawn in two colours; figures
+    were not numbered. A metric of one value over every point is named in one line, and
+    each figure's caption starts with its number."""
+    import re
+    import shutil
+
+    from absynth.report import page
+
+    out = tmp_path / "run"
+    shutil.copytree(reference_run, out)
+    shutil.rmtree(out / "report", ignore_errors=True)
+    text = page.write(out, render=False).read_text()
+    numbers = [int(n) for n in re.findall(r"<strong>Figure (\d+)\.</strong>", text)]
+    assert numbers and numbers == list(range(1, len(numbers) + 1))
+    assert text.count("<figure>") == len(numbers)
+    note = re.search(r"Not drawn, as they take one value over every point: ([^<]*)\.", text)
+    assert note and "unstable (0)" in note.group(1), note
+    assert not (out / "report" / "map_unstable.png").exists()
+    assert not (out / "report" / "line_unstable.png").exists()
