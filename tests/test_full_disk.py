@@ -25,6 +25,7 @@ def small_disk(tmp_path):
         subprocess.run(["umount", str(where)], capture_output=True)
 
 
+@pytest.mark.slow  # a sweep in a subprocess, compiled cold in CI
 def test_a_full_disk_is_one_line_naming_the_real_file_and_the_run_failed(small_disk):
     out = small_disk / "run"
     r = subprocess.run(

@@ -46,6 +46,7 @@ def test_ctrl_c_while_jax_imports_is_one_line_and_status_130(tmp_path):
     assert "interrupted" in _last_line(err)
 
 
+@pytest.mark.slow  # a sweep in a subprocess, compiled cold in CI
 def test_ctrl_c_mid_run_is_one_line_naming_the_resume_and_status_130(tmp_path):
     out = tmp_path / "o"
     status, err = _interrupted(

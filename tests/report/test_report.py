@@ -158,9 +158,20 @@ def test_pareto_front_is_the_set_of_non_dominated_points():
 
 @pytest.mark.quick
 def test_real_sweep_report(reference_run):
+    """Also issue 56: each caption starts with the figure's number, and a metric of one
+    value over every point (all-zero flags were drawn as two-colour maps) is named in one
+    line instead of drawn."""
+    import re
+
     html_text, pngs = _check_page(reference_run, page.write(reference_run, render=False))
     assert "map_constraint_residual.png" in pngs and "coordination_0.png" in pngs
     assert "k=1 eps=0" in html_text  # conditions are labelled by their coordinates
+    numbers = [int(n) for n in re.findall(r"<strong>Figure (\d+)\.</strong>", html_text)]
+    assert numbers and numbers == list(range(1, len(numbers) + 1))
+    assert html_text.count("<figure>") == len(numbers)
+    note = re.search(r"Not drawn, as they take one value over every point: ([^<]*)\.", html_text)
+    assert note and "unstable (0)" in note.group(1), note
+    assert "map_unstable.png" not in pngs and "line_unstable.png" not in pngs
 
 
 def _gl_library():
@@ -379,24 +390,3 @@ def test_every_verdict_a_claim_can_have_is_coloured_on_the_page():
     }  # fmt: skip
     assert verdicts == set(markup.VERDICT_CLASS)
 
-
-def test_every_figure_is_numbered_and_a_constant_is_named_not_drawn(reference_run, tmp_path):
-    """Issue 56: maps of flags that are 0 everywhere were drawn in two colours; figures
-    were not numbered. A metric of one value over every point is named in one line, and
-    each figure's caption starts with its number."""
-    import re
-    import shutil
-
-    from absynth.report import page
-
-    out = tmp_path / "run"
-    shutil.copytree(reference_run, out)
-    shutil.rmtree(out / "report", ignore_errors=True)
-    text = page.write(out, render=False).read_text()
-    numbers = [int(n) for n in re.findall(r"<strong>Figure (\d+)\.</strong>", text)]
-    assert numbers and numbers == list(range(1, len(numbers) + 1))
-    assert text.count("<figure>") == len(numbers)
-    note = re.search(r"Not drawn, as they take one value over every point: ([^<]*)\.", text)
-    assert note and "unstable (0)" in note.group(1), note
-    assert not (out / "report" / "map_unstable.png").exists()
-    assert not (out / "report" / "line_unstable.png").exists()
