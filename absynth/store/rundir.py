@@ -303,17 +303,24 @@ def start(
     manifest = new_manifest(kind, name, seed, config_hash, devices) | fields
     atomic_write_text(run_dir / "config.toml", tomlfile.dumps(config))
     write_manifest(run_dir, manifest)
-    _STARTED.append((run_dir, manifest))
+    track(run_dir, manifest)
     return manifest
 
 
 _STARTED = []  # (run directory, its manifest) of every run this process started
 
 
+def track(run_dir: Path, manifest: dict):
+    """A run this process writes (``start``'s, or a resumed one's manifest): what
+    ``marks_unfinished`` marks if it ends by an exception."""
+    _STARTED.append((Path(run_dir), manifest))
+
+
 @contextlib.contextmanager
 def marks_unfinished():
-    """A run started inside that ends by an exception leaves its manifest "interrupted"
-    (Ctrl-C) or "failed", with the error, not "running" (so ``report`` says so)."""
+    """A run started (or ``track``-ed) inside that ends by an exception leaves its
+    manifest "interrupted" (Ctrl-C) or "failed", with the error, not "running" (so
+    ``report`` says so)."""
     before = len(_STARTED)
     try:
         yield

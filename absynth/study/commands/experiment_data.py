@@ -246,15 +246,15 @@ def models_dataset(per_model, robust, table, X, pop, n_per_model, specs, flagged
             },
         )
 
-    def grid(field, dtype):
+    def per_claim(field, dtype):  # (model, claim)
         return np.array([[c[field] for c in m] for m in per_model], dtype)
 
-    default_verdicts = grid("verdict", object)[0]
+    default_verdicts = per_claim("verdict", object)[0]
     data = {
-        "effect": (("model", "claim"), grid("effect", float)),
-        "verdict": (("model", "claim"), grid("verdict", str)),
-        "testable": (("model", "claim"), grid("testable", bool)),
-        "default_verdict": (("model", "claim"), grid("verdict", object) == default_verdicts),
+        "effect": (("model", "claim"), per_claim("effect", float)),
+        "verdict": (("model", "claim"), per_claim("verdict", str)),
+        "testable": (("model", "claim"), per_claim("testable", bool)),
+        "default_verdict": (("model", "claim"), per_claim("verdict", object) == default_verdicts),
         "flagged": (("model",), np.asarray(flagged, int)),
         "plausible": (("model",), np.asarray(kept, bool)),
         "same_share": ("claim", np.array([r["same_share"] for r in robust])),

@@ -175,32 +175,27 @@ def _run_experiment(exp, n_per_model, run_dir, stream, devices, spec, models) ->
         text, robust = _write_models(
             run_dir, exp, pop, per_model, n_per_model, n_pointings, flagged, flagged_first
         )
-        manifest.update(
-            status="complete",
-            verdicts={c["claim"]: c["verdict"] for c in per_model[0]},
-            kinds={c["claim"]: c["kind"] for c in per_model[0]},
-            robustness={r["claim"]: r["label"] for r in robust},
-            share_of_models={r["claim"]: r["same_share"] for r in robust},
-            summary=claims.summary_line(per_model[0]),
-            familiarisation=exp.paired[0].familiarisation,
-            washout=next((b.trials for b in exp.blocks if not b.paired), None),
+        table = per_model[0]  # the default model's verdicts are the run's
+        shares = {
+            "robustness": {r["claim"]: r["label"] for r in robust},
+            "share_of_models": {r["claim"]: r["same_share"] for r in robust},
+        }
+    else:
+        table = claims.claims(means, exp.claims)
+        per_subject = _shares(table, subjects, exp.claims)
+        text = claims_text.population_claims_markdown(
+            table, means, ident, n_subjects, n_pointings, ds, exp
         )
-        manifest["timings"] = experiment.timings(engine, simulated_s, t_start)
-        rundir.write_manifest(run_dir, manifest)
-        print(text, file=stream)
-        return run_dir
-    table = claims.claims(means, exp.claims)
-    per_subject = _shares(table, subjects, exp.claims)
-    text = claims_text.population_claims_markdown(
-        table, means, ident, n_subjects, n_pointings, ds, exp
-    )
-    rundir.atomic_write_text(run_dir / "claims.md", text)
+        rundir.atomic_write_text(run_dir / "claims.md", text)
+        shares = {
+            "share_of_subjects": {c["claim"]: c["share"] for c in table},
+            "per_subject_verdicts": per_subject,
+        }
     manifest.update(
         status="complete",
         verdicts={c["claim"]: c["verdict"] for c in table},
         kinds={c["claim"]: c["kind"] for c in table},
-        share_of_subjects={c["claim"]: c["share"] for c in table},
-        per_subject_verdicts=per_subject,
+        **shares,
         summary=claims.summary_line(table),
         familiarisation=exp.paired[0].familiarisation,
         washout=next((b.trials for b in exp.blocks if not b.paired), None),
@@ -507,7 +502,10 @@ def learning_curves(
             experiment_data.learning_curves(
                 one,
                 np.asarray(imposed_C, float)[s] if np.ndim(imposed_C) == 3 else imposed_C,
-                subject_name, scores[s], own_C[s], nulls[s],
+                subject_name,
+                scores[s],
+                own_C[s],
+                nulls[s],
             )  # fmt: skip
         )
     curves = xr.concat(per, dim="subject", coords="minimal", compat="override")

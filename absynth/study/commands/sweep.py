@@ -60,9 +60,11 @@ def run(
             rundir.check_run_dir(run_dir, resume)
             if resume:
                 held.enter_context(rundir.lock(run_dir))
-        return _run(
-            spec, run_dir, resume, dry_run, stream, check, writer, held, force, allow_code_change
-        )
+        with rundir.marks_unfinished():
+            return _run(
+                spec, run_dir, resume, dry_run, stream, check, writer, held, force,
+                allow_code_change,
+            )  # fmt: skip
 
 
 def _run(
@@ -87,20 +89,12 @@ def _run(
     )  # the code whose chunks this run takes: its own, and what a change allowed
     engine = batch.Engine(plant, cfg, devices, log=stream, meanwhile=datasets.import_writers)
     t_start = time.perf_counter()
-    try:
-        parts, ref_diverged, traced = _pass(engine, plan, layout, run_dir, writer, stream, codes)
-        if writer:
-            ds = sweep_dataset.merge(plan, parts, ref_diverged)
-            rundir.atomic_write_bytes(run_dir / "metrics.nc", datasets.to_netcdf(ds))
-            if traced is not None:
-                rundir.atomic_write_bytes(run_dir / "traces.nc", datasets.to_netcdf(traced))
-    except BaseException as e:
-        manifest["status"] = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
-        manifest["error"] = repr(e)[:500]
-        if writer:
-            with contextlib.suppress(OSError):  # a full disk: the error above says it
-                rundir.write_manifest(run_dir, manifest)
-        raise
+    parts, ref_diverged, traced = _pass(engine, plan, layout, run_dir, writer, stream, codes)
+    if writer:
+        ds = sweep_dataset.merge(plan, parts, ref_diverged)
+        rundir.atomic_write_bytes(run_dir / "metrics.nc", datasets.to_netcdf(ds))
+        if traced is not None:
+            rundir.atomic_write_bytes(run_dir / "traces.nc", datasets.to_netcdf(traced))
     wall = time.perf_counter() - t_start
     compile_total = sum(engine.compile_s.values())
     manifest.update(
@@ -197,6 +191,8 @@ def _start(spec, plan, run_dir, resume, writer, devices, layout, held, allow_cod
     if jax.process_count() > 1:
         layout = multihost_utils.broadcast_one_to_all(json.dumps(layout))
     manifest["status"] = "running"
+    if writer:
+        rundir.track(run_dir, manifest)  # an exception from here on leaves it "failed"
     manifest.setdefault("resumed", []).append(
         {
             "at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
