@@ -1,5 +1,6 @@
 """The constraint field's residual, power and step-to-step jitter at k = 1, 100, 300 and
-1000 across control periods, for the healthy subject with and without its noise.
+1000 across control periods (one physics step each), for the healthy subject with and
+without its noise, beside the gain the sampled-loop check accepts at each period.
 
     python benchmarks/field_stability.py 0.001 0.0005 0.00025 0.000125 0.00008 0.00004
 
@@ -20,7 +21,7 @@ from absynth.sim import metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.types import SimConfig
-from absynth.study.analysis import reachability
+from absynth.study.analysis import sampled_field
 
 C = [[0.0, 1.0, 0.0, 3.0]]
 GAINS = [1.0, 100.0, 300.0, 1000.0]
@@ -43,7 +44,8 @@ def measure(dt: float, subject) -> dict:
 
     values = jax.jit(jax.vmap(one))(jnp.asarray(GAINS))
     out = {n: np.asarray(v).tolist() for n, v in zip(NAMES, values, strict=True)}
-    return out | {"k": GAINS, "bound": reachability.stable_gain(subject, C, dt)}
+    bound = sampled_field.accepted_gains(subject, plant_lib.default_params(), C, dt)[0]
+    return out | {"k": GAINS, "bound": float(bound)}
 
 
 def main(dts):

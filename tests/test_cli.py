@@ -236,7 +236,7 @@ def test_sensitivity_refuses_unknown_parameters_before_writing(capsys, fixed):
 
 def test_simulate_refuses_a_gain_the_field_cannot_take(capsys):
     line = refused(capsys, "simulate", "--k", "500", "--C", "0,1,0,3")
-    assert "--k = 500 N m s/rad: above the stable gain" in line, line
+    assert "--k = 500 N m s/rad: above what ABLE's field can impose" in line, line
 
 
 def test_an_experiment_files_own_population_runs_as_one(tmp_path, capsys, monkeypatch):

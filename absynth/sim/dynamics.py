@@ -74,8 +74,9 @@ def evaluate(
     )
 
 
-def advance(plant: Plant, m: Model, s: chain.State, qfrc_applied, lanes=None):
-    """One semi-implicit Euler step from an evaluated state: ``(qpos, qvel)`` next.
+def advance(plant: Plant, m: Model, s: chain.State, qfrc_applied, lanes=None, h=None):
+    """One semi-implicit Euler step of ``h`` [s] (default: the control period ``plant.dt``)
+    from an evaluated state: ``(qpos, qvel)`` next.
 
     Equivalent to ``mujoco.mj_step`` with ``qfrc_applied`` set, for a model with no
     actuators and no constraint rows (which ``build_plant`` checks), without
@@ -86,9 +87,11 @@ def advance(plant: Plant, m: Model, s: chain.State, qfrc_applied, lanes=None):
     """
     if s.data is None:
         qacc = chain.acceleration(plant.topology, s, qfrc_applied, lanes)
-        return chain.euler(s, qacc, plant.dt)
+        return chain.euler(s, qacc, plant.dt if h is None else h)
     mjx_forward, mjx_smooth, _ = _mjx_stages()
     mm = plant.mjx_model(m)
+    if h is not None and h != plant.dt:
+        mm = mm.replace(opt=mm.opt.replace(timestep=h))
     d = s.data
     qfrc_smooth = d.qfrc_passive - d.qfrc_bias + qfrc_applied
     with _mjx_shapes():

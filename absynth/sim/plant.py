@@ -336,30 +336,11 @@ class Plant:
         return self.mjx[0].replace(**m._asdict())
 
 
-def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
-    """Compose the nominal subject's model, put it on the device, read defaults.
-
-    Args:
-      dt: control and integration period [s].
-      sparse_inertia: with ``SimConfig.dynamics = "mjx"``, factorise the joint-space
-        inertia sparsely (the chain dynamics factorises each tree itself). MJX's sparse
-        path is index arithmetic that fuses; its dense path calls a batched
-        Cholesky kernel per step. Default (None): sparse on a GPU, dense on a
-        CPU, where the dense LAPACK call is the faster (benchmarks/NOTES.md).
-    """
-    mj_model = compose(visual=False)
-    if mj_model.nu or mj_model.neq or mj_model.ntendon:
-        raise ValueError("absynth's plant must have no actuators, equalities or tendons")
-    mj_model.opt.timestep = dt
-    if sparse_inertia is None:
-        sparse_inertia = jax.default_backend() == "gpu"
-    mj_model.opt.jacobian = (
-        mujoco.mjtJacobian.mjJAC_SPARSE if sparse_inertia else mujoco.mjtJacobian.mjJAC_DENSE
-    )
-    layout = Layout.of(mj_model)
+def _defaults(mj_model: mujoco.MjModel, layout: "Layout") -> PlantParams:
+    """The plant's default parameters (host arrays), read from the composed model."""
     # One line of provenance per value, as for the subject: ABLE's physical numbers are
     # not published in a form at hand (models/able.xml marks each of its own ASSUMED).
-    defaults = PlantParams(
+    return PlantParams(
         # assumed: the seed compensates gravity from an identified model, "only partial"
         gravity_id_error=0.05,
         # assumed: the identified viscous friction 20 % low, so some drag is left
@@ -379,6 +360,38 @@ def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
         limit_stiffness=20.0,
         limit_width=0.05,  # assumed
     )
+
+
+@functools.lru_cache(maxsize=1)
+def default_params() -> PlantParams:
+    """The plant's default parameters (host arrays), without building a ``Plant`` (no
+    device work): for host-side analysis such as the gain check."""
+    mj_model = compose(visual=False)
+    return _defaults(mj_model, Layout.of(mj_model))
+
+
+def build_plant(dt: float = DEFAULT_DT, sparse_inertia=None) -> Plant:
+    """Compose the nominal subject's model, put it on the device, read defaults.
+
+    Args:
+      dt: the robot's control period [s] (``SimConfig.substeps`` physics steps each).
+      sparse_inertia: with ``SimConfig.dynamics = "mjx"``, factorise the joint-space
+        inertia sparsely (the chain dynamics factorises each tree itself). MJX's sparse
+        path is index arithmetic that fuses; its dense path calls a batched
+        Cholesky kernel per step. Default (None): sparse on a GPU, dense on a
+        CPU, where the dense LAPACK call is the faster (benchmarks/NOTES.md).
+    """
+    mj_model = compose(visual=False)
+    if mj_model.nu or mj_model.neq or mj_model.ntendon:
+        raise ValueError("absynth's plant must have no actuators, equalities or tendons")
+    mj_model.opt.timestep = dt
+    if sparse_inertia is None:
+        sparse_inertia = jax.default_backend() == "gpu"
+    mj_model.opt.jacobian = (
+        mujoco.mjtJacobian.mjJAC_SPARSE if sparse_inertia else mujoco.mjtJacobian.mjJAC_DENSE
+    )
+    layout = Layout.of(mj_model)
+    defaults = _defaults(mj_model, layout)
     # This process's own device: under jax.distributed, jax.devices()[0] may be another host's.
     device = jax.local_devices()[0]
     return Plant(

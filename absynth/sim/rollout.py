@@ -19,7 +19,11 @@ Each control step, in order (seed Fig. 1):
 5. cuff spring-dampers between exo and arm sites (forces = F/T readings);
 6. the subject's muscle torques (``absynth.sim.motor``), with what it brings
    from earlier trials (``Scenario.learnt``); the arm's smooth anatomical limits;
-7. MJX acceleration and semi-implicit Euler integration.
+7. the plant's acceleration and semi-implicit Euler integration, in
+   ``SimConfig.substeps`` physics steps to the next control update: the motor's and
+   the muscles' torques are held (zero-order hold, as ABLE's amplifiers hold the
+   1 kHz command), while the cuffs, dry friction, stops and the plant itself are
+   evaluated at every physics step.
 
 The reaching phase lasts until the subject's reference has reached the aim
 (its phase, which a hand held back slows) plus ``SimConfig.reach_margin``.
@@ -141,15 +145,15 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
     )
 
 
-def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
-    """Encoders and velocity estimate, the field, compensation, motor, friction, end stops.
+def _robot(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
+    """ABLE's controller at one control update: encoders and velocity estimate, the
+    field, compensation and the saturated motor command.
 
-    Returns ``(tau_exo, tau_c, tau_m, capped, estimate)``: the exo's joint torque
-    before the cuffs [N m], the field's and the motor's, whether alpha was capped,
-    and the velocity estimate.
+    Returns ``(tau_c, tau_m, capped, estimate)``: the field's torque and the motor's
+    [N m] (held until the next update), whether alpha was capped, the velocity estimate.
     """
     lay, pp, fp, dt = plant.layout, sc.plant, sc.field, plant.dt
-    q_e, v_e = d.qpos[lay.exo_qpos], d.qvel[lay.exo_dof]
+    q_e = d.qpos[lay.exo_qpos]
     est = exo_loop.estimate_velocity(
         estimator, q_e, pp.encoder_resolution, pp.velocity_filter_hz, dt
     )
@@ -162,15 +166,30 @@ def _exo(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
         pp.friction_id_error,
     )
     tau_m = exo_loop.motor_torque(tau_g, tau_f, tau_c, pp.torque_limit)
+    return tau_c, tau_m, capped, est
+
+
+def _exo_mechanics(plant: Plant, d, tau_m, pp: PlantParams):
+    """The exo's joint torque before the cuffs [N m]: the held motor torque, the
+    uncompensated dry friction and the end stops at the physical state ``d``."""
+    lay = plant.layout
+    q_e, v_e = d.qpos[lay.exo_qpos], d.qvel[lay.exo_dof]
     tau_dry = dynamics.dry_friction_torque(v_e, pp.dry_friction, pp.dry_friction_speed)
-    tau_exo = (
+    return (
         tau_m
         + tau_dry
         + soft_limit_torque(
             q_e, plant.exo_range[:, 0], plant.exo_range[:, 1], pp.limit_stiffness, pp.limit_width
         )
     )
-    return tau_exo, tau_c, tau_m, capped, est
+
+
+def _arm_limits(plant: Plant, d, pp: PlantParams):
+    """The arm's smooth anatomical limits at ``d`` [N m]."""
+    q = d.qpos[plant.layout.arm_qpos]
+    return soft_limit_torque(
+        q, plant.arm_range[:, 0], plant.arm_range[:, 1], pp.limit_stiffness, pp.limit_width
+    )
 
 
 def _cuffs(plant: Plant, r: _Reach, d, tau_exo, pp: PlantParams):
@@ -208,20 +227,40 @@ def _arm_state(plant: Plant, r: _Reach, d) -> motor.ArmState:
     )
 
 
-def _integrate(plant: Plant, r: _Reach, d, c: "_Carry", tau_exo, tau_arm, cfg: SimConfig):
-    """One semi-implicit Euler step; a rollout that leaves the plausible range is frozen.
+def _integrate(plant: Plant, r: _Reach, d, prev, frozen, tau_exo, tau_arm, cfg: SimConfig):
+    """One semi-implicit Euler physics step (``plant.dt / cfg.substeps``); a rollout that
+    leaves the plausible range is frozen.
 
-    Returns ``(qpos, qvel, bad)``: the next state (the last finite one once
+    ``prev`` is ``(qpos, qvel)`` of ``d``, ``frozen`` whether the rollout already
+    diverged. Returns ``(qpos, qvel, bad)``: the next state (the last finite one once
     diverged, so NaN never propagates) and whether this step diverged.
     """
     lay = plant.layout
     qfrc = jnp.zeros(lay.nv, d.qpos.dtype).at[lay.exo_dof].set(tau_exo).at[lay.arm_dof].set(tau_arm)
-    qpos, qvel = dynamics.advance(plant, r.model, d, qfrc, cfg.lanes)
+    h = plant.dt / cfg.substeps
+    qpos, qvel = dynamics.advance(plant, r.model, d, qfrc, cfg.lanes, h)
     bad = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))) | (
         jnp.max(jnp.abs(qvel)) > cfg.max_joint_speed
     )
-    frozen = c.sums.diverged | bad
-    return jnp.where(frozen, c.qpos, qpos), jnp.where(frozen, c.qvel, qvel), bad
+    frozen = frozen | bad
+    return jnp.where(frozen, prev[0], qpos), jnp.where(frozen, prev[1], qvel), bad
+
+
+def _substeps(plant: Plant, r: _Reach, cfg: SimConfig, pp, state, tau_m, tau_held_arm, frozen):
+    """The physics steps after a control update's first, to the next update: the plant
+    evaluated and integrated at each, the motor and muscle torques held. ``state`` is
+    ``(qpos, qvel, bad)``; returns it at the next control update."""
+
+    def physics_step(st, _):
+        qpos, qvel, bad = st
+        d = dynamics.evaluate(plant, r.model, qpos, qvel, cfg.dynamics, cfg.lanes, r.links)
+        tau_arm_cuffs, tau_exo, _ = _cuffs(plant, r, d, _exo_mechanics(plant, d, tau_m, pp), pp)
+        tau_arm = tau_held_arm + tau_arm_cuffs + _arm_limits(plant, d, pp)
+        q2, v2, b2 = _integrate(plant, r, d, (qpos, qvel), frozen | bad, tau_exo, tau_arm, cfg)
+        return (q2, v2, bad | b2), None
+
+    state, _ = jax.lax.scan(physics_step, state, None, length=cfg.substeps - 1)
+    return state
 
 
 def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
@@ -236,26 +275,22 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         t = c.step * dt
         ended = (c.sums.phase_end >= 0) & (t >= c.sums.phase_end + cfg.reach_margin)
         in_reach = ~ended & ~c.sums.diverged
-        tau_exo, tau_c, tau_m, capped, est = _exo(plant, r, d, c.estimator, sc)
+        tau_c, tau_m, capped, est = _robot(plant, r, d, c.estimator, sc)
+        tau_exo = _exo_mechanics(plant, d, tau_m, pp)
         tau_arm_cuffs, tau_exo, forces = _cuffs(plant, r, d, tau_exo, pp)
         arm = _arm_state(plant, r, d)
         tau_h, subject_state, intent = motor.muscle_torque(
             sp, sc.learnt, r.plan, c.subject, arm, c.step, r.noise_key, dt
         )
         tau_probe = probe * reach_plan.speed_profile(intent.phase) * intent.null
-        tau_arm = (
-            tau_h
-            + tau_arm_cuffs
-            + tau_probe
-            + soft_limit_torque(
-                arm.q,
-                plant.arm_range[:, 0],
-                plant.arm_range[:, 1],
-                pp.limit_stiffness,
-                pp.limit_width,
-            )
+        tau_arm = tau_h + tau_arm_cuffs + tau_probe + _arm_limits(plant, d, pp)
+        qpos, qvel, bad = _integrate(
+            plant, r, d, (c.qpos, c.qvel), c.sums.diverged, tau_exo, tau_arm, cfg
         )
-        qpos, qvel, bad = _integrate(plant, r, d, c, tau_exo, tau_arm, cfg)
+        if cfg.substeps > 1:
+            qpos, qvel, bad = _substeps(
+                plant, r, cfg, pp, (qpos, qvel, bad), tau_m, tau_h + tau_probe, c.sums.diverged
+            )
 
         v_e = d.qvel[lay.exo_dof]
         sums = reach_sums.accumulate(

@@ -383,12 +383,14 @@ CALIBRATED = {
 }
 
 
-def intrinsic_stiffness(subject: SubjectParams):
+def intrinsic_stiffness(subject: SubjectParams, xp=jnp):
     """(4, 4) intrinsic joint stiffness: the diagonal and the q3-q4 two-joint terms, times
-    the co-contraction factor (it scales every joint direction at once) [N m/rad]."""
-    K = jnp.diag(jnp.asarray(subject.joint_stiffness))
-    coupling = jnp.asarray(subject.joint_stiffness_coupling)
-    return jnp.asarray(subject.co_contraction) * K.at[2, 3].add(coupling).at[3, 2].add(coupling)
+    the co-contraction factor (it scales every joint direction at once) [N m/rad].
+    ``xp``: ``jax.numpy`` (in a rollout) or ``numpy`` (host-side analysis)."""
+    K = xp.diag(xp.asarray(subject.joint_stiffness))
+    pair = xp.asarray(np.array([[0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]], float))
+    coupling = xp.asarray(subject.joint_stiffness_coupling)
+    return xp.asarray(subject.co_contraction) * (K + coupling * pair)
 
 
 def hand_shape(hand, shoulder, ratio):

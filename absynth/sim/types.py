@@ -26,6 +26,10 @@ class SimConfig:
 
     Attributes:
       duration: simulated time per reach [s].
+      substeps: physics steps per control period (``plant.dt``, the robot's 1 kHz
+        period): the plant is integrated at ``plant.dt / substeps`` while the robot's
+        motor torque and the subject's muscle torque are held (zero-order hold) from
+        one control update to the next.
       decimation: control steps per recorded sample (1 kHz / 10 = 100 Hz, the
         seed's recording rate).
       max_delay: longest feedback delay the delay line can hold [s].
@@ -51,6 +55,7 @@ class SimConfig:
     """
 
     duration: float = 2.0
+    substeps: int = 1
     decimation: int = 10
     max_delay: float = 0.1
     record: bool = False
@@ -69,6 +74,8 @@ class SimConfig:
                 f"SimConfig.dynamics {self.dynamics!r}: allowed are "
                 + "; ".join(f"{k!r} ({v})" for k, v in DYNAMICS.items())
             )
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ValueError(f"SimConfig.substeps {self.substeps!r}: a whole number >= 1")
         if self.lanes is not None and (not isinstance(self.lanes, int) or self.lanes < 1):
             raise ValueError(f"SimConfig.lanes {self.lanes!r}: a whole number >= 1, or None")
 
@@ -80,6 +87,10 @@ class SimConfig:
                 f"of {self.decimation}-step samples"
             )
         return n
+
+    def physics_steps(self, dt: float) -> int:
+        """Physics steps of a reach at control period ``dt`` (what a step rate counts)."""
+        return self.steps(dt) * self.substeps
 
     def delay_buffer(self, dt: float) -> int:
         return round(self.max_delay / dt) + 1

@@ -1,6 +1,6 @@
 """Measured step rates, per device kind and code, for the dry run's time estimate.
 
-Every sweep that finishes records what it measured on its devices (steps per second at
+Every sweep that finishes records what it measured on its devices (physics steps per second at
 its batch, its compile seconds), and so does ``absynth bench``, in one small JSON file
 of the user's (``$ABSYNTH_RATES``, else ``~/.cache/absynth/rates.json``), keyed by the
 device kind and the code's fingerprint (``rundir.code_fingerprint``): an estimate comes

@@ -153,6 +153,18 @@ def test_unreachable_targets_are_dropped_and_reported():
     assert p.dropped[0][1]  # a reason is given
 
 
+def test_the_physics_step_divides_the_control_period_and_defaults_to_it():
+    """sim.dt is the physics step, sim.control_dt the robot's period; the rollout gets
+    their ratio as substeps, and the plant is built at the control period."""
+    from absynth.study.config.sweep_file import resolve, sim_config
+
+    assert sim_config(resolve({})).substeps == 1
+    spec = resolve({"sim": {"dt": 0.00025}})
+    assert sim_config(spec).substeps == 4 and spec.sim["control_dt"] == 0.001
+    spec = resolve({"sim": {"control_dt": 0.0005}})
+    assert spec.sim["dt"] == 0.0005 and sim_config(spec).substeps == 1
+
+
 def test_set_overrides_parse_as_toml():
     p = make(BASE, ["controller.k=[0.25, 2.0]", "subject.preset=patient", "run.repetitions=1"])
     assert p.axes[0].values["controller.k"] == [0.25, 2.0]
@@ -219,6 +231,9 @@ def test_small_passes_share_a_few_compiled_shapes():
         ),
         ("[sim]\nduration = 0.555\n", "sim.duration = 0.555: must be a whole number of 100 Hz"),
         ("[sim]\ndt = [0.001, 0.002]\n", "sim.dt = [0.001, 0.002]: cannot be an axis"),
+        ("[sim]\ndt = 0.0003\n", "sim.dt = 0.0003 s: the physics step must divide the control"),
+        ("[sim]\ndt = 0.002\n", "sim.dt = 0.002 s: the physics step must divide the control"),
+        ("[sim]\ncontrol_dt = 0.0013\n", "sim.duration = 2: must be a whole number of 100 Hz"),
         ('[run]\nname = "a b"\n', "run.name = 'a b': use letters, digits"),
         ("[run]\nrepetitions = 0\n", "run.repetitions = 0: must be an integer in [1"),
         ("[targets]\npoints = [[0.1, 0.2]]\n", "targets.points = [[0.1, 0.2]]: a list of"),

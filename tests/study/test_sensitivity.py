@@ -44,7 +44,7 @@ def test_local_derivatives_equal_central_differences(config_file):
         J, y, x0, chosen, mode = sensitivity.local(
             spec, sensitivity.DEFAULT_OUTPUTS, CHOSEN, gradient="forward"
         )
-        plant = plant_lib.build_plant(dt=spec.sim["dt"])
+        plant = plant_lib.build_plant(dt=spec.sim["control_dt"])
         sc, axes = sensitivity.nominal_scenarios(spec, plant)  # as local() runs it
         sc = jax.tree_util.tree_map(jnp.asarray, sc)
         # The differences from the same compiled program's values (no second program)

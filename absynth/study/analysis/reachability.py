@@ -10,7 +10,6 @@ SYNERGY_MARGIN`` for the unit null direction ``n``: below it no null-space motio
 can hold the synergy, and the subject's strategy breaks down).
 """
 
-import functools
 from typing import NamedTuple
 
 import mujoco
@@ -70,17 +69,6 @@ class ArmKinematics:
         mujoco.mj_jacSite(m, d, self._jac, None, self.site)
         return d.site_xpos[self.site].copy(), self._jac[:, self.dadr].copy()
 
-    def coupled_inertia(self, q):
-        """(4, 4) joint-space inertia of the exo and the arm moving together at ``q`` (the
-        cuffs tie them at the frequencies a discrete field oscillates at) [kg m^2]."""
-        m, d = self.model, self.data
-        d.qpos[self.qadr] = q
-        d.qpos[self.exo_qadr] = q
-        mujoco.mj_forward(m, d)
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
-        return M[np.ix_(self.dadr, self.dadr)] + M[np.ix_(self.exo_dadr, self.exo_dadr)]
-
 
 class _Body(NamedTuple):
     """What ``ArmKinematics`` reads of a subject."""
@@ -89,45 +77,6 @@ class _Body(NamedTuple):
     mass: float
     female: float
     pointer_length: float
-
-
-# The explicit field -k P qdot, applied once per control period dt on inertia m along
-# C, multiplies the constrained velocity by (1 - k dt / m) each step: stable below
-# k dt / m = 2, and at k dt / m = 1 it already removes it in one step. The accepted
-# gains stop at 1, half the ideal limit, for the change of m over the reach and the
-# velocity filter's lag (benchmarks/NOTES.md: the oscillation starts between
-# k dt / m = 2.5 and 3.7 at the start posture's m).
-STABLE_K_DT_OVER_M = 1.0
-
-
-def stable_gain(subject, C, dt: float) -> float:
-    """The largest gain [N m s/rad] the explicit field takes at ``dt`` for this subject
-    and C, at its start posture: ``STABLE_K_DT_OVER_M * m_eff / dt``, ``m_eff`` the
-    smallest inertia along C's row space (1 / the largest eigenvalue of
-    Q M^-1 Q^T, Q an orthonormal basis of the rows)."""
-    return stable_gains(subject, [C], dt)[0]
-
-
-@functools.lru_cache(maxsize=4096)
-def _inverse_inertia(height, mass, female, pointer_length, start_posture) -> np.ndarray:
-    arm = ArmKinematics(_Body(height, mass, female, pointer_length))
-    return np.linalg.inv(arm.coupled_inertia(np.asarray(start_posture, float)))
-
-
-def stable_gains(subject, couplings, dt: float) -> np.ndarray:
-    """``stable_gain`` of each C of ``couplings`` for one subject (its inertia once per
-    body and posture, kept for the next call)."""
-    Minv = _inverse_inertia(
-        float(subject.height), float(subject.mass), float(subject.female),
-        float(subject.pointer_length),
-        tuple(float(x) for x in np.asarray(subject.start_posture, float)),
-    )  # fmt: skip
-    out = []
-    for C in couplings:
-        Q = np.linalg.qr(np.asarray(C, float).reshape(-1, 4).T)[0].T
-        m_eff = 1.0 / float(np.linalg.eigvalsh(Q @ Minv @ Q.T).max())
-        out.append(STABLE_K_DT_OVER_M * m_eff / dt)
-    return np.array(out)
 
 
 def null_direction(J):

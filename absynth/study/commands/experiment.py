@@ -275,10 +275,10 @@ def start(exp, spec, run_dir: Path, devices, **fields):
     """
     rundir.check_run_dir(run_dir, resume=False, resumable=False)
     gpu = devices[0].platform == "gpu"  # the plant's factorisation, as for its platform
-    plant = plant_lib.build_plant(dt=spec.sim["dt"], sparse_inertia=gpu)
+    plant = plant_lib.build_plant(dt=spec.sim["control_dt"], sparse_inertia=gpu)
     cfg = sim_config(spec)
     plan = grid.make_plan(spec)
-    check_block_gains(exp, plan, spec.sim["dt"])
+    check_block_gains(exp, plan, spec.sim["control_dt"])
     manifest = rundir.start(
         run_dir,
         "experiment",
@@ -382,11 +382,12 @@ def _identification(plan, outs, protocol, first, covs, cfg, dt) -> dict:
 
 
 def check_block_gains(exp, plan, dt):
-    """Each block's gain against the explicit field's stable bound for the C it imposes
+    """Each block's gain against what the sampled field takes for the C it imposes
     (an identified, PCA or neighbour C is near the subject's own synergy: the subjects'
     synergies stand for it; the control's is computed), on every subject; a refusal
     names the block."""
-    subjects = plan.subjects()
+    people = plan.people()
+    subjects = [s for s, _ in people]
     by_name = {b.name: b for b in exp.blocks}
     own = [[np.asarray(s.synergy, float).tolist()] for s in subjects]
     unique_own = [list(c) for c in {json.dumps(c): c for c in own}.values()]
@@ -403,7 +404,7 @@ def check_block_gains(exp, plan, dt):
 
     for b in exp.blocks:
         if b.k > 0:
-            grid.check_gains(subjects, [b.k], couplings(b), dt, where=f"blocks.{b.name}.k")
+            grid.check_gains(people, [b.k], couplings(b), dt, where=f"blocks.{b.name}.k")
 
 
 def null_regression_of(arm, outcome, cfg, dt):

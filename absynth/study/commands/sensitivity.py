@@ -193,7 +193,7 @@ def nominal_scenarios(spec, plant):
 
 def local(spec, outputs=DEFAULT_OUTPUTS, patterns=(), gradient="auto", plant=None):
     """``(derivatives (n_out, n_par), y (n_out,), chosen, mode)`` at the nominal point."""
-    plant = plant or plant_lib.build_plant(dt=spec.sim["dt"])
+    plant = plant or plant_lib.build_plant(dt=spec.sim["control_dt"])
     sc, axes = nominal_scenarios(spec, plant)
     floats = jnp.result_type(float)
     sc = jax.tree_util.tree_map(
@@ -295,7 +295,7 @@ def run(
     rundir.check_run_dir(Path(run_dir), resume=False, resumable=False)
     # The parameters are refused before anything is written (their names are the
     # scenario's fields, known without running anything).
-    plant = plant_lib.build_plant(dt=spec.sim["dt"])
+    plant = plant_lib.build_plant(dt=spec.sim["control_dt"])
     select(parameters(rollout.make_scenario(plant)), patterns)
     run_dir = Path(run_dir)
     manifest = rundir.start(

@@ -71,7 +71,7 @@ def _run(
     spec, run_dir, resume, dry_run, stream, check, writer, held, force=False,
     allow_code_change=False,
 ):  # fmt: skip
-    plant = plant_lib.build_plant(dt=spec.sim["dt"])
+    plant = plant_lib.build_plant(dt=spec.sim["control_dt"])
     cfg = sim_config(spec)
     devices = jax.devices()
     plan = grid.make_plan(spec, check=check)
@@ -116,7 +116,8 @@ def _run(
         manifest["peak_device_memory_bytes"] = mem["peak_bytes_in_use"]
     run_s = wall - compile_total
     if writer and run_s > MIN_RATE_S:  # what this code takes on this device, for dry runs
-        steps = (plan.n_refs + plan.n_points) * manifest["trials_per_point"] * cfg.steps(plant.dt)
+        per_rollout = manifest["trials_per_point"] * cfg.physics_steps(plant.dt)
+        steps = (plan.n_refs + plan.n_points) * per_rollout
         rates.record(
             devices[0].device_kind, layout["per_device"], steps / run_s / len(devices),
             compile_total, source=f"absynth sweep {spec.name}",

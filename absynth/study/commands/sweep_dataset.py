@@ -22,7 +22,10 @@ def summary(ds, manifest, run_dir) -> str:
         + f"); diverged: {manifest['diverged']} (excluded from the means below)"
     ]
     for flag, advice in (
-        ("unstable", "the field oscillated from step to step: lower controller.k or sim.dt"),
+        (
+            "unstable",
+            "the field oscillated from step to step: lower controller.k or sim.control_dt",
+        ),
         (
             "unfinished",
             "the reach had not stopped when the simulation ended: lengthen "

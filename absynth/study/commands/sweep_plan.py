@@ -139,7 +139,8 @@ def time_estimate(plan, plant, layout, n_trials=1) -> str:
         )
     row = min(rows, key=lambda r: (abs(np.log(r["batch"] / max(layout["per_device"], 1))),
                                    -len(r["date"])))  # fmt: skip
-    steps = (plan.n_refs + plan.n_points) * n_trials * sim_config(plan.spec).steps(plant.dt)
+    per_rollout = sim_config(plan.spec).physics_steps(plant.dt)
+    steps = (plan.n_refs + plan.n_points) * n_trials * per_rollout
     run_s = steps / (row["steps_per_s"] * len(jax.devices()))
     return (
         f"  time: ~{run_s + row['compile_s']:.0f} s ({row['compile_s']:.0f} s compiling, "

@@ -87,7 +87,7 @@ class Problem:
 
     def __init__(self, spec, plant=None, check=None):
         self.spec = spec
-        self.plant = plant or plant_lib.build_plant(dt=spec.sim["dt"])
+        self.plant = plant or plant_lib.build_plant(dt=spec.sim["control_dt"])
         self.cfg = sim_config(spec)
         self.engine = batch.Engine(self.plant, self.cfg, jax.devices()[:1])
         self.check = check

@@ -23,14 +23,10 @@ from absynth.sim import subject as subj
 from absynth.sim.plant import Plant, PlantParams
 from absynth.sim.subject import SubjectParams
 from absynth.sim.types import Scenario
-from absynth.study.analysis import reachability
-from absynth.study.analysis.reachability import (
-    STABLE_K_DT_OVER_M,
-    START_POSTURE_MARGIN,
-    synergy_posedness,
-)
+from absynth.study.analysis import reachability, sampled_field
+from absynth.study.analysis.reachability import START_POSTURE_MARGIN, synergy_posedness
 from absynth.study.config import sweep_axes
-from absynth.study.config.schema import ConfigError
+from absynth.study.config.schema import SCHEMA, ConfigError
 from absynth.study.config.sweep_file import SweepSpec
 
 
@@ -172,8 +168,21 @@ class Plan:
 
     def subjects(self):
         """Every distinct subject of the sweep (for reachability), host values."""
+        return [s for s, _ in self._people(("subject.",))]
+
+    def people(self):
+        """Every ``(subject, plant parameters)`` pair the sweep runs (for the gain check:
+        an axis of either, zipped or crossed, gives each of its combinations), host values."""
+        return self._people(("subject.", "plant."))
+
+    def _people(self, prefixes):
+        from absynth.sim import plant as plant_lib
+
+        defaults = plant_lib.default_params()
         subject_axes = [
-            p for p, a in enumerate(self.axes) if any(k.startswith("subject.") for k in a.keys)
+            p
+            for p, a in enumerate(self.axes)
+            if any(k.startswith(prefixes) for k in a.keys)
         ]
         sizes = [self.axes[p].n for p in subject_axes]
         combos = (
@@ -189,7 +198,14 @@ class Plan:
             for p, i in zip(subject_axes, combo):
                 idx[p] = np.array([i])
             values, axes = self._subject(tuple(idx))
-            out.append(SubjectParams(**{k: v[0] if axes[k] == 0 else v for k, v in values.items()}))
+            person = SubjectParams(**{k: v[0] if axes[k] == 0 else v for k, v in values.items()})
+            plant = PlantParams(**{
+                name: (lambda v, b: v[0] if b else v)(
+                    *self._values(f"plant.{name}", tuple(idx), getattr(defaults, name))
+                )
+                for name in PlantParams._fields
+            })  # fmt: skip
+            out.append((person, plant))
         return out
 
 
@@ -298,7 +314,7 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
         + (n_axes, n_axes + 1),
     )
     if check is None:  # no key skips the gain check (tests may inject a stub for both)
-        check_gains(plan.subjects(), *gains_and_couplings(spec), spec.sim["dt"])
+        check_gains(plan.people(), *gains_and_couplings(spec), spec.sim["control_dt"])
     if not spec.check_reachability:
         return plan
     if check is None:  # the real, host-side checks
@@ -344,35 +360,59 @@ def gains_and_couplings(spec) -> tuple:
     return [float(k) for k in ks], Cs
 
 
-def check_gains(subjects, gains, couplings, dt, where="controller.k", dt_key="sim.dt"):
-    """Refuse a gain above the explicit field's stable bound (``reachability.stable_gain``)
-    for any coupling and any of the subjects (every distinct body, pointer and start
-    posture: a population's every subject, a posture axis's every posture). ``dt_key``:
-    the key that sets the period, for the advice (None: the command has none)."""
+def check_gains(
+    people, gains, couplings, control_dt, where="controller.k", dt_key="sim.control_dt"
+):
+    """Refuse a gain above what ABLE's sampled field takes at its control period
+    (``sampled_field.accepted_gains``), for any coupling and any of ``people``: subjects,
+    or ``(subject, plant parameters)`` pairs (every distinct body, pointer, start posture
+    and plant variant of a plan; a bare subject gets the plant's defaults). ``dt_key``:
+    the key that sets the control period, for the advice (None: the command has none)."""
     top = max(gains, default=0.0)
     if top <= 0.0 or not couplings:
         return
-    bodies = {}  # what the inertia along C depends on -> a subject with it
-    for s in subjects:
+    distinct = {}  # what the sampled loop depends on -> a (subject, plant) with it
+    for person in people:
+        s, pp = (person, None) if isinstance(person, SubjectParams) else person
+        pp = pp if pp is not None else _default_plant()
         key = tuple(
             np.round(np.atleast_1d(np.asarray(getattr(s, f), float)), 9).tolist()
-            for f in ("height", "mass", "female", "pointer_length", "start_posture")
+            for f in sampled_field.SUBJECT_FIELDS
+        ) + tuple(
+            np.round(np.atleast_1d(np.asarray(getattr(pp, f), float)), 9).tolist()
+            for f in sampled_field.PLANT_FIELDS
         )
-        bodies.setdefault(str(key), s)  # fmt: skip
+        distinct.setdefault(str(key), (s, pp))  # fmt: skip
     bound, worst, who = np.inf, None, None
-    for n, s in enumerate(bodies.values()):
-        b = reachability.stable_gains(s, couplings, dt)
+    for n, (s, pp) in enumerate(distinct.values()):
+        b = sampled_field.accepted_gains(s, pp, couplings, control_dt)
         if b.min() < bound:
             bound, worst, who = float(b.min()), couplings[int(b.argmin())], n
     if top > bound:
-        whose = f" (subject {who} of {len(bodies)} distinct)" if len(bodies) > 1 else ""
-        raise ConfigError(
-            f"{where} = {top:g} N m s/rad: above the stable gain of the explicit field at "
-            f"sim.dt = {dt * 1e3:g} ms, {bound:.0f} for C = {np.round(worst, 3).tolist()}{whose} "
-            f"(k dt / m_eff <= {STABLE_K_DT_OVER_M:g}, m_eff the arm and exo's inertia along "
-            f"C); lower k"
-            + (f", or {dt_key} to {dt * bound / top * 1e3:.3g} ms or less" if dt_key else "")
+        s, pp = list(distinct.values())[who]
+        whose = f" (subject {who} of {len(distinct)} distinct)" if len(distinct) > 1 else ""
+        faster = sampled_field.control_period_for(s, pp, worst, top, control_dt)
+        fastest = SCHEMA["sim"]["control_dt"].low
+        advice = (
+            f", or simulate a faster controller: {dt_key} = {faster * 1e3:.3g} ms takes it"
+            if faster >= fastest
+            else f"; no control period absynth simulates ({dt_key} >= {fastest * 1e3:g} ms) "
+            "takes it"
         )
+        raise ConfigError(
+            f"{where} = {top:g} N m s/rad: above what ABLE's field can impose at its control "
+            f"period of {control_dt * 1e3:g} ms: {bound:.0f} for C = "
+            f"{np.round(worst, 3).tolist()}{whose}, half the gain at which the sampled loop of "
+            f"exo, cuffs and arm stops converging (a {sampled_field.GAIN_MARGIN:g}x gain "
+            "margin). This is the robot's limit at that period, not the simulator's; lower k"
+            + (advice if dt_key else "")
+        )
+
+
+def _default_plant():
+    from absynth.sim import plant as plant_lib
+
+    return plant_lib.default_params()
 
 
 def _check_synergies(plan):

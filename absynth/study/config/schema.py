@@ -104,7 +104,14 @@ SCHEMA = {
         ),
     },
     "sim": {name: _from_info(info) for name, info in SIM_INFO.items()}
-    | {"dt": _p((), 1e-4, 5e-3, "s", "control and integration period")},
+    | {
+        "control_dt": _p((), 1e-4, 5e-3, "s", "the robot's control period (ABLE's: 1 ms)"),
+        "dt": _p(
+            (), 1e-5, 5e-3, "s",
+            "physics step: a whole fraction of control_dt (default: control_dt), the motor "
+            "and muscle torques held between control updates",
+        ),
+    },
     "controller": _section(controller.FIELD_INFO, controller.FieldParams._fields),
     "subject": {
         "preset": _p("str", help="base subject", choices=tuple(sorted(subj.PRESETS))),
@@ -143,6 +150,7 @@ DEFAULT_RUN = {
 }
 DEFAULT_SIM = {name: _SIM_DEFAULTS[name] for name in SIM_INFO} | {
     "coupling_pair": list(_SIM_DEFAULTS["coupling_pair"]),
+    "control_dt": plant.DEFAULT_DT,
     "dt": plant.DEFAULT_DT,
 }
 

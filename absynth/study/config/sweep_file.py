@@ -171,16 +171,19 @@ def resolve(raw: dict) -> SweepSpec:
             raise ConfigError(unknown(section, SECTIONS, "section"))
     run = dict(DEFAULT_RUN, **_table(raw, "run"))
     sim = dict(DEFAULT_SIM, **_table(raw, "sim"))
+    if "dt" not in _table(raw, "sim"):
+        sim["dt"] = sim["control_dt"]  # one physics step per control update
     for section, values in (("run", run), ("sim", sim)):
         for key, value in values.items():
             _check_static(section, key, value)
+    substeps_of(sim)
     if not re.fullmatch(r"[A-Za-z0-9_-]+", run["name"]):
         raise ConfigError(f"run.name = {run['name']!r}: use letters, digits, '-' and '_' only")
-    steps = sim["duration"] / sim["dt"]
+    steps = sim["duration"] / sim["control_dt"]
     if abs(steps - round(steps)) > 1e-6 or round(steps) % 10:
         raise ConfigError(
             f"sim.duration = {sim['duration']:g}: must be a whole number of 100 Hz samples "
-            f"(10 steps of sim.dt = {sim['dt']:g} s)"
+            f"(10 control updates of sim.control_dt = {sim['control_dt']:g} s)"
         )
     i, j = sim["coupling_pair"]
     if i == j:
@@ -349,11 +352,26 @@ def _check_static(section, key, value):
     values_lib.check_value(f"{section}.{key}", spec, value)
 
 
+def substeps_of(sim: dict) -> int:
+    """Physics steps per control update of a ``[sim]`` table: ``control_dt / dt``,
+    refused unless a whole number."""
+    ratio = sim["control_dt"] / sim["dt"]
+    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+        raise ConfigError(
+            f"sim.dt = {sim['dt']:g} s: the physics step must divide the control period "
+            f"sim.control_dt = {sim['control_dt']:g} s into a whole number of steps "
+            f"(e.g. {sim['control_dt']:g}, {sim['control_dt'] / 2:g} or "
+            f"{sim['control_dt'] / 4:g} s)"
+        )
+    return round(ratio)
+
+
 def sim_config(spec: "SweepSpec"):
     """The rollout's static settings from a spec's ``[sim]`` table."""
     s = spec.sim
     return SimConfig(
         duration=s["duration"],
+        substeps=substeps_of(s),
         max_delay=s["max_delay"],
         reach_margin=s["reach_margin"],
         speed_threshold=s["speed_threshold"],

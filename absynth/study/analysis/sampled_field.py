@@ -1,0 +1,179 @@
+"""The field as the sampled-data loop ABLE runs, and the gains it takes (host-side).
+
+ABLE updates its motor command once per control period T (1 kHz, the seed's), from
+encoder differences low-passed at ``velocity_filter_hz``, and holds it until the next
+update; the rollout does the same (``SimConfig.substeps``). Linearised about the start
+posture at rest, the exo's links, the cuffs' spring-dampers, the arm with its joint
+damping and intrinsic impedance (also a held command of the subject's), and the held
+field form one linear sampled-data loop
+
+    z[n+1] = Phi(k) z[n],   z = (exo and arm positions and velocities, the last
+                                 encoder reading, the filtered velocity),
+
+with the plant between updates discretised exactly (the zero-order hold's matrix
+exponential). The field converges while the spectral radius of ``Phi`` is below 1.
+
+What sets the bound is the exo's own inertia behind the cuffs, not the arm's: at the
+frequencies a 1 kHz field oscillates at, the cuffs' springs do not tie the arm to the
+exo, so a heavier arm does not raise it as a rigid coupling would
+(benchmarks/physics_convergence.py: with the rigid-coupling bound, the heaviest ANSUR
+subject's field oscillated at 0.75 of it once the physics step was fine enough).
+
+The accepted gain is the critical one over ``GAIN_MARGIN``: a loop that still
+converges at twice the gain, the classic 6 dB margin of sampled-data design
+(Franklin, Powell & Workman, Digital Control of Dynamic Systems, 1998).
+"""
+
+import functools
+
+import mujoco
+import numpy as np
+import scipy.linalg
+
+from absynth.sim import plant as plant_lib
+from absynth.sim import subject as subj
+from absynth.sim.plant import ARM_PREFIX, EXO_PREFIX, PAPER_JOINTS
+
+GAIN_MARGIN = 2.0  # the critical gain over the accepted one (6 dB)
+# What the loop reads of a subject and of the plant (the gain check's distinct cases).
+SUBJECT_FIELDS = (
+    "height", "mass", "female", "pointer_length", "start_posture", "joint_damping",
+    "joint_stiffness", "joint_stiffness_coupling", "co_contraction", "intrinsic_damping_time",
+)  # fmt: skip
+PLANT_FIELDS = (
+    "cuff_stiffness", "cuff_damping", "exo_damping", "friction_id_error", "velocity_filter_hz",
+)  # fmt: skip
+CUFFS = (("exo_cuff_upper", "arm_cuff_upper"), ("exo_cuff_wrist", "arm_cuff_wrist"))
+_BISECTIONS = 40
+_K_CEILING = 1e5  # [N m s/rad] a gain no plausible arm holds at any period
+
+
+@functools.lru_cache(maxsize=4096)
+def _mechanics(height, mass, female, pointer_length, start_posture):
+    """``(M, G)`` at the start posture: the (8, 8) joint-space inertia of exo and arm
+    [kg m^2] and, per cuff, the (3, 8) Jacobian of the exo's strap point minus the
+    arm's (their relative displacement per joint motion), exo joints first."""
+    m = plant_lib.compose(height, mass, female, pointer_length=pointer_length, visual=False)
+    d = mujoco.MjData(m)
+
+    def dofs(prefix):
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, prefix + j) for j in PAPER_JOINTS]
+        return m.jnt_qposadr[ids], m.jnt_dofadr[ids]
+
+    (eq, ed), (aq, ad) = dofs(EXO_PREFIX), dofs(ARM_PREFIX)
+    q0 = np.asarray(start_posture, float)
+    d.qpos[eq], d.qpos[aq] = q0, q0
+    mujoco.mj_forward(m, d)
+    order = np.concatenate([ed, ad])
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    G = []
+    for exo_site, arm_site in CUFFS:
+        e = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, exo_site)
+        a = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, arm_site)
+        point = d.site_xpos[a].copy()  # strapped here at the start (rollout's cuff rest)
+        Je, Ja = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jac(m, d, Je, None, point, m.site_bodyid[e])
+        mujoco.mj_jacSite(m, d, Ja, None, a)
+        G.append((Je - Ja)[:, order])
+    return M[np.ix_(order, order)], np.stack(G)
+
+
+def _ints(x):
+    return tuple(float(v) for v in np.atleast_1d(np.asarray(x, float)))
+
+
+def loop_matrices(subject, plant_params, control_dt: float):
+    """The sampled loop's parts, ``Phi(k) = Phi0 - k * Bfield @ P @ v_est``.
+
+    Returns ``(Phi0, Bfield, v_est)``: the loop at k = 0 (24, 24), the map from a
+    held field torque (4,) to the next plant state (16, 4), and the map from the loop's
+    state to this update's filtered velocity estimate (4, 24).
+    """
+    M, G = _mechanics(
+        float(subject.height), float(subject.mass), float(subject.female),
+        float(subject.pointer_length), _ints(subject.start_posture),
+    )  # fmt: skip
+    pp = plant_params
+    kc, dc = float(pp.cuff_stiffness), float(pp.cuff_damping)
+    Kc = kc * np.einsum("cij,cik->jk", G, G)
+    Dc = dc * np.einsum("cij,cik->jk", G, G)
+    exo_damping = np.broadcast_to(np.asarray(pp.exo_damping, float), (4,))
+    Dj = np.diag(np.concatenate([exo_damping, np.broadcast_to(subject.joint_damping, (4,))]))
+    Minv = np.linalg.inv(M)
+    n, T = 8, float(control_dt)
+    # Continuous plant x = (q, v), input u (8,) joint torques held over T.
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ Kc, -Minv @ (Dc + Dj)]])
+    B = np.vstack([np.zeros((n, n)), Minv])
+    E = scipy.linalg.expm(np.block([[A, B], [np.zeros((n, 3 * n))]]) * T)
+    Ad, Bd = E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n :]
+    # The sampled loop's state z = (x (16), last encoder reading (4), filtered velocity (4)).
+    beta = 1.0 - np.exp(-2.0 * np.pi * float(pp.velocity_filter_hz) * T)
+    nz = 2 * n + 8
+    q_exo = np.zeros((4, nz))
+    q_exo[:, :4] = np.eye(4)
+    last = np.zeros((4, nz))
+    last[:, 2 * n : 2 * n + 4] = np.eye(4)
+    filt = np.zeros((4, nz))
+    filt[:, 2 * n + 4 :] = np.eye(4)
+    v_est = (1.0 - beta) * filt + beta * (q_exo - last) / T  # this update's estimate
+    # Held commands: the identified viscous-friction compensation on the estimate, and
+    # the subject's intrinsic stiffness and viscosity on the sampled arm state.
+    comp = (1.0 + float(pp.friction_id_error)) * exo_damping[:, None] * v_est
+    K_i = np.asarray(subj.intrinsic_stiffness(subject, xp=np), float)
+    tau_d = float(subject.intrinsic_damping_time)
+    arm = np.zeros((4, nz))
+    arm[:, 4:8] = -K_i
+    arm[:, 12:16] = -K_i * tau_d
+    u0 = np.vstack([comp, arm])  # (8, nz) joint torques at k = 0
+    Phi0 = np.zeros((nz, nz))
+    Phi0[: 2 * n] = np.hstack([Ad, np.zeros((2 * n, 8))]) + Bd @ u0
+    Phi0[2 * n : 2 * n + 4] = q_exo
+    Phi0[2 * n + 4 :] = v_est
+    return Phi0, Bd[:, :4], v_est
+
+
+def spectral_radius(Phi0, Bfield, v_est, P, k):
+    """Largest |eigenvalue| of the loop at gain ``k`` for each projector of ``P``
+    (..., 4, 4); ``k`` broadcasts against its leading axes."""
+    nz = Phi0.shape[-1]
+    field = np.zeros(P.shape[:-2] + (nz, nz))
+    field[..., : Bfield.shape[0], :] = Bfield @ P @ v_est
+    Phi = Phi0 - np.asarray(k, float)[..., None, None] * field
+    return np.abs(np.linalg.eigvals(Phi)).max(-1)
+
+
+def critical_gains(subject, plant_params, couplings, control_dt: float) -> np.ndarray:
+    """The gain [N m s/rad] at which each C's sampled field stops converging (bisection
+    on the spectral radius, all couplings at once); inf where none below 1e5 does."""
+    Phi0, Bfield, v_est = loop_matrices(subject, plant_params, control_dt)
+    P = np.stack([_projector(C) for C in couplings])
+    lo, hi = np.zeros(len(P)), np.full(len(P), _K_CEILING)
+    unbounded = spectral_radius(Phi0, Bfield, v_est, P, hi) < 1.0
+    for _ in range(_BISECTIONS):
+        mid = np.sqrt(np.maximum(lo, 1e-3) * hi)  # geometric: the bound spans decades
+        stable = spectral_radius(Phi0, Bfield, v_est, P, mid) < 1.0
+        lo, hi = np.where(stable, mid, lo), np.where(stable, hi, mid)
+    return np.where(unbounded, np.inf, hi)
+
+
+def _projector(C):
+    C = np.asarray(C, float).reshape(-1, 4)
+    return C.T @ np.linalg.solve(C @ C.T, C)
+
+
+def accepted_gains(subject, plant_params, couplings, control_dt: float) -> np.ndarray:
+    """The largest gain the gain check accepts per C: the critical one over
+    ``GAIN_MARGIN``."""
+    return critical_gains(subject, plant_params, couplings, control_dt) / GAIN_MARGIN
+
+
+def control_period_for(subject, plant_params, C, k: float, control_dt: float) -> float:
+    """A control period [s] at which ``k`` is accepted for this C (the bound grows about
+    as 1 / period: the estimate, shortened until the loop confirms it)."""
+    period = control_dt * float(accepted_gains(subject, plant_params, [C], control_dt)[0]) / k
+    for _ in range(30):
+        if accepted_gains(subject, plant_params, [C], period)[0] >= k:
+            return period
+        period *= 0.8
+    return period
