@@ -44,7 +44,7 @@ def measure(dt: float, subject) -> dict:
 
     values = jax.jit(jax.vmap(one))(jnp.asarray(GAINS))
     out = {n: np.asarray(v).tolist() for n, v in zip(NAMES, values, strict=True)}
-    bound = sampled_field.accepted_gains(subject, plant_lib.default_params(), C, dt)[0]
+    bound = sampled_field.accepted_gains([(subject, plant_lib.default_params())], [C], dt)[0, 0]
     return out | {"k": GAINS, "bound": float(bound)}
 
 

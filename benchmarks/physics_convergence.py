@@ -69,8 +69,8 @@ def lanes(control_dt):
     rows = []
     for sname, s in subjects().items():
         for cname, C in COUPLINGS.items():
-            bound = float(sampled_field.accepted_gains(s, plant_lib.default_params(), [C],
-                                                       control_dt)[0])  # fmt: skip
+            person = (s, plant_lib.default_params())
+            bound = float(sampled_field.accepted_gains([person], [C], control_dt)[0, 0])
             for f in FRACTIONS:
                 rows.append({"subject": sname, "coupling": cname, "C": C, "k": f * bound,
                              "fraction": f, "bound": bound, "params": s})  # fmt: skip

@@ -39,7 +39,7 @@ def _run(plant, substeps, ks):
 
 @pytest.fixture(scope="module")
 def largest():
-    return float(sampled_field.accepted_gains(QUIET, plant_lib.default_params(), [C], DT)[0])
+    return float(sampled_field.accepted_gains([(QUIET, plant_lib.default_params())], [C], DT)[0, 0])
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_the_loop_bound_is_the_exos_not_the_arms():
     pp = plant_lib.default_params()
     light = QUIET._replace(height=1.52, mass=52.0, female=1.0)
     heavy = QUIET._replace(height=1.87, mass=111.0, female=0.0)
-    b_light, b_heavy = (sampled_field.accepted_gains(s, pp, [C], DT)[0] for s in (light, heavy))
+    b_light, b_heavy = sampled_field.accepted_gains([(light, pp), (heavy, pp)], [C], DT)[:, 0]
     assert b_light < b_heavy < 1.4 * b_light
 
 

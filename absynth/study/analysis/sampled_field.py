@@ -44,8 +44,8 @@ PLANT_FIELDS = (
     "cuff_stiffness", "cuff_damping", "exo_damping", "friction_id_error", "velocity_filter_hz",
 )  # fmt: skip
 CUFFS = (("exo_cuff_upper", "arm_cuff_upper"), ("exo_cuff_wrist", "arm_cuff_wrist"))
-_BISECTIONS = 40
-_K_CEILING = 1e5  # [N m s/rad] a gain no plausible arm holds at any period
+_BISECTIONS = 26  # in log k over seven decades: to 3e-7 of the gain
+_K_FLOOR, _K_CEILING = 1e-2, 1e5  # [N m s/rad] the gains a check brackets
 
 
 @functools.lru_cache(maxsize=4096)
@@ -79,7 +79,7 @@ def _mechanics(height, mass, female, pointer_length, start_posture):
     return M[np.ix_(order, order)], np.stack(G)
 
 
-def _ints(x):
+def _floats(x):
     return tuple(float(v) for v in np.atleast_1d(np.asarray(x, float)))
 
 
@@ -92,7 +92,7 @@ def loop_matrices(subject, plant_params, control_dt: float):
     """
     M, G = _mechanics(
         float(subject.height), float(subject.mass), float(subject.female),
-        float(subject.pointer_length), _ints(subject.start_posture),
+        float(subject.pointer_length), _floats(subject.start_posture),
     )  # fmt: skip
     pp = plant_params
     kc, dc = float(pp.cuff_stiffness), float(pp.cuff_damping)
@@ -133,28 +133,55 @@ def loop_matrices(subject, plant_params, control_dt: float):
     return Phi0, Bd[:, :4], v_est
 
 
-def spectral_radius(Phi0, Bfield, v_est, P, k):
-    """Largest |eigenvalue| of the loop at gain ``k`` for each projector of ``P``
-    (..., 4, 4); ``k`` broadcasts against its leading axes."""
+def loop_key(subject, plant_params) -> tuple:
+    """What the loop reads of a subject and a plant, as a hashable key."""
+    return tuple(_floats(getattr(subject, f)) for f in SUBJECT_FIELDS) + tuple(
+        _floats(getattr(plant_params, f)) for f in PLANT_FIELDS
+    )
+
+
+@functools.lru_cache(maxsize=4096)
+def _loop(key, control_dt):
+    subject = dict(zip(SUBJECT_FIELDS, key[: len(SUBJECT_FIELDS)]))
+    plant = dict(zip(PLANT_FIELDS, key[len(SUBJECT_FIELDS) :]))
+    scalar = lambda d: {k: v[0] if len(v) == 1 else np.asarray(v) for k, v in d.items()}  # noqa: E731
+    return loop_matrices(_Fields(scalar(subject)), _Fields(scalar(plant)), control_dt)
+
+
+class _Fields:
+    """Attribute access to a dict (the loop's view of a subject or a plant)."""
+
+    def __init__(self, values):
+        self.__dict__.update(values)
+
+
+def critical_gains(people, couplings, control_dt: float, paired: bool = False) -> np.ndarray:
+    """(people, couplings) the gain [N m s/rad] at which each C's sampled field stops
+    converging, for each ``(subject, plant parameters)`` of ``people``: one bisection on
+    the spectral radius over every pair and coupling at once; inf where none below 1e5
+    does. ``paired``: ``couplings[i]`` is person i's own (people, 1)."""
+    loops = [_loop(loop_key(s, pp), float(control_dt)) for s, pp in people]
+    Phi0 = np.stack([lp[0] for lp in loops])[:, None]  # (n, 1, 24, 24)
+    Bfield = np.stack([lp[1] for lp in loops])[:, None]  # (n, 1, 16, 4)
+    v_est = np.stack([lp[2] for lp in loops])[:, None]  # (n, 1, 4, 24)
+    P = np.stack([_projector(C) for C in couplings])  # (c, 4, 4)
+    P = P[:, None] if paired else P[None]
     nz = Phi0.shape[-1]
-    field = np.zeros(P.shape[:-2] + (nz, nz))
-    field[..., : Bfield.shape[0], :] = Bfield @ P @ v_est
-    Phi = Phi0 - np.asarray(k, float)[..., None, None] * field
-    return np.abs(np.linalg.eigvals(Phi)).max(-1)
+    field = np.zeros((len(loops), P.shape[1], nz, nz))
+    field[..., : Bfield.shape[-2], :] = Bfield @ P @ v_est
 
+    def stable(k):
+        Phi = Phi0 - k[..., None, None] * field
+        return np.abs(np.linalg.eigvals(Phi)).max(-1) < 1.0
 
-def critical_gains(subject, plant_params, couplings, control_dt: float) -> np.ndarray:
-    """The gain [N m s/rad] at which each C's sampled field stops converging (bisection
-    on the spectral radius, all couplings at once); inf where none below 1e5 does."""
-    Phi0, Bfield, v_est = loop_matrices(subject, plant_params, control_dt)
-    P = np.stack([_projector(C) for C in couplings])
-    lo, hi = np.zeros(len(P)), np.full(len(P), _K_CEILING)
-    unbounded = spectral_radius(Phi0, Bfield, v_est, P, hi) < 1.0
-    for _ in range(_BISECTIONS):
-        mid = np.sqrt(np.maximum(lo, 1e-3) * hi)  # geometric: the bound spans decades
-        stable = spectral_radius(Phi0, Bfield, v_est, P, mid) < 1.0
-        lo, hi = np.where(stable, mid, lo), np.where(stable, hi, mid)
-    return np.where(unbounded, np.inf, hi)
+    shape = field.shape[:2]
+    lo, hi = np.full(shape, np.log(_K_FLOOR)), np.full(shape, np.log(_K_CEILING))
+    unbounded = stable(np.exp(hi))
+    for _ in range(_BISECTIONS):  # in log k: the bounds span decades
+        mid = 0.5 * (lo + hi)
+        ok = stable(np.exp(mid))
+        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    return np.where(unbounded, np.inf, np.exp(hi))
 
 
 def _projector(C):
@@ -162,18 +189,19 @@ def _projector(C):
     return C.T @ np.linalg.solve(C @ C.T, C)
 
 
-def accepted_gains(subject, plant_params, couplings, control_dt: float) -> np.ndarray:
-    """The largest gain the gain check accepts per C: the critical one over
-    ``GAIN_MARGIN``."""
-    return critical_gains(subject, plant_params, couplings, control_dt) / GAIN_MARGIN
+def accepted_gains(people, couplings, control_dt: float, paired: bool = False) -> np.ndarray:
+    """(people, couplings) the largest gain the gain check accepts: the critical one
+    over ``GAIN_MARGIN`` (``paired`` as for ``critical_gains``)."""
+    return critical_gains(people, couplings, control_dt, paired) / GAIN_MARGIN
 
 
-def control_period_for(subject, plant_params, C, k: float, control_dt: float) -> float:
-    """A control period [s] at which ``k`` is accepted for this C (the bound grows about
-    as 1 / period: the estimate, shortened until the loop confirms it)."""
-    period = control_dt * float(accepted_gains(subject, plant_params, [C], control_dt)[0]) / k
+def control_period_for(person, C, k: float, control_dt: float) -> float:
+    """A control period [s] at which ``k`` is accepted for this C and ``(subject, plant
+    parameters)`` (the bound grows about as 1 / period: the estimate, shortened until
+    the loop confirms it)."""
+    period = control_dt * float(accepted_gains([person], [C], control_dt)[0, 0]) / k
     for _ in range(30):
-        if accepted_gains(subject, plant_params, [C], period)[0] >= k:
+        if accepted_gains([person], [C], period)[0, 0] >= k:
             return period
         period *= 0.8
     return period

@@ -15,7 +15,6 @@ is tested (``absynth.study.analysis.claims``) into ``claims.md``.
 healthy coupling C = [0 0.75 0 1] instead, the correction a therapist would ask for).
 """
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -390,7 +389,6 @@ def check_block_gains(exp, plan, dt):
     subjects = [s for s, _ in people]
     by_name = {b.name: b for b in exp.blocks}
     own = [[np.asarray(s.synergy, float).tolist()] for s in subjects]
-    unique_own = [list(c) for c in {json.dumps(c): c for c in own}.values()]
 
     def couplings(b, seen=()):
         if not isinstance(b.C, str):
@@ -400,11 +398,15 @@ def check_block_gains(exp, plan, dt):
             return [reachability.reach_resisting_C(s, offset).tolist() for s in subjects[:1]]
         if b.C in by_name and b.C not in seen:  # an earlier block's C
             return couplings(by_name[b.C], seen + (b.name,))
-        return unique_own  # "identified", "pca", "neighbour"
+        return None  # "identified", "pca", "neighbour": each subject's own
 
     for b in exp.blocks:
         if b.k > 0:
-            grid.check_gains(people, [b.k], couplings(b), dt, where=f"blocks.{b.name}.k")
+            Cs = couplings(b)
+            grid.check_gains(
+                people, [b.k], own if Cs is None else Cs, dt, where=f"blocks.{b.name}.k",
+                paired=Cs is None,
+            )  # fmt: skip
 
 
 def null_regression_of(arm, outcome, cfg, dt):

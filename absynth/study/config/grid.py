@@ -361,37 +361,38 @@ def gains_and_couplings(spec) -> tuple:
 
 
 def check_gains(
-    people, gains, couplings, control_dt, where="controller.k", dt_key="sim.control_dt"
+    people,
+    gains,
+    couplings,
+    control_dt,
+    where="controller.k",
+    dt_key="sim.control_dt",
+    paired=False,
 ):
     """Refuse a gain above what ABLE's sampled field takes at its control period
     (``sampled_field.accepted_gains``), for any coupling and any of ``people``: subjects,
     or ``(subject, plant parameters)`` pairs (every distinct body, pointer, start posture
     and plant variant of a plan; a bare subject gets the plant's defaults). ``dt_key``:
-    the key that sets the control period, for the advice (None: the command has none)."""
+    the key that sets the control period, for the advice (None: the command has none).
+    ``paired``: ``couplings[i]`` is ``people[i]``'s own C (its synergy), checked on it only."""
     top = max(gains, default=0.0)
     if top <= 0.0 or not couplings:
         return
     distinct = {}  # what the sampled loop depends on -> a (subject, plant) with it
-    for person in people:
+    for i, person in enumerate(people):
         s, pp = (person, None) if isinstance(person, SubjectParams) else person
         pp = pp if pp is not None else _default_plant()
-        key = tuple(
-            np.round(np.atleast_1d(np.asarray(getattr(s, f), float)), 9).tolist()
-            for f in sampled_field.SUBJECT_FIELDS
-        ) + tuple(
-            np.round(np.atleast_1d(np.asarray(getattr(pp, f), float)), 9).tolist()
-            for f in sampled_field.PLANT_FIELDS
-        )
-        distinct.setdefault(str(key), (s, pp))  # fmt: skip
-    bound, worst, who = np.inf, None, None
-    for n, (s, pp) in enumerate(distinct.values()):
-        b = sampled_field.accepted_gains(s, pp, couplings, control_dt)
-        if b.min() < bound:
-            bound, worst, who = float(b.min()), couplings[int(b.argmin())], n
+        own = tuple(np.round(np.ravel(couplings[i]), 9)) if paired else ()
+        distinct.setdefault((sampled_field.loop_key(s, pp), own), (s, pp, i))
+    pairs = [(s, pp) for s, pp, _ in distinct.values()]
+    used = [couplings[i] for *_, i in distinct.values()] if paired else couplings
+    # (pairs, couplings), or (pairs, 1) each with its own
+    bounds = sampled_field.accepted_gains(pairs, used, control_dt, paired)
+    who, j = np.unravel_index(int(np.argmin(bounds)), bounds.shape)
+    bound, worst = float(bounds[who, j]), used[who if paired else j]
     if top > bound:
-        s, pp = list(distinct.values())[who]
         whose = f" (subject {who} of {len(distinct)} distinct)" if len(distinct) > 1 else ""
-        faster = sampled_field.control_period_for(s, pp, worst, top, control_dt)
+        faster = sampled_field.control_period_for(pairs[who], worst, top, control_dt)
         fastest = SCHEMA["sim"]["control_dt"].low
         advice = (
             f", or simulate a faster controller: {dt_key} = {faster * 1e3:.3g} ms takes it"
