@@ -267,3 +267,33 @@ def test_an_experiment_files_own_population_runs_as_one(tmp_path, capsys, monkey
 def test_sweep_resume_of_another_commands_run_says_what_it_is(paper_run, capsys):
     line = refused(capsys, "sweep", "--resume", str(paper_run))
     assert "an experiment run, not a sweep's; only a sweep resumes" in line, line
+
+
+def test_simulate_names_a_flagged_reach_before_its_numbers(capsys, monkeypatch):
+    """Issue 54: a reach that oscillated or never stopped is said first, on stderr."""
+    from absynth.study.commands import simulate
+
+    def fake(*args, **kw):
+        base = {name: 0.0 for name in METRIC_NAMES} | {
+            "diverged": False, "unstable": False, "unfinished": False,
+        }  # fmt: skip
+        return base, base | {"unfinished": True, "unstable": True}, 0.1
+
+    monkeypatch.setattr(simulate, "simulate", fake)
+    status, out, err = run_cli(capsys, "simulate", "--duration", "1.5")
+    assert status == 0, err
+    assert "the controlled reach is unstable and unfinished" in err, err
+    assert "transparent reach is" not in err
+
+
+def test_path_refusals_name_the_path_and_never_an_errno(capsys, tmp_path):
+    """Issue 54: a file where the run folder goes, and a folder that cannot be made,
+    are one line each, naming the path, without '[Errno'."""
+    cfg = tmp_path / "q.toml"
+    cfg.write_text(TINY_SWEEP)
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    line = refused(capsys, "sweep", str(cfg), "--out", str(afile))
+    assert f"{afile}: exists and is a file, not a folder" in line and "--resume" not in line
+    line = refused(capsys, "sweep", str(cfg), "--out", str(afile / "run"))
+    assert "[Errno" not in line and str(afile) in line, line

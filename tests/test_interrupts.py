@@ -113,3 +113,13 @@ def test_a_run_interrupted_or_failed_says_so_in_its_manifest_and_its_report(tmp_
     # a run started before, outside, is not touched; a complete one has no banner
     assert json.loads((other / "manifest.json").read_text())["status"] == "running"
     assert markup._unfinished_banner({"status": "complete"}) == []
+
+
+def test_the_cli_takes_ctrl_c_over_before_any_heavy_import():
+    """Issue 54: a Ctrl-C while ``absynth.cli`` imported numpy (its first 0.1 s) got
+    Python's traceback. The module now imports the standard library only, so ``main``
+    installs its handler before numpy, JAX or MuJoCo load."""
+    code = "import sys, absynth.cli; print(sorted({'numpy', 'jax', 'mujoco'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=cli_env(), check=True).stdout  # fmt: skip
+    assert out.strip() == "[]", out

@@ -16,8 +16,18 @@ import argparse
 import sys
 
 from absynth import interrupts
-from absynth.cli import parsers
-from absynth.cli.commands import UsageError, parse_matrix, parse_vector  # noqa: F401 - API
+
+# Nothing heavier than the standard library at import: ``main`` takes Ctrl-C over
+# first, and numpy's import (in ``commands``) is 0.1 s that an interrupt may land in.
+_API = ("UsageError", "parse_matrix", "parse_vector")
+
+
+def __getattr__(name):
+    if name in _API:
+        from absynth.cli import commands
+
+        return getattr(commands, name)
+    raise AttributeError(f"module 'absynth.cli' has no attribute {name!r}")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -28,6 +38,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from absynth.cli import parsers
+
     parser = _Parser(
         prog="absynth",
         description="Differentiable batch simulation of the ABLE exoskeleton's "
@@ -92,7 +104,7 @@ def _main(argv) -> int:
         status = args.run(args)
         interrupts.finished()
         return status
-    except UsageError as e:
+    except commands.UsageError as e:
         parser.exit(2, f"absynth {args.command}: error: {e}\n")
     except OSError as e:  # a path the command could not read or write: no traceback
         if e.filename is None and e.errno not in commands.OS_ERRORS:

@@ -91,6 +91,14 @@ def os_error_line(e: OSError) -> str:
     return f"{e.filename}: {what}" if e.filename is not None else what
 
 
+def error_line(e: Exception) -> str:
+    """An error's message for the CLI's one line: an OS error by its path and what went
+    wrong (never its errno), anything else as it says itself."""
+    if isinstance(e, OSError) and e.filename is not None:
+        return os_error_line(e)
+    return str(e)
+
+
 def interrupted_line() -> str:
     """Ctrl-C in one line: what is left, and how to go on."""
     run_dir = CURRENT["run_dir"]
@@ -163,6 +171,10 @@ def cmd_simulate(args) -> int:
         duration=args.duration,
     )
     print(f"both reaches in {seconds:.1f} s (compiling included)", file=sys.stderr)
+    for label, m in (("transparent", ref_metrics), ("controlled", out_metrics)):
+        flags = [f for f in ("diverged", "unstable", "unfinished") if bool(m[f])]
+        if flags:  # first, before any number that they make doubtful
+            print(f"the {label} reach is {' and '.join(flags)}", file=sys.stderr)
 
     values = {name: _plain(out_metrics[name]) for name in metrics.METRIC_NAMES}
     if args.json:
@@ -233,7 +245,7 @@ def cmd_sweep(args) -> int:
             allow_code_change=args.allow_code_change,
         )  # fmt: skip
     except (ConfigError, FileExistsError, FileNotFoundError, rundir.RunLocked) as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(error_line(e)) from None
     return 0
 
 
@@ -254,7 +266,7 @@ def cmd_tune(args) -> int:
     try:
         tune.run(spec, run_dir)
     except (ConfigError, FileExistsError) as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(error_line(e)) from None
     return 0
 
 
@@ -280,14 +292,14 @@ def cmd_sensitivity(args) -> int:
             method=args.method,
         )
     except (ConfigError, FileExistsError) as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(error_line(e)) from None
     if not args.no_report:
         from absynth.report import page
 
         try:
             print(f"report: {page.write(run_dir)}", file=sys.stderr)
         except FileNotFoundError as e:
-            raise UsageError(str(e)) from None
+            raise UsageError(error_line(e)) from None
     return 0
 
 
@@ -309,7 +321,7 @@ def cmd_report(args) -> int:
                 raise UsageError(str(e)) from None
         index = page.write(run_dir, render=not args.no_render)
     except FileNotFoundError as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(error_line(e)) from None
     print(f"report: {index}")
     return 0
 
@@ -382,14 +394,14 @@ def cmd_paper(args) -> int:
         else:
             experiment.run(args.subject, run_dir, args.set, **options)
     except (ConfigError, FileExistsError) as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(error_line(e)) from None
     if not args.no_report:
         from absynth.report import page
 
         try:
             print(f"report: {page.write(run_dir)}", file=sys.stderr)
         except FileNotFoundError as e:
-            raise UsageError(str(e)) from None
+            raise UsageError(error_line(e)) from None
     return 0
 
 
@@ -420,14 +432,14 @@ def cmd_experiment(args) -> int:
         else:
             experiment.run_experiment(exp, run_dir, placement=args.placement)
     except (ConfigError, FileExistsError) as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(error_line(e)) from None
     if not args.no_report:
         from absynth.report import page
 
         try:
             print(f"report: {page.write(run_dir)}", file=sys.stderr)
         except FileNotFoundError as e:
-            raise UsageError(str(e)) from None
+            raise UsageError(error_line(e)) from None
     return 0
 
 

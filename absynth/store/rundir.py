@@ -404,6 +404,11 @@ def check_run_dir(run_dir: Path, resume: bool, resumable: bool = True):
             if resumable
             else "or remove it to run again (this command does not resume)"
         )
+        if not run_dir.is_dir():
+            raise FileExistsError(
+                f"{run_dir}: exists and is a file, not a folder; nothing is overwritten. "
+                "Choose another --out"
+            )
         raise FileExistsError(
             f"{run_dir}: exists and is not empty; nothing is overwritten. Choose another --out, "
             + then

@@ -41,7 +41,7 @@ def test_local_derivatives_equal_central_differences(config_file):
 
     with jax.enable_x64(True):
         spec, _ = sensitivity.nominal_spec(config_file)
-        J, y, x0, chosen, mode = sensitivity.local(
+        J, y, x0, chosen, mode, flags = sensitivity.local(
             spec, sensitivity.DEFAULT_OUTPUTS, CHOSEN, gradient="forward"
         )
         plant = plant_lib.build_plant(dt=spec.sim["control_dt"])
@@ -60,6 +60,7 @@ def test_local_derivatives_equal_central_differences(config_file):
             fd[:, i] = (value(x0 + e) - value(x0 - e)) / (2 * h)
     names = [c[0] for c in chosen]
     assert mode == "forward" and names[0] == "controller.k" and len(names) == 7
+    assert flags == {"diverged": 0, "unstable": 0, "unfinished": 0}, flags
     # The field sees C only through its row space: y(C) = y(s C), so sum_j C_j dy/dC_j = 0.
     c = [i for i, n in enumerate(names) if n.startswith("controller.C")]
     euler = J[:, c] @ x0[c]
@@ -179,3 +180,23 @@ def test_a_sample_without_a_value_is_refused_not_analysed(tmp_path):
         gs.outcomes(write(True, np.nan), ["constraint_residual"])
     with pytest.raises(ConfigError, match="constraint_residual: 1 samples have no value"):
         gs.outcomes(write(False, np.nan), ["constraint_residual"])
+
+
+def test_both_summaries_say_flagged_reaches_first():
+    """Issue 54: the indices and derivatives of outcomes with unstable or unfinished
+    reaches in them say so before any number."""
+    import xarray as xr
+
+    from absynth.study.commands import global_sensitivity
+
+    ds = xr.Dataset(
+        {"ST": (("output", "parameter"), [[0.5]]),
+         "relative_effect": (("output", "parameter"), [[0.1]]),
+         "value": (("output",), [1.0]), "output_unit": (("output",), ["W"])},
+        coords={"output": ["mean_power"], "parameter": ["controller.k"]},
+        attrs={"samples": 8, "reaches": 4, "unstable_rollouts": 3, "unfinished_reaches": 2},
+    )  # fmt: skip
+    first = global_sensitivity.summary(ds, "sobol", "run").strip().splitlines()[0]
+    assert first.startswith("flagged sampled rollouts: 3 unstable"), first
+    first = sensitivity.summary(ds, "forward", 1.0, "run").strip().splitlines()[0]
+    assert first.startswith("flagged reaches at the nominal point (of 4): 2 unfinished"), first

@@ -261,3 +261,15 @@ def test_bounds_hold_and_the_same_config_gives_the_same_trajectory(tuned_twice):
     tuned = sweep_file.read_with_includes(a / "tuned.toml")
     assert set(tuned["controller"]) == {"k", "eps"}
     assert (a / "holdout.json").is_file()
+
+
+def test_the_summary_says_flagged_reaches_first():
+    """Issue 54: unstable and unfinished reaches in the loss are the headline."""
+    from absynth.study.commands import tune
+
+    row = {"loss": 1.0, "time_s": 0.1, "diverged": 0, "unstable": 2, "unfinished": 1}
+    held = {"reaches": 0}
+    lines = tune.summary([row, row], held, "run").strip().splitlines()
+    assert lines[0].startswith("flagged reaches at the last step: 2 unstable, 1 unfinished")
+    quiet = row | {"unstable": 0, "unfinished": 0}
+    assert tune.summary([quiet, quiet], held, "r").strip().startswith("loss")

@@ -154,10 +154,14 @@ def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
             file=stream,
         )
         path = sweep.run(sample_spec, run_dir / "samples", resume=resume, stream=stream)
+        flagged.update(flag_counts(path))
         return outcomes(path, outputs)
 
+    flagged = {}
     X, Y, result = global_indices(problem, evaluate, method, n, seed, settings["levels"])
-    ds = dataset(result, problem, outputs, method, {"samples": len(X), "base_n": n, "seed": seed})
+    attrs = {"samples": len(X), "base_n": n, "seed": seed}
+    attrs |= {f"{k}_rollouts": v for k, v in flagged.items()}
+    ds = dataset(result, problem, outputs, method, attrs)
     rundir.atomic_write_bytes(run_dir / f"{method}.nc", datasets.to_netcdf(ds))
     manifest.update(
         status="complete",
@@ -165,11 +169,21 @@ def run(raw, spec, run_dir, outputs, method, samples, stream=None) -> Path:
         factors=problem,
         samples=len(X),
         outputs=list(outputs),
+        flagged=flagged,
         timings={"wall_s": time.perf_counter() - t0},
     )
     rundir.write_manifest(run_dir, manifest)
     print(summary(ds, method, run_dir), file=stream)
     return run_dir
+
+
+def flag_counts(metrics_path) -> dict:
+    """``{"unstable": n, "unfinished": n}``: the sampled rollouts flagged (they stay in
+    the indices, which need every sample)."""
+    import xarray as xr
+
+    with xr.open_dataset(metrics_path, engine=datasets.NETCDF_ENGINE) as ds:
+        return {f: int(ds[f].values.sum()) for f in ("unstable", "unfinished") if f in ds}
 
 
 def outcomes(metrics_path, outputs) -> dict:
@@ -225,7 +239,17 @@ def dataset(result, problem, outputs, method, attrs):
 
 def summary(ds, method, run_dir, top=5) -> str:
     key = "ST" if method == "sobol" else "mu_star"
-    lines = [f"\n{method}: {ds.attrs['samples']} samples"]
+    flagged = [
+        f"{ds.attrs[f'{k}_rollouts']} {k}"
+        for k in ("unstable", "unfinished")
+        if ds.attrs.get(f"{k}_rollouts")
+    ]
+    lines = [""]
+    if flagged:  # the headline: the indices are of outcomes that include them
+        lines.append(
+            f"flagged sampled rollouts: {', '.join(flagged)}; the indices below include them"
+        )
+    lines.append(f"{method}: {ds.attrs['samples']} samples")
     for o in ds["output"].values:
         row = ds[key].sel(output=o).values
         order = np.argsort(-np.nan_to_num(row))[:top]

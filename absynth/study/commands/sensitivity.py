@@ -156,7 +156,9 @@ def with_values(sc, chosen, x):
 
 
 def outcome_function(plant, cfg, sc, axes, outputs, chosen):
-    """``f(x) -> (outputs (n_out,), diverged count)``: the batch means at parameters ``x``."""
+    """``f(x) -> (outputs (n_out,), flag counts (3,))``: the batch means at parameters
+    ``x``, and how many of its reaches diverged (the reach or its reference), were
+    unstable or unfinished (``FLAGS``)."""
     dt = plant.dt  # axes: only the targets and seeds are batched (no parameter axes)
 
     def one(s):
@@ -166,12 +168,13 @@ def outcome_function(plant, cfg, sc, axes, outputs, chosen):
         )
         m = metrics.reach_metrics(out, ref.hand, cfg, dt)
         m["cuff_force"] = m["cuff_force_upper"] + m["cuff_force_wrist"]
-        return jnp.stack([m[o] for o in outputs]), m["diverged"] | ref.sums.diverged
+        flags = jnp.stack([m["diverged"] | ref.sums.diverged, m["unstable"], m["unfinished"]])
+        return jnp.stack([m[o] for o in outputs]), flags
 
     def f(x):
         s = with_values(sc, chosen, x)
-        ys, bad = jax.vmap(one, in_axes=(axes,))(s)
-        return jnp.mean(ys, axis=0), jnp.sum(bad)
+        ys, flags = jax.vmap(one, in_axes=(axes,))(s)
+        return jnp.mean(ys, axis=0), jnp.sum(flags, axis=0)
 
     return f
 
@@ -191,8 +194,12 @@ def nominal_scenarios(spec, plant):
     return sc, axes
 
 
+FLAGS = ("diverged", "unstable", "unfinished")
+
+
 def local(spec, outputs=DEFAULT_OUTPUTS, patterns=(), gradient="auto", plant=None):
-    """``(derivatives (n_out, n_par), y (n_out,), chosen, mode)`` at the nominal point."""
+    """``(derivatives (n_out, n_par), y (n_out,), x0, chosen, mode, flags)`` at the nominal
+    point; ``flags`` the count of its reaches per ``FLAGS`` (none may diverge)."""
     plant = plant or plant_lib.build_plant(dt=spec.sim["control_dt"])
     sc, axes = nominal_scenarios(spec, plant)
     floats = jnp.result_type(float)
@@ -207,16 +214,19 @@ def local(spec, outputs=DEFAULT_OUTPUTS, patterns=(), gradient="auto", plant=Non
     if mode == "auto":
         mode = "forward" if len(chosen) <= len(outputs) else "reverse"
     cfg = dataclasses.replace(sim_config(spec), remat=mode == "reverse")
-    J, (y, bad) = derivative_function(plant, cfg, sc, axes, outputs, chosen, mode)(x0)
-    if int(bad):
+    J, (y, counts) = derivative_function(plant, cfg, sc, axes, outputs, chosen, mode)(x0)
+    flags = dict(zip(FLAGS, (int(n) for n in np.asarray(counts)), strict=True))
+    if flags["diverged"]:
         raise ConfigError(
-            f"{int(bad)} of the nominal point's reaches diverged: no derivative to take there"
+            f"{flags['diverged']} of the nominal point's reaches diverged: no derivative to "
+            "take there"
         )
-    return np.asarray(J, float), np.asarray(y, float), np.asarray(x0, float), chosen, mode
+    J, y, x0 = (np.asarray(a, float) for a in (J, y, x0))
+    return J, y, x0, chosen, mode, flags
 
 
 def derivative_function(plant, cfg, sc, axes, outputs, chosen, mode):
-    """``jit(x -> (dy/dx (n_out, n_par), (y, diverged count)))``: the outcomes and their
+    """``jit(x -> (dy/dx (n_out, n_par), (y, flag counts)))``: the outcomes and their
     derivatives from one compiled program (``mode``: "forward" or "reverse")."""
     f = outcome_function(plant, cfg, sc, axes, outputs, chosen)
     jac = jax.jacfwd if mode == "forward" else jax.jacrev
@@ -311,7 +321,7 @@ def run(
         file=stream,
     )
     t0 = time.perf_counter()
-    J, y, x0, chosen, mode = local(spec, outputs, patterns, gradient, plant=plant)
+    J, y, x0, chosen, mode, flags = local(spec, outputs, patterns, gradient, plant=plant)
     wall = time.perf_counter() - t0
     ds = dataset(
         J,
@@ -325,7 +335,8 @@ def run(
             "gradient": mode,
             "config_hash": spec.config_hash(),
             "reaches": plan.n_points,
-        },
+        }
+        | {f"{k}_reaches": n for k, n in flags.items()},
     )
     rundir.atomic_write_bytes(run_dir / "sensitivity.nc", datasets.to_netcdf(ds))
     manifest.update(
@@ -334,6 +345,7 @@ def run(
         gradient=mode,
         parameters=len(chosen),
         outputs=list(outputs),
+        flagged=flags,
         timings={"wall_s": wall},
     )
     rundir.write_manifest(run_dir, manifest)
@@ -342,7 +354,17 @@ def run(
 
 
 def summary(ds, mode, wall, run_dir, top=5) -> str:
-    lines = [f"\n{ds.sizes['parameter']} parameters, {mode} mode, {wall:.1f} s"]
+    flagged = [
+        f"{ds.attrs[f'{k}_reaches']} {k}" for k in FLAGS[1:] if ds.attrs.get(f"{k}_reaches")
+    ]
+    lines = [""]
+    if flagged:  # the headline: the derivatives are of means that include them
+        lines.append(
+            f"flagged reaches at the nominal point (of {ds.attrs['reaches']}): "
+            + ", ".join(flagged)
+            + "; the values and derivatives below include them"
+        )
+    lines.append(f"{ds.sizes['parameter']} parameters, {mode} mode, {wall:.1f} s")
     for o in ds["output"].values:
         row = ds["relative_effect"].sel(output=o)
         order = np.argsort(-np.nan_to_num(np.abs(row.values)))[:top]

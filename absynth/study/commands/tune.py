@@ -148,8 +148,7 @@ def _optimise(problem, manifest, stream):
             "lr": lr(step) * scale,
             "accepted": int(accepted),
             "time_s": elapsed,
-            "diverged": int(terms["diverged"]),
-        }
+        } | {k: int(terms[k]) for k in tune_problem.FLAGS}
         rows.append(row)
         if accepted:
             theta = {n: v.astype(np.float32) for n, v in candidate.items()}
@@ -197,10 +196,30 @@ def tuned_toml(spec, theta) -> str:
     return "\n".join(lines) + "\n"
 
 
+def flags_line(counts: dict, where: str) -> str:
+    """The headline of flagged reaches (diverged: left out of the loss; unstable and
+    unfinished: in it), "" where none."""
+    parts = [f"{counts[k]} {k}" for k in tune_problem.FLAGS if counts.get(k)]
+    if not parts:
+        return ""
+    return (
+        f"flagged reaches {where}: {', '.join(parts)}; diverged reaches are left "
+        "out of the loss, unstable and unfinished ones are in it"
+    )
+
+
 def summary(rows, holdout, run_dir) -> str:
     first, last = rows[0], rows[-1]
-    lines = [
-        f"\nloss {first['loss']:.4g} -> {last['loss']:.4g} over {len(rows)} steps "
+    headline = [
+        line
+        for line in (
+            flags_line(last, "at the last step"),
+            flags_line(holdout.get("tuned", {}), f"of the {holdout['reaches']} held out, tuned"),
+        )
+        if line
+    ]
+    lines = ["", *headline] + [
+        f"loss {first['loss']:.4g} -> {last['loss']:.4g} over {len(rows)} steps "
         f"(median {np.median([r['time_s'] for r in rows[1:]] or [0]):.3g} s a step)"
     ]
     if not holdout["reaches"]:

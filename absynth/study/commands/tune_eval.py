@@ -16,7 +16,7 @@ from absynth.sim import controller, trees
 from absynth.sim import subject as subj
 from absynth.store import datasets, rundir
 from absynth.study.analysis import identify
-from absynth.study.commands.tune_problem import TERMS, param_columns
+from absynth.study.commands.tune_problem import FLAGS, TERMS, param_columns
 from absynth.study.config import grid, sweep_file, tune_config
 from absynth.study.config.schema import ConfigError
 
@@ -54,7 +54,8 @@ def evaluate_holdout(problem, spec, theta0, theta1) -> dict:
         out[label] = (
             {"loss": float(total)}
             | {k: float(terms[k]) for k in TERMS}
-            | {"diverged": int(terms["diverged"]), "params": param_columns(theta)}
+            | {k: int(terms[k]) for k in FLAGS}
+            | {"params": param_columns(theta)}
         )
         if population is not None:
             worst = np.sort(per)[::-1][: max(1, int(np.ceil(alpha * len(per))))]

@@ -38,6 +38,7 @@ from absynth.study.config.schema import ConfigError
 from absynth.study.config.sweep_file import sim_config
 
 TERMS = ("hand_path", "energy", "constraint", "coordination")
+FLAGS = ("diverged", "unstable", "unfinished")  # the flagged reaches a loss counts
 
 
 # Forward mode up to this many free scalars (auto): on an H100 at 1,024 reaches, jacfwd
@@ -217,11 +218,11 @@ class Problem:
                 "constraint": w["constraint"] * excess**2,
                 "coordination": w["coordination"] * coord,
             }
-            return terms, m["diverged"]
+            return terms, m["diverged"], m["unstable"] | m["unfinished"], m["unstable"]
 
         if self.schedule is None:
             f = batch.vmapped(self.plant, cfg, run_axes, one)
-            terms, diverged = f(sc, refs["hand"], refs["cov"])
+            terms, diverged, flagged, unstable = f(sc, refs["hand"], refs["cov"])
             keep = ~(diverged | refs["bad"])
             bad = ~keep
         else:
@@ -230,7 +231,9 @@ class Problem:
             run = protocol.trials(self.plant, cfg, run_axes)
             _, outs = run(sc, sc.learnt, jnp.zeros(n, bool), s.rows)
             recorded = jax.tree_util.tree_map(lambda x: x[:, s.recorded], outs["outcome"])
-            terms, diverged = jax.vmap(jax.vmap(one))(recorded, refs["hand"], refs["cov"])
+            terms, diverged, flagged, unstable = jax.vmap(jax.vmap(one))(
+                recorded, refs["hand"], refs["cov"]
+            )
             keep = ~(diverged | refs["bad"])
             in_loss = jnp.asarray(self.in_loss)[None, :]
             bad = ~keep & in_loss  # the trials left out of the loss are not diverged
@@ -241,7 +244,13 @@ class Problem:
         per_subject = self._per_subject(sum(terms.values()), keep, refs["group"])
         if self.spec.tune["risk"] == "cvar":
             total = cvar(per_subject, self.spec.tune["cvar_alpha"])
-        return total, means | {"diverged": jnp.sum(bad), "per_subject": per_subject}
+        # The reaches kept in the loss that oscillated or never stopped: counted, not dropped.
+        return total, means | {
+            "diverged": jnp.sum(bad),
+            "unstable": jnp.sum(keep & unstable),
+            "unfinished": jnp.sum(keep & flagged & ~unstable),
+            "per_subject": per_subject,
+        }
 
     def _per_subject(self, loss, keep, group):
         """Each subject's mean loss over its kept reaches (and trials)."""
