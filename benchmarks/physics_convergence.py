@@ -7,14 +7,16 @@ accepts: residual and power at ``substeps`` physics steps per control period aga
 held between its updates).
 
     python benchmarks/physics_convergence.py 1 2 4
+    python benchmarks/physics_convergence.py 1 --config sweeps/workspace_k_eps.toml
 
-Writes benchmarks/results/physics_convergence-<device>.json and prints the table; a
+With ``--config`` the couplings are the sweep's (every C it runs) and the start postures
+its subjects' (both ANSUR extremes at each). Writes
+benchmarks/results/physics_convergence-<device>[-<config>].json and prints the table; a
 row passes where both differ by at most 2 % (the residual, and the power where it is
 over 1 mW). Each substep count compiles one program.
 """
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -49,11 +51,12 @@ def _extreme(sex, sign):
             "female": float(sex == "female")}  # fmt: skip
 
 
-def subjects():
+def subjects(bases=None):
+    """Both ANSUR extremes on each base subject (default: the presets)."""
+    bases = bases or {name: subj.PRESETS[name]() for name in sorted(subj.PRESETS)}
     out = {}
     for body, (sex, sign) in {"lightest": ("female", -1), "heaviest": ("male", +1)}.items():
-        for preset in sorted(subj.PRESETS):
-            base = subj.PRESETS[preset]()
+        for preset, base in bases.items():
             out[f"{body}/{preset}"] = base._replace(**_extreme(sex, sign))
     # one posture per distinct start posture of the presets
     seen, kept = set(), {}
@@ -65,10 +68,10 @@ def subjects():
     return kept
 
 
-def lanes(control_dt):
+def lanes(control_dt, couplings=None, bases=None):
     rows = []
-    for sname, s in subjects().items():
-        for cname, C in COUPLINGS.items():
+    for sname, s in subjects(bases).items():
+        for cname, C in (couplings or COUPLINGS).items():
             person = (s, plant_lib.default_params())
             bound = float(sampled_field.accepted_gains([person], [C], control_dt)[0, 0])
             for f in FRACTIONS:
@@ -99,9 +102,26 @@ def _rel(a, b, floor=0.0):
     return abs(a - b) / max(abs(b), floor) if max(abs(b), floor) > 0 else abs(a - b)
 
 
-def main(counts, duration=1.5, control_dt=plant_lib.DEFAULT_DT):
+def from_config(path):
+    """``(couplings, base subjects, control period)`` of a sweep file: every C it runs and
+    each distinct subject (its start posture, pointer, impedance) it simulates."""
+    from absynth.study.config import grid, sweep_file
+
+    spec = sweep_file.load(path)
+    plan = grid.make_plan(spec, check=lambda s, t: [""] * len(t))
+    _, Cs = grid.gains_and_couplings(spec)
+    couplings = {f"C {np.round(np.asarray(C, float), 3).tolist()}": np.asarray(C, float).reshape(
+        -1, 4).tolist() for C in Cs}  # fmt: skip
+    bases = {f"subject {i}": s for i, s in enumerate(plan.subjects())}
+    return couplings, bases, spec.sim["control_dt"]
+
+
+def main(counts, duration=1.5, control_dt=plant_lib.DEFAULT_DT, config=None):
+    couplings, bases = None, None
+    if config:
+        couplings, bases, control_dt = from_config(config)
     plant = plant_lib.build_plant(dt=control_dt)
-    rows = lanes(control_dt)
+    rows = lanes(control_dt, couplings, bases)
     device = jax.devices()[0].device_kind
     results, rates = {}, {}
     for s in sorted({c for n in counts for c in (n, 4 * n)}):
@@ -136,8 +156,9 @@ def main(counts, duration=1.5, control_dt=plant_lib.DEFAULT_DT):
             print(f"  {t['subject']:20s} {t['coupling']:26s} {t['fraction']:7.2f} {t['k']:7.1f} "
                   f"{t['residual']:9.4f} {t['residual_change']:7.1%} {t['power']:+9.4f} "
                   f"{t['power_change']:7.1%}{'' if t['passes'] else '  FAILS'}")  # fmt: skip
+    stem = "-" + Path(config).stem if config else ""
     dest = Path(__file__).parent / "results" / (
-        "physics_convergence-" + device.replace(" ", "_").lower() + ".json"
+        "physics_convergence-" + device.replace(" ", "_").lower() + stem + ".json"
     )
     summary = {"device": device, "control_dt": control_dt, "duration": duration,
                "tolerance": TOLERANCE, "seconds_with_compile": rates}  # fmt: skip
@@ -146,4 +167,11 @@ def main(counts, duration=1.5, control_dt=plant_lib.DEFAULT_DT):
 
 
 if __name__ == "__main__":
-    main([int(x) for x in sys.argv[1:]] or [1, 2])
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("substeps", nargs="*", type=int, default=[1, 2],
+                    help="physics steps per control update to test, each against 4x")
+    ap.add_argument("--config", help="take the couplings and subjects from this sweep file")
+    a = ap.parse_args()
+    main(a.substeps, config=a.config)
