@@ -53,6 +53,14 @@ def test_simulate_table_names_units(capsys):
         (["--target", "0.1,0.2"], "--target '0.1,0.2': expected 3"),
         (["--subject", "athlete"], "invalid choice: 'athlete'"),
         (["--duration", "0.555"], "--duration 0.555"),
+        (["--law", "elastic"], "invalid choice: 'elastic'"),
+        (["--K", "1,0,0,0;0,1,0,0;0,0,1,0;0,0,0,1"], "--K: only --law viscous"),
+        (["--law", "viscous"], "--law viscous: give --K (a 4 x 4 matrix) or --K-form"),
+        (["--law", "viscous", "--K", "1,0;0,1"], "--K '1,0;0,1': a 4 x 4 matrix"),
+        (["--law", "viscous", "--K", "1,0,0,nan;0,1,0,0;0,0,1,0;0,0,0,1"], "finite numbers"),
+        (["--law", "viscous", "--K-form", "swirl"], "--K-form 'swirl': \"constraint\""),
+        (["--law", "viscous", "--K-form", "diagonal", "--k", "500"], "above what ABLE's viscous"),
+        (["--law", "viscous", "--K", "40,0,0,0;0,40,0,0;0,0,40,0;0,0,0,40"], "scale K down"),
     ],
 )
 @pytest.mark.quick

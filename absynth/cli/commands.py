@@ -118,11 +118,41 @@ def interrupted_line() -> str:
     return f"interrupted; {run_dir} is incomplete: run again with another --out (or remove it)"
 
 
+def _viscosity(args, C):
+    """The viscous law's K from --K or --K-form (None: the constraint law)."""
+    from absynth.sim import controller
+
+    if args.law == "constraint":
+        for flag, value in (("--K", args.K), ("--K-form", args.K_form)):
+            if value is not None:
+                raise UsageError(f"{flag}: only --law viscous has a viscosity matrix")
+        return None
+    if (args.K is None) == (args.K_form is None):
+        raise UsageError("--law viscous: give --K (a 4 x 4 matrix) or --K-form (k scales it)")
+    if args.eps:
+        raise UsageError("--eps: the viscous law has no non-dissipative share")
+    if args.K_form is not None:
+        try:
+            return args.k * np.asarray(controller.viscous_form(args.K_form, C, np), float)
+        except ValueError as e:
+            raise UsageError(f"--K-form {e}") from None
+    try:
+        K = np.array([[float(v) for v in row.split(",")] for row in args.K.split(";")])
+    except ValueError:
+        raise UsageError(f"--K {args.K!r}: entries must be numbers, rows by ';'") from None
+    if K.shape != (4, 4) or not np.all(np.isfinite(K)):
+        raise UsageError(f"--K {args.K!r}: a 4 x 4 matrix of finite numbers, rows by ';'")
+    if args.k:
+        raise UsageError("--k: with --K the viscous law's gains are K's entries (use --K-form)")
+    return K
+
+
 def cmd_simulate(args) -> int:
     from absynth.study.config.schema import SCHEMA, ConfigError
 
     C = parse_matrix(args.C)
     target = parse_vector(args.target, "--target")
+    K = _viscosity(args, C)
     _check_param(args.k, "--k", SCHEMA["controller"]["k"])
     _check_param(args.eps, "--eps", SCHEMA["controller"]["eps"])
     _check_param(args.duration, "--duration", SCHEMA["sim"]["duration"])
@@ -149,11 +179,15 @@ def cmd_simulate(args) -> int:
     from absynth.sim import subject as subj
     from absynth.study.config import grid
 
-    try:  # a gain the explicit field cannot take at this dt is refused, not run
-        grid.check_gains(
-            [subj.PRESETS[args.subject]()], [args.k], [C.tolist()], plant_lib.DEFAULT_DT, "--k",
-            dt_key=None,  # simulate runs the robot's 1 kHz period; a sweep sets sim.dt
-        )  # fmt: skip
+    person = [subj.PRESETS[args.subject]()]
+    try:  # a field ABLE's sampled loop cannot take at its period is refused, not run
+        if K is None:
+            grid.check_gains(
+                person, [args.k], [C.tolist()], plant_lib.DEFAULT_DT, "--k",
+                dt_key=None,  # simulate runs the robot's 1 kHz period; a sweep sets its own
+            )  # fmt: skip
+        else:
+            grid.check_viscosities(person, [K], plant_lib.DEFAULT_DT, "--K")
     except ConfigError as e:
         raise UsageError(str(e)) from None
     print(
@@ -169,6 +203,7 @@ def cmd_simulate(args) -> int:
         target=target,
         seed=args.seed,
         duration=args.duration,
+        K=K,
     )
     print(f"both reaches in {seconds:.1f} s (compiling included)", file=sys.stderr)
     for label, m in (("transparent", ref_metrics), ("controlled", out_metrics)):
@@ -181,7 +216,10 @@ def cmd_simulate(args) -> int:
         print(json.dumps(values))
         return 0
     print(f"subject {args.subject}, target {target.tolist()} m from the start, seed {args.seed}")
-    print(f"controller: k = {args.k:g} N m s/rad, eps = {args.eps:g}, C = {C.tolist()}")
+    if K is None:
+        print(f"controller: k = {args.k:g} N m s/rad, eps = {args.eps:g}, C = {C.tolist()}")
+    else:
+        print(f"controller: viscous, K = {np.round(K, 4).tolist()} N m s/rad")
     print(f"\n{'metric':<22}{'transparent':>14}{'controlled':>14}  unit")
     for name, meta in metrics.METRICS.items():
         print(f"{name:<22}{_fmt(ref_metrics[name]):>14}{_fmt(out_metrics[name]):>14}  {meta.unit}")

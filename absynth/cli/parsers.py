@@ -14,7 +14,7 @@ CONSTRAINT_HELP = (
 
 def simulate(sub):
     from absynth.sim import subject as subj
-    from absynth.sim.controller import FIELD_DEFAULTS
+    from absynth.sim.controller import FIELD_DEFAULTS, LAWS
     from absynth.sim.types import SimConfig
     from absynth.study.config.schema import SCHEMA
 
@@ -29,7 +29,10 @@ def simulate(sub):
         epilog="Examples:\n"
         "  absynth simulate                             # transparent mode\n"
         '  absynth simulate --k 1 --C "0,0.75,0,1"       # seed mode 2\n'
-        '  absynth simulate --k 0.4 --eps 0.8 --C "0,1,0,3" --json   # seed mode 4',
+        '  absynth simulate --k 0.4 --eps 0.8 --C "0,1,0,3" --json   # seed mode 4\n'
+        '  absynth simulate --law viscous --K-form constraint --k 1 --C "0,1,0,3"'
+        "   # mode 3 as a viscous field\n"
+        '  absynth simulate --law viscous --K-form "curl q2-q4" --k 1   # an inter-joint curl',
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     k, eps = SCHEMA["controller"]["k"], SCHEMA["controller"]["eps"]
@@ -50,6 +53,25 @@ def simulate(sub):
         "--C",
         default=";".join(",".join(f"{v:g}" for v in row) for row in FIELD_DEFAULTS.C),
         help=CONSTRAINT_HELP,
+    )
+    sim.add_argument(
+        "--law",
+        choices=sorted(LAWS),
+        default="constraint",
+        help="the field law: "
+        + "; ".join(f"{name}: {what}" for name, what in LAWS.items())
+        + " (default constraint)",
+    )
+    sim.add_argument(
+        "--K",
+        help='the viscous law\'s 4 x 4 viscosity [N m s/rad], rows by ";", e.g. '
+        '"2,0,0,0;0,2,0,0;0,0,2,0;0,0,0,2" (with --law viscous, instead of --K-form)',
+    )
+    sim.add_argument(
+        "--K-form",
+        dest="K_form",
+        help='the viscous law\'s K per unit --k: "constraint" (P_C of --C: the constraint '
+        'field at eps = 0), "diagonal" (joint damping) or "curl qI-qJ"',
     )
     sim.add_argument(
         "--target",

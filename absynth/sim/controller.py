@@ -26,7 +26,13 @@ power identity) is exact; where the cap is active the field dissipates more,
 ``power = -k (a - eps * alpha_max * b)``. At ``qdot = 0`` and at ``b = 0`` the
 values and the gradients are finite (double-where division).
 
-Units: qdot [rad/s], k [N m s/rad], torque [N m], power [W].
+The general viscous field the seed argues against (its eq. 4, ARMin's joint
+impedance), ``tau_v = -K qdot`` with any 4 x 4 viscosity K, is the second law here
+(``viscous_field_torque``; ``K = k P`` is the constraint field at ``eps = 0``). A
+rollout applies ``tau_c + tau_v``: the constraint law's K is zero, the viscous
+law's k is (``LAWS``).
+
+Units: qdot [rad/s], k and K [N m s/rad], torque [N m], power [W].
 """
 
 from collections.abc import Callable
@@ -52,12 +58,15 @@ class FieldParams(NamedTuple):
       eps: non-dissipative share [-] in [0, 1].
       C: (l, n) constraint matrix of full row rank, 1 <= l < n.
       alpha_max: cap on the modulation alpha [-], > 0.
+      K: (4, 4) viscosity of the general viscous field [N m s/rad] (any matrix; zero
+        for the constraint law).
     """
 
     k: jax.Array
     eps: jax.Array
     C: jax.Array
     alpha_max: jax.Array
+    K: jax.Array
 
 
 FIELD_INFO = {
@@ -65,17 +74,32 @@ FIELD_INFO = {
     "eps": Info("-", 0.0, 1.0, "non-dissipative share"),
     "C": Info("-", help="constraint C qdot = 0, joints q1..q4 in the seed's order", shape="matrix"),
     "alpha_max": Info("-", 0.0, 1e6, "cap on the modulation alpha", open_low=True),
+    "K": Info(
+        "N m s/rad", -1e3, 1e3, "viscosity matrix of the general viscous field (law = viscous)",
+        shape="square",
+    ),
 }
 check_table(FIELD_INFO, FieldParams._fields, "FieldParams")
 
 # The controller's defaults, the one place they are set: transparent (k = 0), the
 # seed's identified natural coupling C = [0 0.75 0 1], alpha capped at ALPHA_MAX.
 FIELD_DEFAULTS = FieldParams(
-    k=0.0, eps=0.0, C=subj.PAPER_NATURAL_SYNERGY[None].tolist(), alpha_max=ALPHA_MAX
+    k=0.0,
+    eps=0.0,
+    C=subj.PAPER_NATURAL_SYNERGY[None].tolist(),
+    alpha_max=ALPHA_MAX,
+    K=np.zeros((4, 4)).tolist(),
 )
 
+# The field laws a configuration chooses between (``controller.law``).
+LAWS = {
+    "constraint": "the seed's constraint field -k [P qdot - eps alpha (I - P) qdot] (k, eps, C)",
+    "viscous": "the general viscous field -K qdot (controller.K, or controller.K_form scaled "
+    "by k)",
+}
 
-def field(k=None, eps=None, C=None, alpha_max=None) -> FieldParams:
+
+def field(k=None, eps=None, C=None, alpha_max=None, K=None) -> FieldParams:
     """The one constructor of the controller's parameters.
 
     What is not given is ``FIELD_DEFAULTS``'s; host values (numbers, lists, numpy
@@ -87,7 +111,7 @@ def field(k=None, eps=None, C=None, alpha_max=None) -> FieldParams:
         value = default if value is None else value
         return value if isinstance(value, jax.Array) else np.asarray(value, float)
 
-    return FieldParams(*map(leaf, (k, eps, C, alpha_max), FIELD_DEFAULTS))
+    return FieldParams(*map(leaf, (k, eps, C, alpha_max, K), FIELD_DEFAULTS))
 
 
 def transparent(C=None) -> FieldParams:
@@ -192,6 +216,59 @@ def nonlinear_field_torque(F: Callable[[jax.Array], jax.Array], qdot, k, eps, al
     violation = J.T @ jnp.linalg.solve(J @ J.T, residual)
     torque, _ = _field_from_violation(qdot, violation, k, eps, alpha_max)
     return torque
+
+
+def viscous_field_torque(qdot, K):
+    """The general viscous field ``tau_v = -K qdot`` [N m] (seed eq. 4). Its power is
+    ``-qdot^T K qdot``, which only K's symmetric part sets: an antisymmetric K (a curl
+    between joints) does no work at all."""
+    return -(K @ qdot)
+
+
+def _unit(i, xp):
+    return xp.asarray(np.eye(4)[i])
+
+
+def viscous_form(form: str, C=None, xp=jnp):
+    """The viscosity a named form gives per unit gain (``controller.K_form``), (4, 4):
+
+    * ``"constraint"``: ``P_C``, the constraint field at ``eps = 0`` as a viscous one;
+    * ``"diagonal"``: ``I``, joint damping on every joint;
+    * ``"curl qI-qJ"``: ``e_I e_J^T - e_J e_I^T``, a curl between joints I and J (the
+      inter-joint viscous fields of Proietti et al. 2017 are of this kind).
+    """
+    if form == "constraint":  # any leading (batch) axes of C kept
+        C = xp.asarray(C)
+        Ct = xp.swapaxes(C, -1, -2)
+        return Ct @ xp.linalg.solve(C @ Ct, C)
+    if form == "diagonal":
+        return xp.eye(4)
+    i, j = parse_curl(form)
+    return xp.outer(_unit(i, xp), _unit(j, xp)) - xp.outer(_unit(j, xp), _unit(i, xp))
+
+
+def of_law(params: FieldParams, form: str | None, xp=jnp) -> FieldParams:
+    """The parameters a rollout applies for a viscous law given as a named form: ``K =
+    k * viscous_form(form, C)`` and ``k = 0`` (any batch axes of k and C kept). Without
+    a form (the constraint law, or a viscous K given as a matrix) ``params`` as they are."""
+    if form is None:
+        return params
+    k = xp.asarray(params.k)
+    K = k[..., None, None] * viscous_form(form, params.C, xp)
+    return params._replace(k=xp.zeros_like(k), K=K)
+
+
+def parse_curl(form: str) -> tuple:
+    """``(I, J)``, 0-based, of a form ``"curl qI-qJ"``; ValueError naming what is allowed."""
+    allowed = '"constraint", "diagonal" or "curl qI-qJ" (two different joints of 1-4)'
+    parts = form.removeprefix("curl ").split("-") if form.startswith("curl ") else []
+    try:
+        i, j = (int(p.strip().removeprefix("q")) - 1 for p in parts)
+    except ValueError:
+        raise ValueError(f"{form!r}: {allowed}") from None
+    if len(parts) != 2 or i == j or not (0 <= i < 4 and 0 <= j < 4):
+        raise ValueError(f"{form!r}: {allowed}")
+    return i, j
 
 
 def field_power(torque, qdot):

@@ -20,7 +20,8 @@ class Info(NamedTuple):
     high: float = math.inf
     help: str = ""
     open_low: bool = False  # low itself excluded
-    shape: tuple | str = ()  # () a scalar, (n,) a vector, "matrix" a constraint matrix
+    # () a scalar, (n,) a vector, "matrix" a constraint matrix, "square" a 4 x 4 matrix
+    shape: tuple | str = ()
 
 
 def check_table(table: dict, fields, owner: str):

@@ -158,6 +158,7 @@ def _robot(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
         estimator, q_e, pp.encoder_resolution, pp.velocity_filter_hz, dt
     )
     tau_c, capped = controller.projected_field_torque(est.qdot, r.P, fp.k, fp.eps, fp.alpha_max)
+    tau_c = tau_c + controller.viscous_field_torque(est.qdot, fp.K)  # zero K: the constraint law
     tau_g, tau_f = exo_loop.compensation(
         dynamics.exo_gravity_torque(plant, r.model, d),
         est.qdot,
@@ -412,6 +413,7 @@ def make_scenario(
     eps=FIELD_DEFAULTS.eps,
     C=FIELD_DEFAULTS.C,
     alpha_max=FIELD_DEFAULTS.alpha_max,
+    K=FIELD_DEFAULTS.K,
     subject: SubjectParams | None = None,
     plant_params: PlantParams | None = None,
     target=subj.PAPER_TARGET,
@@ -432,7 +434,7 @@ def make_scenario(
 
     subject = subject if subject is not None else subj.healthy()
     return Scenario(
-        field=arrays(controller.field(k, eps, C, alpha_max)),
+        field=arrays(controller.field(k, eps, C, alpha_max, K)),
         subject=arrays(subject),
         plant=arrays(plant_params if plant_params is not None else plant.defaults),
         target=jnp.asarray(target, floats),

@@ -184,3 +184,36 @@ def test_alpha_cap_and_double_where():
     for i in range(5):
         g = jax.grad(lambda x: controller.field_alpha(x[0], x[1], 3.0))(jnp.array([a[i], b[i]]))
         assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_the_viscous_law_with_k_times_the_projector_is_the_constraint_law_at_eps_zero():
+    """Issue 55's identity: tau = -K qdot with K = k P_C is the constraint field at
+    eps = 0, torque for torque (to float rounding), and its form is the projector."""
+    rng = np.random.default_rng(5)
+    C = jnp.asarray(rng.normal(size=(1, 4)))
+    P = controller.projector(C)
+    np.testing.assert_allclose(controller.viscous_form("constraint", C), P, atol=1e-6)
+    for _ in range(20):
+        qdot, k = jnp.asarray(rng.normal(size=4)), float(rng.uniform(0.1, 5.0))
+        constraint, _ = controller.projected_field_torque(qdot, P, k, 0.0)
+        viscous = controller.viscous_field_torque(qdot, k * P)
+        np.testing.assert_allclose(viscous, constraint, rtol=1e-5, atol=1e-6)
+
+
+def test_the_viscous_laws_power_is_its_symmetric_parts_and_a_curl_does_no_work():
+    """Power identities: tau . qdot = -qdot^T K qdot for any K (only its symmetric part
+    counts), and 0 (to rounding) for a curl between two joints."""
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        qdot = jnp.asarray(rng.normal(size=4))
+        K = jnp.asarray(rng.normal(size=(4, 4)))
+        power = controller.field_power(controller.viscous_field_torque(qdot, K), qdot)
+        sym = 0.5 * (K + K.T)
+        np.testing.assert_allclose(power, -(qdot @ sym @ qdot), rtol=1e-5, atol=1e-6)
+        curl = 3.0 * controller.viscous_form("curl q2-q4")
+        work = controller.field_power(controller.viscous_field_torque(qdot, curl), qdot)
+        assert abs(float(work)) <= 1e-6 * 3.0 * float(qdot @ qdot)  # 0 to rounding
+    assert controller.parse_curl("curl q1-q3") == (0, 2)
+    for bad in ("curl q2-q2", "curl q0-q1", "curl", "swirl q1-q2", "curl q1-qx"):
+        with pytest.raises(ValueError, match="curl qI-qJ"):
+            controller.viscous_form(bad)

@@ -18,7 +18,8 @@ def _check(values, table, owner):
         if info.shape == "matrix":
             assert v.ndim == 2 and v.shape[1] == 4, (owner, name)
             continue
-        assert v.shape == tuple(info.shape), (owner, name, v.shape)
+        shape = (4, 4) if info.shape == "square" else tuple(info.shape)
+        assert v.shape == shape, (owner, name, v.shape)
         low_ok = np.all(v > info.low) if info.open_low else np.all(v >= info.low)
         assert low_ok and np.all(v <= info.high), (owner, name, v, info)
 

@@ -93,6 +93,20 @@ def test_vmap_equals_a_python_loop(run_one, scenarios, batch):
         np.testing.assert_allclose(single.hand, batch.hand[i], rtol=VMAP_RTOL, atol=VMAP_ATOL)
 
 
+def test_the_viscous_law_at_k_p_c_runs_the_constraint_laws_reach(plant, run_one, scenarios):
+    """Issue 55: the viscous law with K = k P_C reproduces the constraint law at eps = 0
+    step for step (the same compiled program; only the torque's rounding differs)."""
+    from absynth.sim import controller
+
+    constraint = run_one(scenarios[1])  # k = 1, eps = 0, C = MODIFIED_C
+    K = controller.projector(MODIFIED_C)
+    viscous = run_one(rollout.make_scenario(plant, k=0.0, C=MODIFIED_C, K=K))
+    for name, a, b in zip(ReachSums._fields, constraint.sums, viscous.sums):
+        rtol, atol = RTOL.get(name, VMAP_RTOL), ATOL.get(name, VMAP_ATOL)
+        np.testing.assert_allclose(b, a, rtol=rtol, atol=atol, err_msg=name)
+    np.testing.assert_allclose(viscous.hand, constraint.hand, rtol=VMAP_RTOL, atol=VMAP_ATOL)
+
+
 def test_same_seed_same_result_other_seed_other_result(run_one, scenarios):
     a, b = run_one(scenarios[1]), run_one(scenarios[1])
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):

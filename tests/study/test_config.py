@@ -165,6 +165,41 @@ def test_the_physics_step_divides_the_control_period_and_defaults_to_it():
     assert spec.sim["dt"] == 0.0005 and sim_config(spec).substeps == 1
 
 
+def test_a_viscous_form_is_k_times_its_matrix_and_the_field_off_in_references(plant):
+    """controller.K_form: each point's K is its k times the form of its C, k itself 0;
+    the transparent rows have K = 0 too, and K is batched in every chunk."""
+    from absynth.sim import controller
+
+    spec = sweep_file.resolve(
+        {"controller": {"law": "viscous", "K_form": "constraint", "k": [1.0, 2.0, 3.0],
+                        "C": [[0.0, 1.0, 0.0, 3.0]]}}
+    )  # fmt: skip
+    plan = grid.make_plan(spec, check=lambda s, t: [""] * len(t))
+    flat = np.arange(plan.n_points)
+    off = np.zeros(plan.n_points, bool)
+    off[-1] = True  # the last row is a transparent reference
+    sc, axes = plan.scenarios(flat, plant, transparent=off)
+    k = np.asarray(plan.axes[0].values["controller.k"])[np.unravel_index(flat, plan.shape)[0]]
+    P = controller.projector(np.array([[0.0, 1.0, 0.0, 3.0]]))
+    want = np.where(off[:, None, None], 0.0, k[:, None, None] * P)
+    assert np.any(want)
+    np.testing.assert_allclose(sc.field.K, want, atol=1e-12)
+    assert not np.any(sc.field.k) and axes.field.K == 0
+
+
+def test_the_viscous_laws_gains_are_checked_on_its_own_loop():
+    """A diagonal form at k = 500 and K = 40 I are refused (the loop's bound ~24, and 1.2
+    times 40 I); K = I passes."""
+    for raw, message in (
+        ({"law": "viscous", "K_form": "diagonal", "k": 500.0}, "controller.k = 500 N m s/rad"),
+        ({"law": "viscous", "K": (40 * np.eye(4)).tolist()}, "controller.K = [[40.0"),
+        ({"k": 300.0}, "controller.k = 300"),  # the default C is checked where none is given
+    ):
+        with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
+            grid.make_plan(sweep_file.resolve({"controller": raw}))
+    grid.make_plan(sweep_file.resolve({"controller": {"law": "viscous", "K": np.eye(4).tolist()}}))
+
+
 def test_set_overrides_parse_as_toml():
     p = make(BASE, ["controller.k=[0.25, 2.0]", "subject.preset=patient", "run.repetitions=1"])
     assert p.axes[0].values["controller.k"] == [0.25, 2.0]
@@ -231,6 +266,24 @@ def test_small_passes_share_a_few_compiled_shapes():
         ),
         ("[sim]\nduration = 0.555\n", "sim.duration = 0.555: must be a whole number of 100 Hz"),
         ("[sim]\ndt = [0.001, 0.002]\n", "sim.dt = [0.001, 0.002]: cannot be an axis"),
+        ('[controller]\nlaw = "elastic"\n', "controller.law = 'elastic': must be one of"),
+        ('[controller]\nlaw = ["viscous", "constraint"]\n', "controller.law: one per sweep"),
+        ('[controller]\nlaw = "viscous"\n', 'controller.law = "viscous": give controller.K'),
+        ("[controller]\nK = [[1, 0], [0, 1]]\n", "controller.K = [[1, 0], [0, 1]]: must be a 4"),
+        ('[controller]\nK_form = "diagonal"\n', "controller.K_form: only the viscous law"),
+        (
+            '[controller]\nlaw = "viscous"\nK_form = "curl q2-q2"\n',
+            "controller.K_form = 'curl q2-q2': \"constraint\", \"diagonal\" or \"curl qI-qJ\"",
+        ),
+        (
+            '[controller]\nlaw = "viscous"\nK_form = "diagonal"\neps = 0.5\n',
+            "controller.eps: the viscous law has no non-dissipative share",
+        ),
+        (
+            '[controller]\nlaw = "viscous"\nK_form = "diagonal"\n'
+            '[tune]\nfree = ["controller.eps"]\n',
+            "tune.free: controller.eps is not a parameter of the viscous law with K_form",
+        ),
         ("[sim]\ndt = 0.0003\n", "sim.dt = 0.0003 s: the physics step must divide the control"),
         ("[sim]\ndt = 0.002\n", "sim.dt = 0.002 s: the physics step must divide the control"),
         ("[sim]\ncontrol_dt = 0.0013\n", "sim.duration = 2: must be a whole number of 100 Hz"),

@@ -159,12 +159,21 @@ def critical_gains(people, couplings, control_dt: float, paired: bool = False) -
     """(people, couplings) the gain [N m s/rad] at which each C's sampled field stops
     converging, for each ``(subject, plant parameters)`` of ``people``: one bisection on
     the spectral radius over every pair and coupling at once; inf where none below 1e5
-    does. ``paired``: ``couplings[i]`` is person i's own (people, 1)."""
+    does. ``paired``: ``couplings[i]`` is person i's own (people, 1). (At eps = 0, the
+    viscous law with ``K = k P_C`` is this field.)"""
+    P = np.stack([_projector(C) for C in couplings])
+    return critical_scales(people, P, control_dt, paired)
+
+
+def critical_scales(people, viscosities, control_dt: float, paired: bool = False) -> np.ndarray:
+    """(people, viscosities) the factor s at which the held field ``-s D qdot_est`` stops
+    converging, for each 4 x 4 ``D`` of ``viscosities`` (a projector: s is the gain; a
+    viscous law's K: s is how many times K it takes)."""
     loops = [_loop(loop_key(s, pp), float(control_dt)) for s, pp in people]
     Phi0 = np.stack([lp[0] for lp in loops])[:, None]  # (n, 1, 24, 24)
     Bfield = np.stack([lp[1] for lp in loops])[:, None]  # (n, 1, 16, 4)
     v_est = np.stack([lp[2] for lp in loops])[:, None]  # (n, 1, 4, 24)
-    P = np.stack([_projector(C) for C in couplings])  # (c, 4, 4)
+    P = np.asarray(viscosities, float)  # (c, 4, 4)
     P = P[:, None] if paired else P[None]
     nz = Phi0.shape[-1]
     field = np.zeros((len(loops), P.shape[1], nz, nz))
@@ -195,13 +204,22 @@ def accepted_gains(people, couplings, control_dt: float, paired: bool = False) -
     return critical_gains(people, couplings, control_dt, paired) / GAIN_MARGIN
 
 
-def control_period_for(person, C, k: float, control_dt: float) -> float:
-    """A control period [s] at which ``k`` is accepted for this C and ``(subject, plant
-    parameters)`` (the bound grows about as 1 / period: the estimate, shortened until
-    the loop confirms it)."""
-    period = control_dt * float(accepted_gains([person], [C], control_dt)[0, 0]) / k
+def control_period_for(person, D, k: float, control_dt: float) -> float:
+    """A control period [s] at which the field ``-k D qdot`` (D a projector ``P_C``, or a
+    viscous law's form) is accepted for ``(subject, plant parameters)`` (the bound grows
+    about as 1 / period: the estimate, shortened until the loop confirms it)."""
+
+    def accepted(period):
+        return float(critical_scales([person], [D], period)[0, 0]) / GAIN_MARGIN
+
+    period = control_dt * accepted(control_dt) / k
     for _ in range(30):
-        if accepted_gains([person], [C], period)[0, 0] >= k:
+        if accepted(period) >= k:
             return period
         period *= 0.8
     return period
+
+
+def projector(C):
+    """``P_C`` (4, 4): the constraint field's viscosity per unit gain at eps = 0."""
+    return _projector(C)

@@ -163,9 +163,8 @@ def outcome_function(plant, cfg, sc, axes, outputs, chosen):
 
     def one(s):
         out = rollout.rollout(plant, cfg, s)
-        ref = rollout.rollout(
-            plant, cfg, s._replace(field=s.field._replace(k=jnp.zeros_like(s.field.k)))
-        )
+        off = s.field._replace(k=jnp.zeros_like(s.field.k), K=jnp.zeros_like(s.field.K))
+        ref = rollout.rollout(plant, cfg, s._replace(field=off))
         m = metrics.reach_metrics(out, ref.hand, cfg, dt)
         m["cuff_force"] = m["cuff_force_upper"] + m["cuff_force_wrist"]
         flags = jnp.stack([m["diverged"] | ref.sums.diverged, m["unstable"], m["unfinished"]])

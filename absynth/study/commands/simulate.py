@@ -2,19 +2,22 @@
 
 import time
 
+import numpy as np
+
 from absynth.sim import batch, controller, metrics, rollout, trees
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.types import SimConfig
 
 
-def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
+def simulate(subject="healthy", *, k, eps, C, target, seed, duration, K=None):
     """Metrics of one controlled reach and of the same reach with the field off.
 
     Both reaches (same subject, target and noise seed, familiarised with the exo:
     ``Engine.familiarise``) run as one batch of two through the batch engine;
     ``hand_path_dev_*`` and ``shift_toward_C`` of the controlled reach are measured
-    against the transparent one.
+    against the transparent one. ``K``: the viscous law's 4 x 4 viscosity (None: the
+    constraint law's k, eps and C; with K, k and eps are 0).
 
     Returns:
       ``(transparent, controlled, seconds)``: two ``{metric: value}`` dicts and
@@ -24,8 +27,13 @@ def simulate(subject="healthy", *, k, eps, C, target, seed, duration):
     cfg = SimConfig(duration=duration)
     cfg.steps(plant.dt)  # a ValueError names a duration that is not whole samples
     sc = rollout.make_scenario(plant, subject=subj.PRESETS[subject](), target=target, seed=seed)
-    sc = sc._replace(field=controller.field([0.0, k], [0.0, eps], [C, C]))
-    axes = trees.in_axes(sc, ("field.k", "field.eps", "field.C"))
+    off = np.zeros((4, 4))
+    if K is None:
+        field = controller.field([0.0, k], [0.0, eps], [C, C], K=[off, off])
+    else:
+        field = controller.field([0.0, 0.0], [0.0, 0.0], [C, C], K=[off, np.asarray(K, float)])
+    sc = sc._replace(field=field)
+    axes = trees.in_axes(sc, ("field.k", "field.eps", "field.C", "field.K"))
     engine = batch.Engine(plant, cfg, log=None)
     t0 = time.perf_counter()
     sc, axes = engine.familiarise("sweep", sc, axes)  # a subject who has practised in the exo

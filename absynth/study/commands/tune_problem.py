@@ -47,7 +47,7 @@ FLAGS = ("diverged", "unstable", "unfinished")  # the flagged reaches a loss cou
 FORWARD_MODE_MAX = 8
 
 
-FIELD = ("k", "eps", "C", "alpha_max")
+FIELD = ("k", "eps", "C", "alpha_max", "K")
 
 
 # The numeric loss weights: arguments of the compiled loss, not constants in it.
@@ -189,7 +189,9 @@ class Problem:
                 default = controller.FIELD_DEFAULTS._asdict()[name]
                 v = jnp.asarray(self.spec.fixed.get(f"controller.{name}", default), jnp.float32)
             values[name] = v
-        return controller.field(**values)
+        # the viscous law as k times a named form of C: its K, in the loss's own arithmetic
+        form = self.spec.fixed.get("controller.K_form")
+        return controller.of_law(controller.field(**values), form, jnp)
 
     def loss_weights(self) -> dict:
         """The config's numeric loss weights, as the arrays the compiled loss takes."""

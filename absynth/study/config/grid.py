@@ -110,10 +110,21 @@ class Plan:
         for name, default in controller.FIELD_DEFAULTS._asdict().items():
             field[name], varies = self._values(f"controller.{name}", idx, default)
             batched += [f"field.{name}"] if varies else []
+        form = self.spec.fixed.get("controller.K_form")
+        if form is not None:  # the viscous law as k times a named form of C
+            field = controller.of_law(controller.FieldParams(**field), form, np)._asdict()
+            if {"field.k", "field.C"} & set(batched):
+                batched += ["field.K"]
         if transparent is not None:
             k = np.broadcast_to(field["k"], np.shape(flat))
             field["k"] = np.where(transparent, 0.0, k)
             batched += [] if "field.k" in batched else ["field.k"]
+            # the viscous law's field, off in the same rows (always batched with that law,
+            # as k is, so that every chunk has one in_axes)
+            if self.spec.fixed.get("controller.law") == "viscous":
+                K = np.broadcast_to(field["K"], np.shape(flat) + (4, 4))
+                field["K"] = np.where(np.asarray(transparent)[..., None, None], 0.0, K)
+                batched += [] if "field.K" in batched else ["field.K"]
         sub, sub_axes = self._subject(idx)
         batched += [f"subject.{name}" for name, a in sub_axes.items() if a == 0]
         plant_vals = {}
@@ -314,7 +325,10 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
         + (n_axes, n_axes + 1),
     )
     if check is None:  # no key skips the gain check (tests may inject a stub for both)
-        check_gains(plan.people(), *gains_and_couplings(spec), spec.sim["control_dt"])
+        people, dt = plan.people(), spec.sim["control_dt"]
+        form = spec.fixed.get("controller.K_form")
+        check_gains(people, *gains_and_couplings(spec), dt, form=form)
+        check_viscosities(people, viscosities(spec), dt)
     if not spec.check_reachability:
         return plan
     if check is None:  # the real, host-side checks
@@ -349,6 +363,8 @@ def gains_and_couplings(spec) -> tuple:
         return out
 
     ks, Cs = values("controller.k"), values("controller.C")
+    if not values("controller.C"):  # the default C is what runs, and is checked
+        Cs = [controller.FIELD_DEFAULTS.C]
     bounds = (spec.tune or {}).get("bounds", {})
     if "controller.k" in bounds:  # tuning may take k up to its upper bound
         ks.append(bounds["controller.k"][1])
@@ -360,6 +376,14 @@ def gains_and_couplings(spec) -> tuple:
     return [float(k) for k in ks], Cs
 
 
+def viscosities(spec) -> list:
+    """Every 4 x 4 K a sweep's viscous law runs as a matrix (fixed or an axis)."""
+    out = [spec.fixed["controller.K"]] if "controller.K" in spec.fixed else []
+    for a in spec.axes:
+        out += list(a.values.get("controller.K", []))
+    return out
+
+
 def check_gains(
     people,
     gains,
@@ -368,13 +392,16 @@ def check_gains(
     where="controller.k",
     dt_key="sim.control_dt",
     paired=False,
+    form=None,
 ):
     """Refuse a gain above what ABLE's sampled field takes at its control period
     (``sampled_field.accepted_gains``), for any coupling and any of ``people``: subjects,
     or ``(subject, plant parameters)`` pairs (every distinct body, pointer, start posture
     and plant variant of a plan; a bare subject gets the plant's defaults). ``dt_key``:
     the key that sets the control period, for the advice (None: the command has none).
-    ``paired``: ``couplings[i]`` is ``people[i]``'s own C (its synergy), checked on it only."""
+    ``paired``: ``couplings[i]`` is ``people[i]``'s own C (its synergy), checked on it only.
+    ``form``: the viscous law's ``controller.K_form``, which k scales (None: the
+    constraint law's projector of each C)."""
     top = max(gains, default=0.0)
     if top <= 0.0 or not couplings:
         return
@@ -386,13 +413,24 @@ def check_gains(
         distinct.setdefault((sampled_field.loop_key(s, pp), own), (s, pp, i))
     pairs = [(s, pp) for s, pp, _ in distinct.values()]
     used = [couplings[i] for *_, i in distinct.values()] if paired else couplings
+    def viscosity(C):
+        return (
+            sampled_field.projector(C)
+            if form is None
+            else np.asarray(controller.viscous_form(form, np.asarray(C, float), np), float)
+        )
+
     # (pairs, couplings), or (pairs, 1) each with its own
-    bounds = sampled_field.accepted_gains(pairs, used, control_dt, paired)
+    D = [viscosity(C) for C in used]
+    bounds = sampled_field.critical_scales(pairs, D, control_dt, paired)
+    bounds = bounds / sampled_field.GAIN_MARGIN
     who, j = np.unravel_index(int(np.argmin(bounds)), bounds.shape)
     bound, worst = float(bounds[who, j]), used[who if paired else j]
     if top > bound:
         whose = f" (subject {who} of {len(distinct)} distinct)" if len(distinct) > 1 else ""
-        faster = sampled_field.control_period_for(pairs[who], worst, top, control_dt)
+        faster = sampled_field.control_period_for(
+            pairs[who], viscosity(worst), top, control_dt
+        )
         fastest = SCHEMA["sim"]["control_dt"].low
         advice = (
             f", or simulate a faster controller: {dt_key} = {faster * 1e3:.3g} ms takes it"
@@ -400,14 +438,47 @@ def check_gains(
             else f"; no control period absynth simulates ({dt_key} >= {fastest * 1e3:g} ms) "
             "takes it"
         )
+        field = "field" if form is None else f"viscous field (K_form {form!r})"
+        for_C = (
+            f" for C = {np.round(worst, 3).tolist()}" if form in (None, "constraint") else ""
+        )
         raise ConfigError(
-            f"{where} = {top:g} N m s/rad: above what ABLE's field can impose at its control "
-            f"period of {control_dt * 1e3:g} ms: {bound:.0f} for C = "
-            f"{np.round(worst, 3).tolist()}{whose}, half the gain at which the sampled loop of "
+            f"{where} = {top:g} N m s/rad: above what ABLE's {field} can impose at its control "
+            f"period of {control_dt * 1e3:g} ms: {_gain(bound)}{for_C}"
+            f"{whose}, half the gain at which the sampled loop of "
             f"exo, cuffs and arm stops converging (a {sampled_field.GAIN_MARGIN:g}x gain "
             "margin). This is the robot's limit at that period, not the simulator's; lower k"
             + (advice if dt_key else "")
         )
+
+
+def check_viscosities(people, Ks, control_dt, where="controller.K"):
+    """Refuse a viscous law's K (any 4 x 4) whose sampled loop would not converge at twice
+    it (the gain check's 6 dB margin), for any of ``people``."""
+    if not Ks:
+        return
+    pairs = []
+    for person in people:
+        s, pp = (person, None) if isinstance(person, SubjectParams) else person
+        pairs.append((s, pp if pp is not None else _default_plant()))
+    pairs = list({sampled_field.loop_key(s, pp): (s, pp) for s, pp in pairs}.values())
+    scales = sampled_field.critical_scales(pairs, np.asarray(Ks, float), control_dt)
+    scales = scales / sampled_field.GAIN_MARGIN
+    who, j = np.unravel_index(int(np.argmin(scales)), scales.shape)
+    if scales[who, j] < 1.0:
+        whose = f" (subject {who} of {len(pairs)} distinct)" if len(pairs) > 1 else ""
+        raise ConfigError(
+            f"{where} = {np.round(np.asarray(Ks[j], float), 3).tolist()}: above what ABLE's "
+            f"viscous field can impose at its control period of {control_dt * 1e3:g} ms"
+            f"{whose}: the sampled loop of exo, cuffs and arm stops converging at "
+            f"{scales[who, j] * sampled_field.GAIN_MARGIN:.2f} times this K, and the check "
+            f"takes up to half of that (a {sampled_field.GAIN_MARGIN:g}x gain margin). This is "
+            "the robot's limit at that period, not the simulator's; scale K down"
+        )
+
+
+def _gain(k: float) -> str:
+    return f"{k:.0f}" if k >= 10 else f"{k:.2g}"
 
 
 def _default_plant():

@@ -29,7 +29,7 @@ class ConfigError(ValueError):
 class Param:
     """One configurable parameter."""
 
-    shape: Any  # () | (n,) | "matrix" | "str" | "int" | "bool"
+    shape: Any  # () | (n,) | "matrix" | "square" | "str" | "int" | "bool"
     low: float = -math.inf
     high: float = math.inf
     unit: str = "-"
@@ -47,6 +47,8 @@ class Param:
         if self.shape == "matrix":
             return "an l x 4 matrix of full row rank, 1 <= l < 4"
         lo = "(" if self.open_low else "["
+        if self.shape == "square":
+            return f"a 4 x 4 matrix of numbers in {lo}{self.low:g}, {self.high:g}] {self.unit}"
 
         def num(x):  # an integer's bound in full (2^32 - 1, not 4.29497e+09)
             return f"{int(x)}" if self.shape == "int" and math.isfinite(x) else f"{x:g}"
@@ -112,7 +114,15 @@ SCHEMA = {
             "and muscle torques held between control updates",
         ),
     },
-    "controller": _section(controller.FIELD_INFO, controller.FieldParams._fields),
+    "controller": _section(controller.FIELD_INFO, controller.FieldParams._fields)
+    | {
+        "law": _p("str", help="the field law", choices=tuple(controller.LAWS)),
+        "K_form": _p(
+            "str",
+            help='the viscous law\'s K per unit k: "constraint" (P_C), "diagonal" (I) or '
+            '"curl qI-qJ" (a curl between two joints)',
+        ),
+    },
     "subject": {
         "preset": _p("str", help="base subject", choices=tuple(sorted(subj.PRESETS))),
         "sex": _p("str", help="de Leva table", choices=("male", "female")),

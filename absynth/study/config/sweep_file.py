@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from absynth.sim import controller
 from absynth.sim import subject as subj
 from absynth.sim.types import SimConfig
 from absynth.study.config import models, population, protocol_config, sweep_axes, tune_config
@@ -210,6 +211,7 @@ def resolve(raw: dict) -> SweepSpec:
                         values={full: [values_lib.check_value(full, spec, v) for v in values]},
                     )
                 )
+    _check_law(fixed, axes)
     pop_axis = _population(_table(raw, "subject"), fixed, axes)
     _check_delays(fixed, axes + ([pop_axis] if pop_axis else []), sim)
     C_rows = {np.shape(v)[0] for a in axes for v in a.values.get("controller.C", [])}
@@ -231,7 +233,7 @@ def resolve(raw: dict) -> SweepSpec:
         raise ConfigError(f"traces.match = {traces['match']!r}: a table of dimension = value(s)")
     if not isinstance(traces["limit"], int) or traces["limit"] < 1:
         raise ConfigError(f"traces.limit = {traces['limit']!r}: a positive integer")
-    tune = tune_config.parse(raw["tune"], axes) if "tune" in raw else None
+    tune = tune_config.parse(raw["tune"], axes, fixed) if "tune" in raw else None
     sensitivity_settings(raw)  # validated here, used by absynth sensitivity
     protocol = None
     if "protocol" in raw:
@@ -339,6 +341,49 @@ def _table(raw, section):
     if not isinstance(value, dict):
         raise ConfigError(f"[{section}] must be a table, got {value!r}")
     return value
+
+
+def _check_law(fixed, axes):
+    """The field law's keys agree: the constraint law has no viscosity matrix; the
+    viscous law has one (``controller.K``, or ``controller.K_form`` scaled by k) and no
+    non-dissipative share."""
+    given = set(fixed) | {k for a in axes for k in a.keys}
+    for key in ("controller.law", "controller.K_form"):
+        if any(key in a.keys for a in axes):
+            raise ConfigError(
+                f"{key}: one per sweep, not an axis (run one sweep per "
+                f"{key.split('.')[1]}; a K axis gives several viscous fields)"
+            )
+    law = fixed.get("controller.law", "constraint")
+    has_K, form = "controller.K" in given, fixed.get("controller.K_form")
+    if law == "constraint":
+        for key in ("controller.K", "controller.K_form"):
+            if key in given:
+                raise ConfigError(
+                    f"{key}: only the viscous law has a viscosity matrix; set "
+                    'controller.law = "viscous" (the constraint law is k, eps and C)'
+                )
+        return
+    if has_K == (form is not None):
+        raise ConfigError(
+            'controller.law = "viscous": give controller.K (a 4 x 4 matrix, or an axis of '
+            "them) or controller.K_form (a named form that k scales), one of the two"
+        )
+    if "controller.eps" in given:
+        raise ConfigError(
+            'controller.eps: the viscous law has no non-dissipative share (controller.law = '
+            '"viscous" is -K qdot)'
+        )
+    if has_K and "controller.k" in given:
+        raise ConfigError(
+            "controller.k: with controller.K the viscous law's gains are K's entries; give "
+            "k only with controller.K_form"
+        )
+    if form is not None:
+        try:
+            controller.viscous_form(form, [[0.0, 1.0, 0.0, 0.0]], np)
+        except ValueError as e:
+            raise ConfigError(f"controller.K_form = {e}") from None
 
 
 def _check_static(section, key, value):

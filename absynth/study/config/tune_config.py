@@ -8,6 +8,7 @@ FREE_PARAMS = {  # free parameter -> default bounds
     "controller.eps": (0.0, 1.0),
     "controller.C": (-1.0, 1.0),
     "controller.alpha_max": (1.0, 100.0),
+    "controller.K": (-20.0, 20.0),  # the viscous law's entries, each
 }
 TUNE_KEYS = (
     "free",
@@ -53,8 +54,26 @@ _TUNE_ALLOWED = {
 }
 
 
-def parse(raw, axes):
-    """Validate ``[tune]``; the start values come from ``[controller]``."""
+# What a law may free: the constraint law's k, eps, C and alpha_max; the viscous law's
+# k where a named form sets K's shape, else K's entries.
+LAW_FREE = {
+    "constraint": ("controller.k", "controller.eps", "controller.C", "controller.alpha_max"),
+    "form": ("controller.k", "controller.C"),
+    "matrix": ("controller.K",),
+}
+DEFAULT_FREE = {
+    "constraint": ["controller.k", "controller.eps"],
+    "form": ["controller.k"],
+    "matrix": ["controller.K"],
+}
+
+
+def parse(raw, axes, fixed=None):
+    """Validate ``[tune]``; the start values come from ``[controller]`` (``fixed``: its
+    fixed values, which say the field law)."""
+    fixed = fixed or {}
+    law = fixed.get("controller.law", "constraint")
+    kind = law if law == "constraint" else ("form" if "controller.K_form" in fixed else "matrix")
     if not isinstance(raw, dict):
         raise ConfigError(f"[tune] must be a table, got {raw!r}")
     for key in raw:
@@ -66,7 +85,7 @@ def parse(raw, axes):
             f"{controller_axes[0]}: a tuning run starts from fixed controller "
             "values; give one value (the start), not an axis"
         )
-    free = raw.get("free", ["controller.k", "controller.eps"])
+    free = raw.get("free", DEFAULT_FREE[kind])
     if not (
         isinstance(free, list)
         and free
@@ -75,6 +94,14 @@ def parse(raw, axes):
     ):
         raise ConfigError(
             f"tune.free = {free!r}: a list of distinct parameters from {', '.join(FREE_PARAMS)}"
+        )
+    wrong = [f for f in free if f not in LAW_FREE[kind]]
+    if wrong:
+        what = {"constraint": "the constraint law", "form": "the viscous law with K_form",
+                "matrix": "the viscous law with a K matrix"}[kind]  # fmt: skip
+        raise ConfigError(
+            f"tune.free: {wrong[0]} is not a parameter of {what}; free "
+            f"{', '.join(LAW_FREE[kind])}"
         )
     bounds = {k: list(FREE_PARAMS[k]) for k in free}
     given = raw.get("bounds", {})

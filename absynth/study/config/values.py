@@ -28,7 +28,7 @@ def _rank(x):
 
 def _param_rank(spec):
     return (
-        {"matrix": 2, "str": 0, "int": 0, "bool": 0}.get(spec.shape, None)
+        {"matrix": 2, "square": 2, "str": 0, "int": 0, "bool": 0}.get(spec.shape, None)
         if isinstance(spec.shape, str)
         else len(spec.shape)
     )
@@ -114,6 +114,13 @@ def check_value(key, spec: Param, value):
                 f"{key} = {value!r}: C must have full row rank (independent, non-zero rows)"
             )
         return C.tolist()
+    if spec.shape == "square":
+        if not _is_rows(value, 4) or len(value) != 4:
+            raise bad
+        K = np.array(value, dtype=float)
+        if np.any((K < spec.low) | (K > spec.high)):
+            raise bad
+        return K.tolist()
     if spec.shape == ():
         if not is_number(value):
             raise bad
