@@ -118,14 +118,42 @@ def interrupted_line() -> str:
     return f"interrupted; {run_dir} is incomplete: run again with another --out (or remove it)"
 
 
+def _check_elastic(person, args, C):
+    """The elastic law's gains on its sampled loop, and its reference reach, before any run."""
+    from types import SimpleNamespace
+
+    from absynth.sim import plant as plant_lib
+    from absynth.study.analysis import reachability
+    from absynth.study.config import grid
+
+    spec = SimpleNamespace(fixed={"controller.kp": args.kp, "controller.kd": args.kd}, axes=[])
+    grid.check_elastic(person, spec, plant_lib.DEFAULT_DT)
+    why = reachability.reference_reason(person[0], C, parse_vector(args.target, "--target"))
+    if why:
+        raise UsageError(f"--law elastic: no reference reach to --target holding --C: {why}")
+
+
 def _viscosity(args, C):
     """The viscous law's K from --K or --K-form (None: the constraint law)."""
     from absynth.sim import controller
 
-    if args.law == "constraint":
+    if args.law != "elastic":
+        for flag, value in (("--kp", args.kp), ("--kd", args.kd)):
+            if value:
+                raise UsageError(f"{flag}: only --law elastic has a reference to pull toward")
+    if args.law in ("constraint", "elastic"):
         for flag, value in (("--K", args.K), ("--K-form", args.K_form)):
             if value is not None:
                 raise UsageError(f"{flag}: only --law viscous has a viscosity matrix")
+        if args.law == "elastic":
+            for flag, value in (("--k", args.k), ("--eps", args.eps)):
+                if value:
+                    raise UsageError(f"{flag}: not a parameter of --law elastic (--kp, --kd)")
+            if not (args.kp or args.kd):
+                raise UsageError("--law elastic: give --kp [N m/rad] (and --kd [N m s/rad])")
+            for flag, value, hi in (("--kp", args.kp, 1e4), ("--kd", args.kd, 1e3)):
+                if not 0 <= value <= hi:
+                    raise UsageError(f"{flag} {value:g}: must be a number in [0, {hi:g}]")
         return None
     if (args.K is None) == (args.K_form is None):
         raise UsageError("--law viscous: give --K (a 4 x 4 matrix) or --K-form (k scales it)")
@@ -181,7 +209,9 @@ def cmd_simulate(args) -> int:
 
     person = [subj.PRESETS[args.subject]()]
     try:  # a field ABLE's sampled loop cannot take at its period is refused, not run
-        if K is None:
+        if args.law == "elastic":
+            _check_elastic(person, args, C)
+        elif K is None:
             grid.check_gains(
                 person, [args.k], [C.tolist()], plant_lib.DEFAULT_DT, "--k",
                 dt_key=None,  # simulate runs the robot's 1 kHz period; a sweep sets its own
@@ -197,13 +227,14 @@ def cmd_simulate(args) -> int:
     )
     ref_metrics, out_metrics, seconds = simulate.simulate(
         args.subject,
-        k=args.k,
+        k=args.k if K is None else 0.0,  # the viscous law: its k is in K
         eps=args.eps,
         C=C,
         target=target,
         seed=args.seed,
         duration=args.duration,
         K=K,
+        elastic=(args.kp, args.kd) if args.law == "elastic" else None,
     )
     print(f"both reaches in {seconds:.1f} s (compiling included)", file=sys.stderr)
     for label, m in (("transparent", ref_metrics), ("controlled", out_metrics)):
@@ -216,7 +247,10 @@ def cmd_simulate(args) -> int:
         print(json.dumps(values))
         return 0
     print(f"subject {args.subject}, target {target.tolist()} m from the start, seed {args.seed}")
-    if K is None:
+    if args.law == "elastic":
+        print(f"controller: elastic, kp = {args.kp:g} N m/rad, kd = {args.kd:g} N m s/rad, "
+              f"reference holding C = {C.tolist()}")  # fmt: skip
+    elif K is None:
         print(f"controller: k = {args.k:g} N m s/rad, eps = {args.eps:g}, C = {C.tolist()}")
     else:
         print(f"controller: viscous, K = {np.round(K, 4).tolist()} N m s/rad")

@@ -32,7 +32,8 @@ def simulate(sub):
         '  absynth simulate --k 0.4 --eps 0.8 --C "0,1,0,3" --json   # seed mode 4\n'
         '  absynth simulate --law viscous --K-form constraint --k 1 --C "0,1,0,3"'
         "   # mode 3 as a viscous field\n"
-        '  absynth simulate --law viscous --K-form "curl q2-q4" --k 1   # an inter-joint curl',
+        '  absynth simulate --law viscous --K-form "curl q2-q4" --k 1   # an inter-joint curl\n'
+        "  absynth simulate --law elastic --kp 20 --kd 1   # the hand's path prescribed",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     k, eps = SCHEMA["controller"]["k"], SCHEMA["controller"]["eps"]
@@ -66,6 +67,19 @@ def simulate(sub):
         "--K",
         help='the viscous law\'s 4 x 4 viscosity [N m s/rad], rows by ";", e.g. '
         '"2,0,0,0;0,2,0,0;0,0,2,0;0,0,0,2" (with --law viscous, instead of --K-form)',
+    )
+    sim.add_argument(
+        "--kp",
+        type=float,
+        default=0.0,
+        help="the elastic law's stiffness toward its reference posture [N m/rad] (--law "
+        "elastic: the reach to --target holding --C, fixed in advance)",
+    )
+    sim.add_argument(
+        "--kd",
+        type=float,
+        default=0.0,
+        help="the elastic law's damping toward its reference velocity [N m s/rad]",
     )
     sim.add_argument(
         "--K-form",

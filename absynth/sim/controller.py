@@ -60,6 +60,8 @@ class FieldParams(NamedTuple):
       alpha_max: cap on the modulation alpha [-], > 0.
       K: (4, 4) viscosity of the general viscous field [N m s/rad] (any matrix; zero
         for the constraint law).
+      kp, kd: the elastic field's stiffness [N m/rad] and damping [N m s/rad] toward
+        its reference posture and velocity (``absynth.sim.elastic``; zero otherwise).
     """
 
     k: jax.Array
@@ -67,6 +69,8 @@ class FieldParams(NamedTuple):
     C: jax.Array
     alpha_max: jax.Array
     K: jax.Array
+    kp: jax.Array
+    kd: jax.Array
 
 
 FIELD_INFO = {
@@ -78,6 +82,8 @@ FIELD_INFO = {
         "N m s/rad", -1e3, 1e3, "viscosity matrix of the general viscous field (law = viscous)",
         shape="square",
     ),
+    "kp": Info("N m/rad", 0.0, 1e4, "elastic law's stiffness toward its reference posture"),
+    "kd": Info("N m s/rad", 0.0, 1e3, "elastic law's damping toward its reference velocity"),
 }
 check_table(FIELD_INFO, FieldParams._fields, "FieldParams")
 
@@ -89,6 +95,8 @@ FIELD_DEFAULTS = FieldParams(
     C=subj.PAPER_NATURAL_SYNERGY[None].tolist(),
     alpha_max=ALPHA_MAX,
     K=np.zeros((4, 4)).tolist(),
+    kp=0.0,
+    kd=0.0,
 )
 
 # The field laws a configuration chooses between (``controller.law``).
@@ -96,10 +104,12 @@ LAWS = {
     "constraint": "the seed's constraint field -k [P qdot - eps alpha (I - P) qdot] (k, eps, C)",
     "viscous": "the general viscous field -K qdot (controller.K, or controller.K_form scaled "
     "by k)",
+    "elastic": "the elastic field -kp (q - q_ref(t)) - kd (qdot - qdot_ref(t)) toward a reach "
+    "fixed in advance that holds C (controller.kp, controller.kd)",
 }
 
 
-def field(k=None, eps=None, C=None, alpha_max=None, K=None) -> FieldParams:
+def field(k=None, eps=None, C=None, alpha_max=None, K=None, kp=None, kd=None) -> FieldParams:
     """The one constructor of the controller's parameters.
 
     What is not given is ``FIELD_DEFAULTS``'s; host values (numbers, lists, numpy
@@ -111,7 +121,24 @@ def field(k=None, eps=None, C=None, alpha_max=None, K=None) -> FieldParams:
         value = default if value is None else value
         return value if isinstance(value, jax.Array) else np.asarray(value, float)
 
-    return FieldParams(*map(leaf, (k, eps, C, alpha_max, K), FIELD_DEFAULTS))
+    return FieldParams(*map(leaf, (k, eps, C, alpha_max, K, kp, kd), FIELD_DEFAULTS))
+
+
+# The gains whose zero turns each law off (the transparent mode).
+GAINS = ("k", "K", "kp", "kd")
+
+
+def off(params: FieldParams, where=True, xp=jnp) -> FieldParams:
+    """``params`` with every law's gains zero (``GAINS``) where ``where`` holds (a bool, or
+    one per row of batched gains), shapes and batch axes kept."""
+    where = xp.asarray(where)
+
+    def zero(g):
+        g = xp.asarray(g)
+        w = where.reshape(where.shape + (1,) * (g.ndim - where.ndim)) if where.ndim else where
+        return xp.where(w, xp.zeros_like(g), g)
+
+    return params._replace(**{g: zero(getattr(params, g)) for g in GAINS})
 
 
 def transparent(C=None) -> FieldParams:

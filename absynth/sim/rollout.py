@@ -43,6 +43,7 @@ from absynth.sim import (
     anthropometry,
     controller,
     dynamics,
+    elastic,
     exo_loop,
     learning,
     motor,
@@ -97,6 +98,7 @@ class _Reach(NamedTuple):
     target: jax.Array  # (3,) target point [m]
     plan: reach_plan.ReachPlan
     noise_key: jax.Array
+    reference: object  # elastic.Reference with SimConfig.elastic, else None
 
 
 def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
@@ -132,6 +134,11 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
     target = start + sc.target
     plan_key, noise_key = jax.random.split(jax.random.PRNGKey(sc.seed))
     plan = reach_plan.draw_plan(sp, start, target, plan_key)
+    reference = None
+    if cfg.elastic:  # the robot's fixed trajectory: the nominal target and movement time
+        reference = elastic.reference(
+            plant, m, links, cfg, sc.field.C, q0, start, target, sp.movement_time
+        )
     return _Reach(
         model=m,
         links=links,
@@ -142,10 +149,11 @@ def _reach(plant: Plant, cfg: SimConfig, sc: Scenario) -> _Reach:
         target=target,
         plan=plan,
         noise_key=noise_key,
+        reference=reference,
     )
 
 
-def _robot(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
+def _robot(plant: Plant, r: _Reach, d, estimator, sc: Scenario, t):
     """ABLE's controller at one control update: encoders and velocity estimate, the
     field, compensation and the saturated motor command.
 
@@ -159,6 +167,10 @@ def _robot(plant: Plant, r: _Reach, d, estimator, sc: Scenario):
     )
     tau_c, capped = controller.projected_field_torque(est.qdot, r.P, fp.k, fp.eps, fp.alpha_max)
     tau_c = tau_c + controller.viscous_field_torque(est.qdot, fp.K)  # zero K: the constraint law
+    if r.reference is not None:
+        q_ref, qdot_ref = elastic.at(r.reference, t)
+        tau_e = elastic.field_torque(est.q_measured, est.qdot, q_ref, qdot_ref, fp.kp, fp.kd)
+        tau_c = tau_c + tau_e
     tau_g, tau_f = exo_loop.compensation(
         dynamics.exo_gravity_torque(plant, r.model, d),
         est.qdot,
@@ -276,7 +288,7 @@ def _rollout(plant: Plant, cfg: SimConfig, sc: Scenario, probe) -> Outcome:
         t = c.step * dt
         ended = (c.sums.phase_end >= 0) & (t >= c.sums.phase_end + cfg.reach_margin)
         in_reach = ~ended & ~c.sums.diverged
-        tau_c, tau_m, capped, est = _robot(plant, r, d, c.estimator, sc)
+        tau_c, tau_m, capped, est = _robot(plant, r, d, c.estimator, sc, t)
         tau_exo = _exo_mechanics(plant, d, tau_m, pp)
         tau_arm_cuffs, tau_exo, forces = _cuffs(plant, r, d, tau_exo, pp)
         arm = _arm_state(plant, r, d)
@@ -414,6 +426,8 @@ def make_scenario(
     C=FIELD_DEFAULTS.C,
     alpha_max=FIELD_DEFAULTS.alpha_max,
     K=FIELD_DEFAULTS.K,
+    kp=FIELD_DEFAULTS.kp,
+    kd=FIELD_DEFAULTS.kd,
     subject: SubjectParams | None = None,
     plant_params: PlantParams | None = None,
     target=subj.PAPER_TARGET,
@@ -434,7 +448,7 @@ def make_scenario(
 
     subject = subject if subject is not None else subj.healthy()
     return Scenario(
-        field=arrays(controller.field(k, eps, C, alpha_max, K)),
+        field=arrays(controller.field(k, eps, C, alpha_max, K, kp, kd)),
         subject=arrays(subject),
         plant=arrays(plant_params if plant_params is not None else plant.defaults),
         target=jnp.asarray(target, floats),

@@ -13,7 +13,7 @@ from absynth.sim import controller, learning
 from absynth.sim.controller import FieldParams
 from absynth.sim.types import Scenario
 
-UNBATCHED_FIELD = FieldParams(None, None, None, None, None)
+UNBATCHED_FIELD = FieldParams(*(None,) * len(FieldParams._fields))
 
 
 def host_floats(tree):
@@ -49,11 +49,9 @@ def naive_learnt(sc: Scenario, axes: Scenario):
 
 
 def field_off(sc: Scenario, axes: Scenario) -> Scenario:
-    """The same batch with the field off (k = 0 and K = 0), every leaf batched as before
-    (so it runs through the same compiled program)."""
-    k = np.zeros_like(np.asarray(sc.field.k, float))
-    K = np.zeros_like(np.asarray(sc.field.K, float))
-    return sc._replace(field=sc.field._replace(k=k, K=K))
+    """The same batch with the field off (every law's gains zero), every leaf batched as
+    before (so it runs through the same compiled program)."""
+    return sc._replace(field=controller.off(sc.field, True, np))
 
 
 def with_field(sc: Scenario, axes: Scenario, params: FieldParams):

@@ -38,6 +38,9 @@ class SimConfig:
         mode stores one carry per sample, not per step. Only for code that takes
         reverse-mode gradients (``absynth tune``); it costs forward programs
         compile time and nothing else.
+      elastic: build the elastic law's reference each rollout and apply its field
+        (``absynth.sim.elastic``; ``controller.law = "elastic"``); off, the program
+        has none of it.
       coupling_pair: the two joints (1-based, seed order) whose velocity
         regression gives ``coupling_slope`` / ``coupling_r2``: q4 on q2.
       reach_margin: time after the planned duration still counted as the
@@ -60,6 +63,7 @@ class SimConfig:
     max_delay: float = 0.1
     record: bool = False
     remat: bool = False
+    elastic: bool = False
     coupling_pair: tuple = (2, 4)
     reach_margin: float = 0.25
     speed_threshold: float = 0.05

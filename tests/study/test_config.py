@@ -187,16 +187,21 @@ def test_a_viscous_form_is_k_times_its_matrix_and_the_field_off_in_references(pl
     assert not np.any(sc.field.k) and axes.field.K == 0
 
 
-def test_the_viscous_laws_gains_are_checked_on_its_own_loop():
+def test_the_viscous_and_elastic_laws_gains_are_checked_on_their_own_loops():
     """A diagonal form at k = 500 and K = 40 I are refused (the loop's bound ~24, and 1.2
-    times 40 I); K = I passes."""
+    times 40 I), and kp = 5000; K = I passes; an elastic reach that cannot be made to its
+    target has no reference and is refused."""
     for raw, message in (
         ({"law": "viscous", "K_form": "diagonal", "k": 500.0}, "controller.k = 500 N m s/rad"),
         ({"law": "viscous", "K": (40 * np.eye(4)).tolist()}, "controller.K = [[40.0"),
         ({"k": 300.0}, "controller.k = 300"),  # the default C is checked where none is given
+        ({"law": "elastic", "kp": 5000.0}, "above what ABLE's elastic field can impose"),
     ):
         with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
             grid.make_plan(sweep_file.resolve({"controller": raw}))
+    far = {"controller": {"law": "elastic", "kp": 10.0}, "targets": {"points": [[0.5, 0.5, 0.5]]}}
+    with pytest.raises(ConfigError, match="no reference reach to target"):
+        grid.make_plan(sweep_file.resolve(far))
     grid.make_plan(sweep_file.resolve({"controller": {"law": "viscous", "K": np.eye(4).tolist()}}))
 
 
@@ -266,7 +271,14 @@ def test_small_passes_share_a_few_compiled_shapes():
         ),
         ("[sim]\nduration = 0.555\n", "sim.duration = 0.555: must be a whole number of 100 Hz"),
         ("[sim]\ndt = [0.001, 0.002]\n", "sim.dt = [0.001, 0.002]: cannot be an axis"),
-        ('[controller]\nlaw = "elastic"\n', "controller.law = 'elastic': must be one of"),
+        ('[controller]\nlaw = "elastic"\n', 'controller.law = "elastic": give controller.kp'),
+        ('[controller]\nlaw = "rigid"\n', "controller.law = 'rigid': must be one of"),
+        ("[controller]\nkp = 10.0\n", "controller.kp: only the elastic law has a reference"),
+        (
+            '[controller]\nlaw = "elastic"\nkp = 10.0\nk = 1.0\n',
+            "controller.k: the elastic law has no constraint gain",
+        ),
+
         ('[controller]\nlaw = ["viscous", "constraint"]\n', "controller.law: one per sweep"),
         ('[controller]\nlaw = "viscous"\n', 'controller.law = "viscous": give controller.K'),
         ("[controller]\nK = [[1, 0], [0, 1]]\n", "controller.K = [[1, 0], [0, 1]]: must be a 4"),

@@ -165,10 +165,13 @@ def critical_gains(people, couplings, control_dt: float, paired: bool = False) -
     return critical_scales(people, P, control_dt, paired)
 
 
-def critical_scales(people, viscosities, control_dt: float, paired: bool = False) -> np.ndarray:
-    """(people, viscosities) the factor s at which the held field ``-s D qdot_est`` stops
-    converging, for each 4 x 4 ``D`` of ``viscosities`` (a projector: s is the gain; a
-    viscous law's K: s is how many times K it takes)."""
+def critical_scales(
+    people, viscosities, control_dt: float, paired: bool = False, stiffnesses=None
+) -> np.ndarray:
+    """(people, viscosities) the factor s at which the held field ``-s (D qdot_est + S
+    q_enc)`` stops converging, for each 4 x 4 ``D`` of ``viscosities`` (a projector: s is
+    the gain; a viscous law's K: s is how many times K it takes) and ``S`` of
+    ``stiffnesses`` (the elastic law's, on the encoder reading; None: none)."""
     loops = [_loop(loop_key(s, pp), float(control_dt)) for s, pp in people]
     Phi0 = np.stack([lp[0] for lp in loops])[:, None]  # (n, 1, 24, 24)
     Bfield = np.stack([lp[1] for lp in loops])[:, None]  # (n, 1, 16, 4)
@@ -178,7 +181,10 @@ def critical_scales(people, viscosities, control_dt: float, paired: bool = False
     nz = Phi0.shape[-1]
     field = np.zeros((len(loops), P.shape[1], nz, nz))
     field[..., : Bfield.shape[-2], :] = Bfield @ P @ v_est
-
+    if stiffnesses is not None:  # the exo's positions are the loop state's first four
+        S = np.asarray(stiffnesses, float)
+        S = S[:, None] if paired else S[None]
+        field[..., : Bfield.shape[-2], :4] += Bfield @ S
     def stable(k):
         Phi = Phi0 - k[..., None, None] * field
         return np.abs(np.linalg.eigvals(Phi)).max(-1) < 1.0

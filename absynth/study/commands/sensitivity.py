@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from absynth import jaxenv
-from absynth.sim import batch, metrics, rollout
+from absynth.sim import batch, controller, metrics, rollout
 from absynth.sim import plant as plant_lib
 from absynth.sim.controller import FIELD_INFO, FieldParams
 from absynth.sim.plant import PLANT_INFO, PlantParams
@@ -163,8 +163,7 @@ def outcome_function(plant, cfg, sc, axes, outputs, chosen):
 
     def one(s):
         out = rollout.rollout(plant, cfg, s)
-        off = s.field._replace(k=jnp.zeros_like(s.field.k), K=jnp.zeros_like(s.field.K))
-        ref = rollout.rollout(plant, cfg, s._replace(field=off))
+        ref = rollout.rollout(plant, cfg, s._replace(field=controller.off(s.field)))
         m = metrics.reach_metrics(out, ref.hand, cfg, dt)
         m["cuff_force"] = m["cuff_force_upper"] + m["cuff_force_wrist"]
         flags = jnp.stack([m["diverged"] | ref.sums.diverged, m["unstable"], m["unfinished"]])

@@ -10,30 +10,32 @@ from absynth.sim import subject as subj
 from absynth.sim.types import SimConfig
 
 
-def simulate(subject="healthy", *, k, eps, C, target, seed, duration, K=None):
+def simulate(subject="healthy", *, k, eps, C, target, seed, duration, K=None, elastic=None):
     """Metrics of one controlled reach and of the same reach with the field off.
 
     Both reaches (same subject, target and noise seed, familiarised with the exo:
     ``Engine.familiarise``) run as one batch of two through the batch engine;
     ``hand_path_dev_*`` and ``shift_toward_C`` of the controlled reach are measured
     against the transparent one. ``K``: the viscous law's 4 x 4 viscosity (None: the
-    constraint law's k, eps and C; with K, k and eps are 0).
+    constraint law's k, eps and C; with K, k and eps are 0). ``elastic``: ``(kp, kd)``
+    of the elastic law (its reference the reach holding C), or None.
 
     Returns:
       ``(transparent, controlled, seconds)``: two ``{metric: value}`` dicts and
       the wall time of the batch (compiling included on a cold cache).
     """
     plant = plant_lib.build_plant()
-    cfg = SimConfig(duration=duration)
+    cfg = SimConfig(duration=duration, elastic=elastic is not None)
     cfg.steps(plant.dt)  # a ValueError names a duration that is not whole samples
     sc = rollout.make_scenario(plant, subject=subj.PRESETS[subject](), target=target, seed=seed)
-    off = np.zeros((4, 4))
-    if K is None:
-        field = controller.field([0.0, k], [0.0, eps], [C, C], K=[off, off])
-    else:
-        field = controller.field([0.0, 0.0], [0.0, 0.0], [C, C], K=[off, np.asarray(K, float)])
+    # the transparent reach, then the controlled one, under one law's parameters
+    kp, kd = elastic if elastic is not None else (0.0, 0.0)
+    off, K = np.zeros((4, 4)), np.zeros((4, 4)) if K is None else np.asarray(K, float)
+    field = controller.field(
+        [0.0, k], [0.0, eps], [C, C], K=[off, K], kp=[0.0, kp], kd=[0.0, kd]
+    )
     sc = sc._replace(field=field)
-    axes = trees.in_axes(sc, ("field.k", "field.eps", "field.C", "field.K"))
+    axes = trees.in_axes(sc, ("field.k", "field.eps", "field.C", "field.K", "field.kp", "field.kd"))
     engine = batch.Engine(plant, cfg, log=None)
     t0 = time.perf_counter()
     sc, axes = engine.familiarise("sweep", sc, axes)  # a subject who has practised in the exo

@@ -47,7 +47,7 @@ FLAGS = ("diverged", "unstable", "unfinished")  # the flagged reaches a loss cou
 FORWARD_MODE_MAX = 8
 
 
-FIELD = ("k", "eps", "C", "alpha_max", "K")
+FIELD = ("k", "eps", "C", "alpha_max", "K", "kp", "kd")
 
 
 # The numeric loss weights: arguments of the compiled loss, not constants in it.

@@ -116,15 +116,16 @@ class Plan:
             if {"field.k", "field.C"} & set(batched):
                 batched += ["field.K"]
         if transparent is not None:
-            k = np.broadcast_to(field["k"], np.shape(flat))
-            field["k"] = np.where(transparent, 0.0, k)
-            batched += [] if "field.k" in batched else ["field.k"]
-            # the viscous law's field, off in the same rows (always batched with that law,
-            # as k is, so that every chunk has one in_axes)
-            if self.spec.fixed.get("controller.law") == "viscous":
-                K = np.broadcast_to(field["K"], np.shape(flat) + (4, 4))
-                field["K"] = np.where(np.asarray(transparent)[..., None, None], 0.0, K)
-                batched += [] if "field.K" in batched else ["field.K"]
+            # The field off in those rows: the law's gains batched whatever the rows (as k
+            # always is), so that every chunk of a sweep has one in_axes.
+            law = self.spec.fixed.get("controller.law", "constraint")
+            gains = {"constraint": ("k",), "viscous": ("k", "K"), "elastic": ("k", "kp", "kd")}
+            rows = np.asarray(transparent, bool)
+            for g in gains[law]:
+                shape = np.shape(controller.FIELD_DEFAULTS._asdict()[g])
+                value = np.broadcast_to(field[g], rows.shape + shape)
+                field[g] = np.where(rows.reshape(rows.shape + (1,) * len(shape)), 0.0, value)
+                batched += [] if f"field.{g}" in batched else [f"field.{g}"]
         sub, sub_axes = self._subject(idx)
         batched += [f"subject.{name}" for name, a in sub_axes.items() if a == 0]
         plant_vals = {}
@@ -329,6 +330,9 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
         form = spec.fixed.get("controller.K_form")
         check_gains(people, *gains_and_couplings(spec), dt, form=form)
         check_viscosities(people, viscosities(spec), dt)
+        if spec.fixed.get("controller.law") == "elastic":
+            check_elastic(people, spec, dt)
+            check_references(plan, gains_and_couplings(spec)[1])
     if not spec.check_reachability:
         return plan
     if check is None:  # the real, host-side checks
@@ -475,6 +479,52 @@ def check_viscosities(people, Ks, control_dt, where="controller.K"):
             f"takes up to half of that (a {sampled_field.GAIN_MARGIN:g}x gain margin). This is "
             "the robot's limit at that period, not the simulator's; scale K down"
         )
+
+
+def check_elastic(people, spec, control_dt):
+    """Refuse an elastic law whose sampled loop (position and velocity fed back, held)
+    would not converge at twice its gains, for any of ``people`` (the largest kp with
+    the largest kd of the sweep)."""
+
+    def top(key):
+        values = [spec.fixed[key]] if key in spec.fixed else []
+        for a in spec.axes:
+            values += list(a.values.get(key, []))
+        return max(values, default=0.0)
+
+    kp, kd = top("controller.kp"), top("controller.kd")
+    pairs = [(p, None) if isinstance(p, SubjectParams) else p for p in people]
+    pairs = [(s, pp if pp is not None else _default_plant()) for s, pp in pairs]
+    pairs = list({sampled_field.loop_key(s, pp): (s, pp) for s, pp in pairs}.values())
+    eye = np.eye(4)
+    scales = sampled_field.critical_scales(pairs, [kd * eye], control_dt, stiffnesses=[kp * eye])
+    scales = scales[:, 0] / sampled_field.GAIN_MARGIN
+    if scales.min() < 1.0:
+        who = int(scales.argmin())
+        whose = f" (subject {who} of {len(pairs)} distinct)" if len(pairs) > 1 else ""
+        raise ConfigError(
+            f"controller.kp = {kp:g} N m/rad, controller.kd = {kd:g} N m s/rad: above what "
+            f"ABLE's elastic field can impose at its control period of {control_dt * 1e3:g} "
+            f"ms{whose}: its sampled loop stops converging at {2 * scales[who]:.2f} times "
+            f"these gains, and the check takes up to half of that (a "
+            f"{sampled_field.GAIN_MARGIN:g}x gain margin). This is the robot's limit at that "
+            "period, not the simulator's; lower kp and kd"
+        )
+
+
+def check_references(plan, couplings):
+    """Refuse an elastic law with no reference: a target whose reach holding C cannot be
+    made from a subject's start posture (the reach the rollout builds)."""
+    for s in plan.subjects():
+        for C in couplings:
+            for t in plan.targets:
+                why = reachability.reference_reason(s, C, t)
+                if why:
+                    raise ConfigError(
+                        f"controller.law = \"elastic\": no reference reach to target "
+                        f"{np.round(t, 3).tolist()} holding C = {np.round(C, 3).tolist()}: "
+                        f"{why}; choose another target or C"
+                    )
 
 
 def _gain(k: float) -> str:

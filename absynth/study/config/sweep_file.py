@@ -356,6 +356,36 @@ def _check_law(fixed, axes):
             )
     law = fixed.get("controller.law", "constraint")
     has_K, form = "controller.K" in given, fixed.get("controller.K_form")
+    if law != "elastic":
+        for key in ("controller.kp", "controller.kd"):
+            if key in given:
+                raise ConfigError(
+                    f'{key}: only the elastic law has a reference to pull toward; set '
+                    'controller.law = "elastic"'
+                )
+    if law == "elastic":
+        for key, why in (
+            ("controller.K", "viscosity matrix"), ("controller.K_form", "viscosity matrix"),
+            ("controller.eps", "non-dissipative share"), ("controller.k", "constraint gain"),
+        ):  # fmt: skip
+            if key in given:
+                raise ConfigError(
+                    f'{key}: the elastic law has no {why} (controller.law = "elastic" is '
+                    "-kp (q - q_ref) - kd (qdot - qdot_ref), with controller.kp and .kd)"
+                )
+        if not {"controller.kp", "controller.kd"} & given:
+            raise ConfigError(
+                'controller.law = "elastic": give controller.kp [N m/rad] (and controller.kd '
+                "[N m s/rad]), the pull toward the reference reach"
+            )
+        rows = {np.shape(fixed["controller.C"])[0]} if "controller.C" in fixed else set()
+        rows |= {np.shape(v)[0] for a in axes for v in a.values.get("controller.C", [])}
+        if rows - {1}:
+            raise ConfigError(
+                "controller.C: the elastic law's reference holds one coordination (a C of "
+                f"one row), not {max(rows)}"
+            )
+        return
     if law == "constraint":
         for key in ("controller.K", "controller.K_form"):
             if key in given:
@@ -417,6 +447,7 @@ def sim_config(spec: "SweepSpec"):
     return SimConfig(
         duration=s["duration"],
         substeps=substeps_of(s),
+        elastic=spec.fixed.get("controller.law") == "elastic",
         max_delay=s["max_delay"],
         reach_margin=s["reach_margin"],
         speed_threshold=s["speed_threshold"],

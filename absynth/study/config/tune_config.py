@@ -9,6 +9,8 @@ FREE_PARAMS = {  # free parameter -> default bounds
     "controller.C": (-1.0, 1.0),
     "controller.alpha_max": (1.0, 100.0),
     "controller.K": (-20.0, 20.0),  # the viscous law's entries, each
+    "controller.kp": (0.0, 50.0),
+    "controller.kd": (0.0, 5.0),
 }
 TUNE_KEYS = (
     "free",
@@ -60,11 +62,13 @@ LAW_FREE = {
     "constraint": ("controller.k", "controller.eps", "controller.C", "controller.alpha_max"),
     "form": ("controller.k", "controller.C"),
     "matrix": ("controller.K",),
+    "elastic": ("controller.kp", "controller.kd"),
 }
 DEFAULT_FREE = {
     "constraint": ["controller.k", "controller.eps"],
     "form": ["controller.k"],
     "matrix": ["controller.K"],
+    "elastic": ["controller.kp", "controller.kd"],
 }
 
 
@@ -73,7 +77,11 @@ def parse(raw, axes, fixed=None):
     fixed values, which say the field law)."""
     fixed = fixed or {}
     law = fixed.get("controller.law", "constraint")
-    kind = law if law == "constraint" else ("form" if "controller.K_form" in fixed else "matrix")
+    kind = (
+        law
+        if law in ("constraint", "elastic")
+        else ("form" if "controller.K_form" in fixed else "matrix")
+    )
     if not isinstance(raw, dict):
         raise ConfigError(f"[tune] must be a table, got {raw!r}")
     for key in raw:
@@ -98,7 +106,8 @@ def parse(raw, axes, fixed=None):
     wrong = [f for f in free if f not in LAW_FREE[kind]]
     if wrong:
         what = {"constraint": "the constraint law", "form": "the viscous law with K_form",
-                "matrix": "the viscous law with a K matrix"}[kind]  # fmt: skip
+                "matrix": "the viscous law with a K matrix", "elastic": "the elastic law",
+                }[kind]  # fmt: skip
         raise ConfigError(
             f"tune.free: {wrong[0]} is not a parameter of {what}; free "
             f"{', '.join(LAW_FREE[kind])}"
