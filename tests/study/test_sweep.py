@@ -40,6 +40,7 @@ def _open(path):
 def test_dataset_is_labelled_by_every_axis_with_units(reference_run):
     ds = _open(reference_run / "metrics.nc")
     assert dict(ds.sizes) == {"k": 2, "eps": 2, "cuff_damping": 2, "target": 2, "rep": 2}
+    assert ds.attrs["law"] == "constraint"  # the field law, beside the config it came from
     np.testing.assert_allclose(ds["k"], [0.0, 1.0])
     assert set(metrics.METRIC_NAMES) <= set(ds.data_vars)
     for name in metrics.METRIC_NAMES:

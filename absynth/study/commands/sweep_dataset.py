@@ -70,7 +70,10 @@ def merge(plan, parts, ref_diverged):
         "config": json.dumps(plan.spec.effective, sort_keys=True),
         "absynth_version": rundir.versions()["absynth"],
         "note": "float metrics of diverged rollouts are NaN (excluded from aggregates)",
+        "law": plan.spec.fixed.get("controller.law", "constraint"),
     }
+    if "controller.K_form" in plan.spec.fixed:
+        attrs["K_form"] = plan.spec.fixed["controller.K_form"]
     if protocol:
         attrs["protocol"] = (
             f"{protocol['familiarisation']} practice trials (not recorded), then blocks "
