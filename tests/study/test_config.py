@@ -273,6 +273,11 @@ def test_small_passes_share_a_few_compiled_shapes():
         ("[sim]\ndt = [0.001, 0.002]\n", "sim.dt = [0.001, 0.002]: cannot be an axis"),
         ('[controller]\nlaw = "elastic"\n', 'controller.law = "elastic": give controller.kp'),
         ('[controller]\nlaw = "rigid"\n', "controller.law = 'rigid': must be one of"),
+        (
+            '[controller]\nlaw = "viscous"\nK_form = "diagonal"\nk = 1.0\n[protocol]\n'
+            '[[protocol.blocks]]\nname = "off"\nk = 0.0\n',
+            "protocol.blocks[0].k: a block's own field is the constraint law's",
+        ),
         ("[controller]\nkp = 10.0\n", "controller.kp: only the elastic law has a reference"),
         (
             '[controller]\nlaw = "elastic"\nkp = 10.0\nk = 1.0\n',

@@ -53,7 +53,13 @@ DEFAULT_OUTPUTS = (
 )
 DERIVED = {"cuff_force": ("N", "mean cuff force, upper + wrist")}
 # Parameters with no derivative to take: a quantiser (zero or undefined almost everywhere).
-EXCLUDED = {"plant.encoder_resolution": "the encoder's quantum: a rounding, no derivative"}
+EXCLUDED = {
+    "plant.encoder_resolution": "the encoder's quantum: a rounding, no derivative",
+    # sensitivity runs the constraint law (nominal_spec refuses the others)
+    "controller.K": "the viscous law's",
+    "controller.kp": "the elastic law's",
+    "controller.kd": "the elastic law's",
+}
 SECTIONS = (
     ("controller", FieldParams, FIELD_INFO),
     ("subject", SubjectParams, SUBJECT_INFO),
@@ -105,6 +111,12 @@ def nominal_spec(path, overrides=()):
         )
     if spec.protocol:
         raise ConfigError("[protocol]: sensitivity runs single reaches; drop it")
+    law = spec.fixed.get("controller.law", "constraint")
+    if law != "constraint":
+        raise ConfigError(
+            f"controller.law = {law!r}: sensitivity differentiates the constraint law's "
+            "outcomes; the viscous and elastic laws' are not among them yet"
+        )
     sweep_file.resolve(raw)  # the population, validated too
     return spec, raw
 

@@ -59,6 +59,7 @@ def parse(raw, fixed: dict, axes: list) -> dict:
             "with name, trials and optionally k, eps, C"
         )
     rows = _C_rows(fixed, axes)
+    law = fixed.get("controller.law", "constraint")
     blocks, names = [], set()
     for i, b in enumerate(given):
         where = f"protocol.blocks[{i}]"
@@ -71,7 +72,13 @@ def parse(raw, fixed: dict, axes: list) -> dict:
         names.add(name)
         n = b.get("trials", default_trials)
         _check_trials(f"{where}.trials", n)
-        blocks.append({"name": name, "trials": n, "field": _block_field(where, b, rows)})
+        field = _block_field(where, b, rows)
+        if field is not None and law != "constraint":
+            raise ConfigError(
+                f"{where}.k: a block's own field is the constraint law's (k, eps, C); with "
+                f"controller.law = {law!r} a block runs each point's own controller (omit k)"
+            )
+        blocks.append({"name": name, "trials": n, "field": field})
     if sum(b["trials"] for b in blocks) + fam > MAX_TRIALS:
         raise ConfigError(f"[protocol]: more than {MAX_TRIALS} trials in all")
     return {"familiarisation": fam, "blocks": blocks}
