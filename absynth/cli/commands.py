@@ -118,17 +118,14 @@ def interrupted_line() -> str:
     return f"interrupted; {run_dir} is incomplete: run again with another --out (or remove it)"
 
 
-def _check_elastic(person, args, C):
+def _check_elastic(person, args, C, target):
     """The elastic law's gains on its sampled loop, and its reference reach, before any run."""
-    from types import SimpleNamespace
-
     from absynth.sim import plant as plant_lib
     from absynth.study.analysis import reachability
     from absynth.study.config import grid
 
-    spec = SimpleNamespace(fixed={"controller.kp": args.kp, "controller.kd": args.kd}, axes=[])
-    grid.check_elastic(person, spec, plant_lib.DEFAULT_DT)
-    why = reachability.reference_reason(person[0], C, parse_vector(args.target, "--target"))
+    grid.check_elastic(person, args.kp, args.kd, plant_lib.DEFAULT_DT)
+    why = reachability.reference_reason(person[0], C, target)
     if why:
         raise UsageError(f"--law elastic: no reference reach to --target holding --C: {why}")
 
@@ -210,7 +207,7 @@ def cmd_simulate(args) -> int:
     person = [subj.PRESETS[args.subject]()]
     try:  # a field ABLE's sampled loop cannot take at its period is refused, not run
         if args.law == "elastic":
-            _check_elastic(person, args, C)
+            _check_elastic(person, args, C, target)
         elif K is None:
             grid.check_gains(
                 person, [args.k], [C.tolist()], plant_lib.DEFAULT_DT, "--k",

@@ -124,8 +124,9 @@ def field(k=None, eps=None, C=None, alpha_max=None, K=None, kp=None, kd=None) ->
     return FieldParams(*map(leaf, (k, eps, C, alpha_max, K, kp, kd), FIELD_DEFAULTS))
 
 
-# The gains whose zero turns each law off (the transparent mode).
+# The gains whose zero turns each law off (the transparent mode), every law's and each's.
 GAINS = ("k", "K", "kp", "kd")
+LAW_GAINS = {"constraint": ("k",), "viscous": ("k", "K"), "elastic": ("k", "kp", "kd")}
 
 
 def off(params: FieldParams, where=True, xp=jnp) -> FieldParams:

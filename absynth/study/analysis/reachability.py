@@ -120,12 +120,13 @@ def _held_reach(arm, c, q0, offset):
     return np.array(qdots), np.array(nulls), ""
 
 
-def reference_reason(subject, C, offset) -> str:
+def reference_reason(subject, C, offset, arm=None) -> str:
     """Why the elastic law's reference reach to ``offset`` holding ``C`` (one row) does not
     exist for this subject ("" where it does): the reach ``absynth.sim.elastic`` builds,
-    integrated here first (it cannot fail inside a rollout)."""
+    integrated here first (it cannot fail inside a rollout). ``arm``: the subject's
+    ``ArmKinematics``, where the caller has it."""
     c = np.asarray(C, float).reshape(-1, 4)[0]
-    arm = ArmKinematics(subject)
+    arm = arm if arm is not None else ArmKinematics(subject)
     q0 = np.asarray(subject.start_posture, float)
     return _held_reach(arm, c / np.linalg.norm(c), q0, offset)[2]
 

@@ -25,11 +25,13 @@ converges at twice the gain, the classic 6 dB margin of sampled-data design
 """
 
 import functools
+from types import SimpleNamespace
 
 import mujoco
 import numpy as np
 import scipy.linalg
 
+from absynth.sim import controller
 from absynth.sim import plant as plant_lib
 from absynth.sim import subject as subj
 from absynth.sim.plant import ARM_PREFIX, EXO_PREFIX, PAPER_JOINTS
@@ -145,14 +147,8 @@ def _loop(key, control_dt):
     subject = dict(zip(SUBJECT_FIELDS, key[: len(SUBJECT_FIELDS)]))
     plant = dict(zip(PLANT_FIELDS, key[len(SUBJECT_FIELDS) :]))
     scalar = lambda d: {k: v[0] if len(v) == 1 else np.asarray(v) for k, v in d.items()}  # noqa: E731
-    return loop_matrices(_Fields(scalar(subject)), _Fields(scalar(plant)), control_dt)
-
-
-class _Fields:
-    """Attribute access to a dict (the loop's view of a subject or a plant)."""
-
-    def __init__(self, values):
-        self.__dict__.update(values)
+    subject, plant = SimpleNamespace(**scalar(subject)), SimpleNamespace(**scalar(plant))
+    return loop_matrices(subject, plant, control_dt)
 
 
 def critical_gains(people, couplings, control_dt: float, paired: bool = False) -> np.ndarray:
@@ -161,7 +157,7 @@ def critical_gains(people, couplings, control_dt: float, paired: bool = False) -
     the spectral radius over every pair and coupling at once; inf where none below 1e5
     does. ``paired``: ``couplings[i]`` is person i's own (people, 1). (At eps = 0, the
     viscous law with ``K = k P_C`` is this field.)"""
-    P = np.stack([_projector(C) for C in couplings])
+    P = np.stack([projector(C) for C in couplings])
     return critical_scales(people, P, control_dt, paired)
 
 
@@ -199,11 +195,6 @@ def critical_scales(
     return np.where(unbounded, np.inf, np.exp(hi))
 
 
-def _projector(C):
-    C = np.asarray(C, float).reshape(-1, 4)
-    return C.T @ np.linalg.solve(C @ C.T, C)
-
-
 def accepted_gains(people, couplings, control_dt: float, paired: bool = False) -> np.ndarray:
     """(people, couplings) the largest gain the gain check accepts: the critical one
     over ``GAIN_MARGIN`` (``paired`` as for ``critical_gains``)."""
@@ -226,6 +217,7 @@ def control_period_for(person, D, k: float, control_dt: float) -> float:
     return period
 
 
-def projector(C):
-    """``P_C`` (4, 4): the constraint field's viscosity per unit gain at eps = 0."""
-    return _projector(C)
+def projector(C) -> np.ndarray:
+    """``P_C`` (4, 4) of a host C (rows of 4): the constraint field's viscosity per unit
+    gain at eps = 0 (``controller.projector``)."""
+    return controller.projector(np.asarray(C, float).reshape(-1, 4))

@@ -119,9 +119,8 @@ class Plan:
             # The field off in those rows: the law's gains batched whatever the rows (as k
             # always is), so that every chunk of a sweep has one in_axes.
             law = self.spec.fixed.get("controller.law", "constraint")
-            gains = {"constraint": ("k",), "viscous": ("k", "K"), "elastic": ("k", "kp", "kd")}
             rows = np.asarray(transparent, bool)
-            for g in gains[law]:
+            for g in controller.LAW_GAINS[law]:
                 shape = np.shape(controller.FIELD_DEFAULTS._asdict()[g])
                 value = np.broadcast_to(field[g], rows.shape + shape)
                 field[g] = np.where(rows.reshape(rows.shape + (1,) * len(shape)), 0.0, value)
@@ -329,9 +328,10 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
         people, dt = plan.people(), spec.sim["control_dt"]
         form = spec.fixed.get("controller.K_form")
         check_gains(people, *gains_and_couplings(spec), dt, form=form)
-        check_viscosities(people, viscosities(spec), dt)
+        check_viscosities(people, spec_values(spec, "controller.K"), dt)
         if spec.fixed.get("controller.law") == "elastic":
-            check_elastic(people, spec, dt)
+            top = {k: max(spec_values(spec, f"controller.{k}"), default=0.0) for k in ("kp", "kd")}
+            check_elastic(people, top["kp"], top["kd"], dt)
             check_references(plan, gains_and_couplings(spec)[1])
     if not spec.check_reachability:
         return plan
@@ -357,17 +357,19 @@ def make_plan(spec: SweepSpec, check=None) -> Plan:
     )
 
 
+def spec_values(spec, key) -> list:
+    """Every value a sweep gives ``key``: its fixed one, then each axis's."""
+    out = [spec.fixed[key]] if key in spec.fixed else []
+    for a in spec.axes:
+        out += list(a.values.get(key, []))
+    return out
+
+
 def gains_and_couplings(spec) -> tuple:
     """``(gains, couplings)``: every k and every C a sweep (its protocol's blocks too) runs."""
 
-    def values(key):
-        out = [spec.fixed[key]] if key in spec.fixed else []
-        for a in spec.axes:
-            out += list(a.values.get(key, []))
-        return out
-
-    ks, Cs = values("controller.k"), values("controller.C")
-    if not values("controller.C"):  # the default C is what runs, and is checked
+    ks, Cs = spec_values(spec, "controller.k"), spec_values(spec, "controller.C")
+    if not Cs:  # the default C is what runs, and is checked
         Cs = [controller.FIELD_DEFAULTS.C]
     bounds = (spec.tune or {}).get("bounds", {})
     if "controller.k" in bounds:  # tuning may take k up to its upper bound
@@ -378,14 +380,6 @@ def gains_and_couplings(spec) -> tuple:
             if b["field"]["C"] is not None:
                 Cs.append(b["field"]["C"])
     return [float(k) for k in ks], Cs
-
-
-def viscosities(spec) -> list:
-    """Every 4 x 4 K a sweep's viscous law runs as a matrix (fixed or an axis)."""
-    out = [spec.fixed["controller.K"]] if "controller.K" in spec.fixed else []
-    for a in spec.axes:
-        out += list(a.values.get("controller.K", []))
-    return out
 
 
 def check_gains(
@@ -411,8 +405,7 @@ def check_gains(
         return
     distinct = {}  # what the sampled loop depends on -> a (subject, plant) with it
     for i, person in enumerate(people):
-        s, pp = (person, None) if isinstance(person, SubjectParams) else person
-        pp = pp if pp is not None else _default_plant()
+        s, pp = _as_pair(person)
         own = tuple(np.round(np.ravel(couplings[i]), 9)) if paired else ()
         distinct.setdefault((sampled_field.loop_key(s, pp), own), (s, pp, i))
     pairs = [(s, pp) for s, pp, _ in distinct.values()]
@@ -461,11 +454,7 @@ def check_viscosities(people, Ks, control_dt, where="controller.K"):
     it (the gain check's 6 dB margin), for any of ``people``."""
     if not Ks:
         return
-    pairs = []
-    for person in people:
-        s, pp = (person, None) if isinstance(person, SubjectParams) else person
-        pairs.append((s, pp if pp is not None else _default_plant()))
-    pairs = list({sampled_field.loop_key(s, pp): (s, pp) for s, pp in pairs}.values())
+    pairs = _distinct_pairs(people)
     scales = sampled_field.critical_scales(pairs, np.asarray(Ks, float), control_dt)
     scales = scales / sampled_field.GAIN_MARGIN
     who, j = np.unravel_index(int(np.argmin(scales)), scales.shape)
@@ -481,21 +470,11 @@ def check_viscosities(people, Ks, control_dt, where="controller.K"):
         )
 
 
-def check_elastic(people, spec, control_dt):
+def check_elastic(people, kp, kd, control_dt):
     """Refuse an elastic law whose sampled loop (position and velocity fed back, held)
-    would not converge at twice its gains, for any of ``people`` (the largest kp with
-    the largest kd of the sweep)."""
-
-    def top(key):
-        values = [spec.fixed[key]] if key in spec.fixed else []
-        for a in spec.axes:
-            values += list(a.values.get(key, []))
-        return max(values, default=0.0)
-
-    kp, kd = top("controller.kp"), top("controller.kd")
-    pairs = [(p, None) if isinstance(p, SubjectParams) else p for p in people]
-    pairs = [(s, pp if pp is not None else _default_plant()) for s, pp in pairs]
-    pairs = list({sampled_field.loop_key(s, pp): (s, pp) for s, pp in pairs}.values())
+    would not converge at twice its gains ``kp``, ``kd`` (a sweep's largest of each),
+    for any of ``people``."""
+    pairs = _distinct_pairs(people)
     eye = np.eye(4)
     scales = sampled_field.critical_scales(pairs, [kd * eye], control_dt, stiffnesses=[kp * eye])
     scales = scales[:, 0] / sampled_field.GAIN_MARGIN
@@ -505,7 +484,8 @@ def check_elastic(people, spec, control_dt):
         raise ConfigError(
             f"controller.kp = {kp:g} N m/rad, controller.kd = {kd:g} N m s/rad: above what "
             f"ABLE's elastic field can impose at its control period of {control_dt * 1e3:g} "
-            f"ms{whose}: its sampled loop stops converging at {2 * scales[who]:.2f} times "
+            f"ms{whose}: its sampled loop stops converging at "
+            f"{scales[who] * sampled_field.GAIN_MARGIN:.2f} times "
             f"these gains, and the check takes up to half of that (a "
             f"{sampled_field.GAIN_MARGIN:g}x gain margin). This is the robot's limit at that "
             "period, not the simulator's; lower kp and kd"
@@ -516,9 +496,10 @@ def check_references(plan, couplings):
     """Refuse an elastic law with no reference: a target whose reach holding C cannot be
     made from a subject's start posture (the reach the rollout builds)."""
     for s in plan.subjects():
+        arm = reachability.ArmKinematics(s)  # one model per subject, for every C and target
         for C in couplings:
             for t in plan.targets:
-                why = reachability.reference_reason(s, C, t)
+                why = reachability.reference_reason(s, C, t, arm)
                 if why:
                     raise ConfigError(
                         f"controller.law = \"elastic\": no reference reach to target "
@@ -529,6 +510,18 @@ def check_references(plan, couplings):
 
 def _gain(k: float) -> str:
     return f"{k:.0f}" if k >= 10 else f"{k:.2g}"
+
+
+def _as_pair(person):
+    """``(subject, plant parameters)`` of a subject (the plant's defaults) or of a pair."""
+    s, pp = (person, None) if isinstance(person, SubjectParams) else person
+    return s, pp if pp is not None else _default_plant()
+
+
+def _distinct_pairs(people) -> list:
+    """``people`` as ``(subject, plant)`` pairs, one per distinct sampled loop."""
+    pairs = [_as_pair(p) for p in people]
+    return list({sampled_field.loop_key(s, pp): (s, pp) for s, pp in pairs}.values())
 
 
 def _default_plant():
